@@ -1,0 +1,51 @@
+"""Service settings, read from ``IGSF_*`` environment variables (or a ``.env`` file).
+
+Tests override them by calling ``create_app(Settings(...))`` or by clearing the cache of
+``get_settings()``.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal, Optional
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent.parent / "model" / "weights" / "igsf_compact.safetensors"
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="IGSF_", env_file=".env", extra="ignore")
+
+    weights: Path = Field(default=DEFAULT_WEIGHTS,
+                          description="Weights of the default model (safetensors + card).")
+    models: dict[str, Path] = Field(
+        default_factory=dict,
+        description='More hosted models, JSON: {"task_agnostic": "path.safetensors", ...}.')
+    default_model: str = Field(default="igsf", description="Name of the default model.")
+    random_init: Optional[str] = Field(
+        default=None, description="Serve a randomly initialised config (tests/demos only).")
+    device: Literal["cpu", "cuda", "auto"] = "auto"
+    torch_threads: int = Field(default=0, ge=0, description="0 = PyTorch's default.")
+    host: str = "127.0.0.1"
+    port: int = Field(default=8000, ge=0, le=65535)
+    grpc_port: int = Field(default=50051, ge=0, le=65535, description="0 disables gRPC.")
+    api_key: Optional[str] = Field(default=None, description="Require x-api-key when set.")
+    max_points: int = Field(default=200_000, ge=64)
+    max_body_bytes: int = Field(default=32 * 1024 * 1024, ge=1024)
+    max_queue: int = Field(default=64, ge=1)
+    max_batch: int = Field(default=8, ge=1)
+    batch_wait_ms: float = Field(default=3.0, ge=0.0)
+    deadline_s: float = Field(default=30.0, gt=0.0)
+    ontology: Optional[Path] = Field(default=None, description="Task ontology JSON file.")
+
+    @field_validator("api_key")
+    @classmethod
+    def _empty_key_is_none(cls, v: Optional[str]) -> Optional[str]:
+        return v or None
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()
