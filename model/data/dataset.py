@@ -1,0 +1,397 @@
+"""Training data: (object, view) pairs with per-point region, stability and pose targets.
+
+Targets follow Contact-GraspNet's contact-based assignment (DESIGN §6): every stable
+grasp (``object_in_gripper = 1``) has two finger contacts; an observed point with a
+stable contact within ``contact_radius`` is a positive query and takes the grasp of
+the nearest such contact (either finger: the frame is the same grasp, the 180° flip
+is the loss's business). A point with only failed-grasp contacts within the radius is a
+verified negative. Points with neither carry no stability label (``grasp_mask = 0``).
+
+The assignment depends only on the data, so it is computed once per object and cached
+in ``<object folder>/targets.npz`` (rebuilt when ``views.npz`` or ``grasps.h5``
+change, or for another radius: one radius per folder at a time, so datasets with
+different radii over the same folders rebuild each other's caches).
+
+Each item is one view, downsampled to ``num_points``:
+
+- without augmentation, by farthest point sampling from the view's first point
+  (deterministic, as the planner does at inference);
+- with augmentation, by uniform random sampling after point dropout: cheaper than FPS
+  per item, and the random density is part of the augmentation.
+
+Both pad by repetition when a view has fewer points. Then the cloud is centred on its
+centroid (the model's input convention, DESIGN §2) and, when augmenting, turned by a
+random rotation about the vertical axis plus a small tilt; every pose target is turned
+with it.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+from torch.utils.data import Dataset
+
+from ..geometry import MAX_OPENING, matrix_to_quat, quat_to_matrix
+from .acronym import GRASPS_FILE, read_acronym_h5
+from .mesh import LabelledObject, is_object_folder
+from .sampling import farthest_point_sampling, random_sampling
+from .views import VIEWS_FILE
+
+log = logging.getLogger(__name__)
+
+TARGETS_FILE = "targets.npz"
+_TARGETS_VERSION = 1
+#: Default neighbourhood (m) in which a finger contact labels a point.
+CONTACT_RADIUS = 0.005
+
+
+@dataclass
+class Augmentation:
+    """Per-item augmentation (DESIGN §5).
+
+    dropout : each item drops a fraction of its view's points drawn from [0, dropout]
+    noise_std : Gaussian noise on every coordinate (m)
+    rotate_z : random rotation about the vertical axis, uniform in [0, 2π)
+    tilt_deg : then a tilt about a random horizontal axis, uniform in [0, tilt_deg]
+    """
+
+    dropout: float = 0.2
+    noise_std: float = 0.002
+    rotate_z: bool = True
+    tilt_deg: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
+        if self.noise_std < 0:
+            raise ValueError(f"noise_std must be >= 0 m, got {self.noise_std}")
+        if not 0.0 <= self.tilt_deg <= 180.0:
+            raise ValueError(f"tilt_deg must lie in [0, 180], got {self.tilt_deg}")
+
+    def rotation(self, rng: np.random.Generator) -> np.ndarray:
+        """A random ``(3, 3)`` rotation: tilt after yaw, ``R = tilt @ Rz``."""
+        r = np.eye(3)
+        if self.rotate_z:
+            r = Rotation.from_euler("z", rng.uniform(0, 2 * np.pi)).as_matrix()
+        if self.tilt_deg > 0:
+            phi = rng.uniform(0, 2 * np.pi)
+            axis = np.array([np.cos(phi), np.sin(phi), 0.0])
+            angle = np.deg2rad(rng.uniform(0, self.tilt_deg))
+            r = Rotation.from_rotvec(axis * angle).as_matrix() @ r
+        return r
+
+
+# ---------------------------------------------------------------------------- targets
+
+
+def assign_targets(
+    points: np.ndarray,
+    contacts: np.ndarray,
+    success: np.ndarray,
+    radius: float = CONTACT_RADIUS,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Contact-based assignment for one cloud.
+
+    Shapes:
+        points : (P, 3) object frame
+        contacts : (M, 2, 3) finger contacts, object frame (NaN rows are ignored)
+        success : (M,) bool
+        returns : grasp (P,) int64, index into the M grasps of the stable grasp whose
+                  contact is nearest within ``radius``, -1 for none;
+                  negative (P,) bool, no stable but some failed contact within radius
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    c = np.asarray(contacts, dtype=np.float64)
+    ok = np.asarray(success, dtype=bool)
+    grasp_of = np.repeat(np.arange(len(c)), 2)
+    flat = c.reshape(-1, 3)
+    finite = np.all(np.isfinite(flat), axis=1)
+    stable = finite & np.repeat(ok, 2)
+    failed = finite & ~np.repeat(ok, 2)
+
+    grasp = np.full(len(pts), -1, dtype=np.int64)
+    if stable.any() and len(pts):
+        d, j = cKDTree(flat[stable]).query(pts, k=1, distance_upper_bound=radius)
+        hit = np.isfinite(d)
+        grasp[hit] = grasp_of[stable][j[hit]]
+    negative = np.zeros(len(pts), dtype=bool)
+    if failed.any() and len(pts):
+        d, _ = cKDTree(flat[failed]).query(pts, k=1, distance_upper_bound=radius)
+        negative = np.isfinite(d) & (grasp < 0)
+    return grasp, negative
+
+
+def _fingerprint(folder: Path) -> str:
+    parts = {}
+    for name in (VIEWS_FILE, GRASPS_FILE):
+        st = (folder / name).stat()
+        parts[name] = [st.st_size, st.st_mtime_ns]
+    return json.dumps(parts, sort_keys=True)
+
+
+def build_targets(folder: str | Path, contact_radius: float = CONTACT_RADIUS) -> Path:
+    """Compute and cache ``<folder>/targets.npz`` for every view of one object.
+
+    Cached arrays: ``offsets (V+1,)`` (as in views.npz), ``grasp (sum P,) int32`` (index
+    into the stable-grasp table, -1 for none), ``negative (sum P,) bool``, and the
+    stable-grasp table ``centre (S, 3)``, ``quat (S, 4)`` wxyz canonical, ``width (S,)``,
+    all in the object frame. Contacts come from ``grasps/igsf/contacts``, or are recovered
+    from the object's mesh for files without them (real ACRONYM files).
+    """
+    folder = Path(folder)
+    fingerprint = _fingerprint(folder)
+    gs = read_acronym_h5(folder / GRASPS_FILE)
+    if gs.contacts is None:
+        from .acronym import contacts_from_mesh
+
+        mesh = LabelledObject.load(folder).mesh
+        gs.contacts = contacts_from_mesh(gs.centres, gs.widths, mesh)
+    with np.load(folder / VIEWS_FILE) as z:
+        points, offsets = z["points"], z["offsets"]
+    grasp, negative = assign_targets(points, gs.contacts, gs.success, contact_radius)
+
+    stable = np.nonzero(gs.success)[0]
+    remap = np.full(len(gs) + 1, -1, dtype=np.int64)
+    remap[stable] = np.arange(len(stable))
+    grasp = remap[grasp]  # -1 stays -1 through the extra slot
+    centres = gs.centres[stable]
+    if gs.widths is not None:
+        width = gs.widths[stable]
+    else:
+        c = gs.contacts[stable]
+        width = np.linalg.norm(c[:, 0] - c[:, 1], axis=1)
+    width = np.where(np.isfinite(width), width, MAX_OPENING)
+
+    path = folder / TARGETS_FILE
+    tmp = folder / (TARGETS_FILE + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(
+            f,
+            version=np.int64(_TARGETS_VERSION),
+            contact_radius=np.float64(contact_radius),
+            source=np.array(fingerprint),
+            offsets=offsets.astype(np.int64),
+            grasp=grasp.astype(np.int32),
+            negative=negative,
+            centre=centres[:, :3, 3].astype(np.float64),
+            quat=(matrix_to_quat(centres[:, :3, :3]) if len(stable) else np.zeros((0, 4))),
+            width=width.astype(np.float64),
+        )
+    os.replace(tmp, path)
+    return path
+
+
+def targets_are_fresh(folder: str | Path, contact_radius: float = CONTACT_RADIUS) -> bool:
+    """Whether ``targets.npz`` exists and matches the current views, grasps and radius."""
+    path = Path(folder) / TARGETS_FILE
+    if not path.is_file():
+        return False
+    try:
+        with np.load(path) as z:
+            return (
+                int(z["version"]) == _TARGETS_VERSION
+                and abs(float(z["contact_radius"]) - contact_radius) < 1e-12
+                and str(z["source"]) == _fingerprint(Path(folder))
+            )
+    except (OSError, KeyError, ValueError):
+        return False
+
+
+# ---------------------------------------------------------------------------- dataset
+
+
+def object_folders(root: str | Path | Sequence[str | Path],
+                   names: Iterable[str] | None = None) -> list[Path]:
+    """Object folders under ``root`` (a folder of object folders, one object folder, or
+    a list of them), optionally only those whose folder name is in ``names``."""
+    if isinstance(root, (str, Path)):
+        root = Path(root)
+        if is_object_folder(root):
+            folders = [root]
+        elif root.is_dir():
+            folders = sorted(p for p in root.iterdir() if is_object_folder(p))
+        else:
+            raise FileNotFoundError(f"{root} is neither an object folder nor a folder of them")
+    else:
+        folders = [Path(p) for p in root]
+    if names is not None:
+        keep = set(names)
+        folders = [p for p in folders if p.name in keep]
+    return folders
+
+
+class GraspViewDataset(Dataset):
+    """All (object, view) pairs of object folders that hold ``views.npz`` and
+    ``grasps.h5`` (the latter marked complete, unless ``require_complete=False``).
+
+    Parameters
+    ----------
+    root : folder of object folders, one object folder, or a list of object folders
+    num_points : points per item (N)
+    names : keep only object folders with these names (a split)
+    augment : False, True (default ``Augmentation()``) or an ``Augmentation``
+    seed : with ``set_epoch``, fixes every item's randomness: item ``i`` of epoch ``e``
+        draws from ``default_rng([seed, e, i])``, whatever worker loads it
+    contact_radius : the assignment radius (m)
+    min_view_points : views with fewer points are skipped
+
+    Each item is a dict of tensors (N = ``num_points``; frame: the centred, augmented
+    cloud unless stated):
+
+    ``points (N, 3) float32`` centred on ``centroid``;
+    ``centroid (3,) float32`` in the object frame, so ``object = rotation.T @ p + centroid``;
+    ``rotation (3, 3) float32`` the augmentation rotation (identity without);
+    ``regions (N,) int64``;
+    ``grasp_pos (N,) float32`` 1 for positives; ``grasp_neg (N,) float32`` 1 for verified
+    negatives; ``grasp_mask (N,) float32`` = pos or neg (where the stability loss applies);
+    ``grasp_offset (N, 3) float32`` grasp centre minus point (0 unless positive);
+    ``grasp_quat (N, 4) float32`` wxyz, qw >= 0 (identity unless positive);
+    ``grasp_width (N,) float32`` (0 unless positive);
+    ``indices (N,) int64`` the view's points the item holds; ``object_index``,
+    ``view_index`` () int64.
+    """
+
+    def __init__(
+        self,
+        root: str | Path | Sequence[str | Path],
+        num_points: int = 2048,
+        *,
+        names: Iterable[str] | None = None,
+        augment: bool | Augmentation = False,
+        seed: int = 0,
+        contact_radius: float = CONTACT_RADIUS,
+        min_view_points: int = 64,
+        require_complete: bool = True,
+        progress: bool = True,
+    ) -> None:
+        if num_points < 1:
+            raise ValueError(f"num_points must be >= 1, got {num_points}")
+        if not contact_radius > 0:
+            raise ValueError(f"contact_radius must be > 0 m, got {contact_radius}")
+        self.num_points = int(num_points)
+        self.augmentation = Augmentation() if augment is True else (augment or None)
+        self.seed = int(seed)
+        self.epoch = 0
+        self.contact_radius = float(contact_radius)
+
+        folders = []
+        for p in object_folders(root, names):
+            if not ((p / VIEWS_FILE).is_file() and (p / GRASPS_FILE).is_file()):
+                continue
+            if require_complete:
+                import h5py
+
+                with h5py.File(p / GRASPS_FILE, "r") as f:
+                    if not bool(f.attrs.get("complete", True)):
+                        log.warning("skipping %s: its grasps.h5 is marked incomplete", p)
+                        continue
+            folders.append(p)
+        if not folders:
+            raise ValueError(
+                f"no object folder under {root} has both {VIEWS_FILE} and {GRASPS_FILE}"
+            )
+        self.folders = folders
+        stale = [p for p in folders if not targets_are_fresh(p, self.contact_radius)]
+        if stale:
+            from tqdm import tqdm
+
+            for p in tqdm(stale, desc="grasp targets", disable=not progress):
+                build_targets(p, self.contact_radius)
+
+        self.items: list[tuple[int, int]] = []
+        for k, p in enumerate(folders):
+            with np.load(p / VIEWS_FILE) as z:
+                sizes = np.diff(z["offsets"])
+            self.items += [(k, v) for v in np.nonzero(sizes >= min_view_points)[0].tolist()]
+        self._cache: dict[int, dict[str, np.ndarray]] = {}
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Draw fresh augmentations for a new epoch (still deterministic per seed).
+        DataLoader workers hold copies of the dataset: call this before iterating, and
+        do not use ``persistent_workers`` if the epoch is to reach them."""
+        self.epoch = int(epoch)
+
+    def _object(self, k: int) -> dict[str, np.ndarray]:
+        data = self._cache.get(k)
+        if data is None:
+            folder = self.folders[k]
+            # Another dataset over the same folders (another radius) may have rewritten
+            # the cache since __init__.
+            if not targets_are_fresh(folder, self.contact_radius):
+                build_targets(folder, self.contact_radius)
+            with np.load(folder / VIEWS_FILE) as z:
+                data = {"points": z["points"], "regions": z["regions"], "offsets": z["offsets"]}
+            with np.load(folder / TARGETS_FILE) as z:
+                data.update({key: z[key] for key in ("grasp", "negative", "centre", "quat",
+                                                      "width")})
+            data["rot"] = quat_to_matrix(data["quat"]).reshape(-1, 3, 3)
+            self._cache[k] = data
+        return data
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        k, v = self.items[i]
+        d = self._object(k)
+        s = slice(int(d["offsets"][v]), int(d["offsets"][v + 1]))
+        pts = np.asarray(d["points"][s], dtype=np.float64)
+        n = self.num_points
+        aug = self.augmentation
+        rot = np.eye(3)
+        if aug is None:
+            idx = farthest_point_sampling(pts, n, start=0)
+            p = pts[idx]
+        else:
+            rng = np.random.default_rng([self.seed, self.epoch, i])
+            pool = np.arange(len(pts))
+            if aug.dropout > 0:
+                keep = rng.random(len(pts)) >= rng.uniform(0, aug.dropout)
+                if keep.any():
+                    pool = pool[keep]
+            idx = pool[random_sampling(len(pool), n, rng)]
+            p = pts[idx]
+            if aug.noise_std > 0:
+                p = p + rng.normal(0.0, aug.noise_std, size=p.shape)
+            rot = aug.rotation(rng)
+
+        grasp = d["grasp"][s][idx].astype(np.int64)
+        pos = grasp >= 0
+        neg = d["negative"][s][idx]
+        g = grasp[pos]
+        offset = np.zeros((n, 3))
+        offset[pos] = d["centre"][g] - p[pos]  # object frame, from the (noisy) point
+        quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+        if pos.any():
+            quat[pos] = matrix_to_quat(rot @ d["rot"][g])
+        width = np.zeros(n)
+        width[pos] = d["width"][g]
+
+        centroid = p.mean(axis=0)
+        points = (p - centroid) @ rot.T
+        offset = offset @ rot.T
+
+        f32 = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
+        return {
+            "points": f32(points),
+            "centroid": f32(centroid),
+            "rotation": f32(rot),
+            "regions": torch.from_numpy(d["regions"][s][idx].astype(np.int64)),
+            "grasp_pos": f32(pos),
+            "grasp_neg": f32(neg),
+            "grasp_mask": f32(pos | neg),
+            "grasp_offset": f32(offset),
+            "grasp_quat": f32(quat),
+            "grasp_width": f32(width),
+            "indices": torch.from_numpy(idx.astype(np.int64)),
+            "object_index": torch.tensor(k, dtype=torch.int64),
+            "view_index": torch.tensor(v, dtype=torch.int64),
+        }
