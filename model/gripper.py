@@ -1,0 +1,403 @@
+"""The Franka Panda parallel-jaw hand as collision geometry in the grasp-centre frame.
+
+Frames (DESIGN §2): the grasp frame has ``+z`` approach, ``+x`` closing, ``y = z × x`` and
+its origin at the grasp centre (midpoint of the open finger pads). The geometry comes
+from the collision meshes of the Panda URDF in ``pybullet_data``
+(``franka_panda/meshes/collision/hand.obj``, ``finger.obj``).
+
+In the URDF the fingers slide along the hand link's ``±y`` (``panda_finger_joint1/2``,
+origin ``z = 0.0584``, limits ``0..0.04`` each) and the right finger is the left one
+turned by π about ``z``. Our closing axis is ``+x``, so the URDF hand link is
+``R_hand = R_grasp @ Rz(-90°)`` (``x_hand = -y_grasp``, ``y_hand = x_grasp``) with its
+origin at the hand base, ``t - HAND_DEPTH · z``. The left finger (joint1) moves to
+``+x`` in the grasp frame.
+
+Only numpy, scipy, trimesh and the ``pybullet_data`` *files* are used here: nothing in
+this module imports pybullet.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy.spatial import ConvexHull
+
+from .geometry import HAND_DEPTH, MAX_OPENING, matrix_to_quat
+
+#: Height of the finger joints above the hand base, along the approach (URDF, m).
+FINGER_JOINT_Z = 0.0584
+#: Half of the finger pads' extent along the grasp ``y`` axis (the pad's depth, m).
+PAD_HALF_DEPTH = 0.01
+#: Half of the finger pads' extent along the approach axis (m), about the grasp centre.
+PAD_HALF_LENGTH = 0.01
+#: The URDF hand link's rotation in the grasp frame: ``R_hand = R_grasp @ R_GRASP_HAND``.
+R_GRASP_HAND = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # Rz(-90°)
+#: Names of the rigid parts, in the order of every per-part result.
+PARTS: tuple[str, ...] = ("hand", "left_finger", "right_finger")
+
+
+def panda_mesh_dir() -> Path:
+    """Folder of the Panda collision meshes inside ``pybullet_data``."""
+    import pybullet_data  # pure data package; importing it does not load pybullet
+
+    return Path(pybullet_data.getDataPath()) / "franka_panda" / "meshes" / "collision"
+
+
+def _as_poses(poses: np.ndarray) -> tuple[np.ndarray, bool]:
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.shape[-2:] != (4, 4) or poses.ndim not in (2, 3):
+        raise ValueError(f"poses must have shape (4, 4) or (M, 4, 4), got {poses.shape}")
+    single = poses.ndim == 2
+    return poses.reshape(-1, 4, 4), single
+
+
+def _widths(width, m: int) -> np.ndarray:
+    """Openings ``(m,)`` from a scalar or ``(m,)``, clipped to what the hand can do."""
+    w = np.broadcast_to(np.asarray(width, dtype=np.float64), (m,))
+    if not np.all(np.isfinite(w)):
+        raise ValueError("width must be finite")
+    return np.clip(w, 0.0, MAX_OPENING)
+
+
+def _transform(t: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = t[:3, :3]
+    out[:3, 3] = t[:3, 3]
+    return out
+
+
+def urdf_hand_pose(centre_T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pose of the URDF ``panda_hand`` link for grasp-centre transforms.
+
+    Shapes:
+        centre_T : (4, 4) or (M, 4, 4), grasp-centre frame in some world frame
+        returns : position (3,) or (M, 3), quaternion (4,) or (M, 4) **xyzw** (PyBullet's
+            order), of the hand link frame (= the hand base, ``t - HAND_DEPTH · z``)
+    """
+    poses, single = _as_poses(centre_T)
+    pos = poses[:, :3, 3] - HAND_DEPTH * poses[:, :3, 2]
+    rot = poses[:, :3, :3] @ R_GRASP_HAND
+    wxyz = matrix_to_quat(rot)
+    xyzw = np.concatenate([wxyz[:, 1:], wxyz[:, :1]], axis=1)
+    if single:
+        return pos[0], xyzw[0]
+    return pos, xyzw
+
+
+def grasp_from_urdf_hand(pos: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`urdf_hand_pose`: grasp-centre transforms ``(..., 4, 4)`` from the
+    hand link's position ``(..., 3)`` and xyzw quaternion ``(..., 4)``."""
+    from .geometry import quat_to_matrix
+
+    pos = np.asarray(pos, dtype=np.float64)
+    q = np.asarray(quat_xyzw, dtype=np.float64)
+    wxyz = np.concatenate([q[..., 3:], q[..., :3]], axis=-1)
+    rot = quat_to_matrix(wxyz) @ R_GRASP_HAND.T
+    t = np.zeros(pos.shape[:-1] + (4, 4))
+    t[..., :3, :3] = rot
+    t[..., :3, 3] = pos + HAND_DEPTH * rot[..., :, 2]
+    t[..., 3, 3] = 1.0
+    return t
+
+
+class _Hull:
+    """A convex part as half-spaces ``A p + b <= 0`` plus its axis-aligned bounds."""
+
+    def __init__(self, vertices: np.ndarray) -> None:
+        vertices = np.asarray(vertices, dtype=np.float64)
+        hull = ConvexHull(vertices)
+        tri = vertices[hull.simplices]
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        eq = np.round(hull.equations, 9)
+        eq, inverse = np.unique(eq, axis=0, return_inverse=True)  # merge coplanar facets
+        facet_area = np.bincount(inverse.ravel(), weights=area, minlength=len(eq))
+        eq = eq[np.argsort(-facet_area, kind="stable")]
+        self.A = np.ascontiguousarray(eq[:, :3])
+        self.b = np.ascontiguousarray(eq[:, 3])
+        edges = [e for e in (0, 4, 12, 32) if e < len(eq)] + [len(eq)]
+        self.blocks = [
+            (self.A[i:j], self.b[i:j]) for i, j in zip(edges[:-1], edges[1:], strict=True)
+        ]
+        self.vertices = vertices[hull.vertices]
+        self.lo = self.vertices.min(axis=0)
+        self.hi = self.vertices.max(axis=0)
+
+
+class PandaHand:
+    """The Panda hand's collision geometry, expressed in the grasp-centre frame.
+
+    ``width`` everywhere is the opening between the finger pads (m), clipped to
+    ``0..0.08``; the default is fully open. Poses are grasp-centre transforms
+    ``(M, 4, 4)`` in the frame of the mesh or cloud they are tested against; a single
+    ``(4, 4)`` pose gives ``(1,)`` results from the per-pose tests.
+    """
+
+    def __init__(self, mesh_dir: str | Path | None = None) -> None:
+        mesh_dir = Path(mesh_dir) if mesh_dir is not None else panda_mesh_dir()
+        hand = trimesh.load(mesh_dir / "hand.obj", file_type="obj", force="mesh")
+        finger = trimesh.load(mesh_dir / "finger.obj", file_type="obj", force="mesh")
+        # Hand link frame -> grasp frame.
+        t_gh = np.eye(4)
+        t_gh[:3, :3] = R_GRASP_HAND
+        t_gh[2, 3] = -HAND_DEPTH
+        self._hand = hand.copy()
+        self._hand.apply_transform(t_gh)
+        # Fingers at zero opening; the opening adds +-width/2 along grasp x.
+        t_left = t_gh.copy()
+        t_left[:3, 3] += R_GRASP_HAND @ np.array([0.0, 0.0, FINGER_JOINT_Z])
+        rz_pi = np.diag([-1.0, -1.0, 1.0, 1.0])
+        self._left0 = finger.copy()
+        self._left0.apply_transform(t_left)
+        self._right0 = finger.copy()
+        self._right0.apply_transform(t_left @ rz_pi)
+        self._hulls = (
+            _Hull(self._hand.vertices),
+            _Hull(self._left0.vertices),
+            _Hull(self._right0.vertices),
+        )
+        # Direction each part moves per metre of opening, along grasp x.
+        self._open_sign = np.array([0.0, 0.5, -0.5])
+        # The palm, and the two fingers together: each group's y/z box is the first cull.
+        self._groups = ((0,), (1, 2))
+        self._group_boxes = [
+            (
+                np.min([self._hulls[i].lo for i in g], axis=0),
+                np.max([self._hulls[i].hi for i in g], axis=0),
+            )
+            for g in self._groups
+        ]
+        self._surface_cache: dict[str, tuple[trimesh.Trimesh, np.ndarray]] = {}
+        self._bvh_cache: dict[str, tuple] = {}
+        self._bvh_widths: dict[float, list] = {}
+
+    # ------------------------------------------------------------------ geometry
+    @property
+    def finger_tip_z(self) -> float:
+        """How far the finger tips reach past the grasp centre along the approach (m)."""
+        return float(self._hulls[1].hi[2])
+
+    def part_meshes(self, width: float = MAX_OPENING) -> dict[str, trimesh.Trimesh]:
+        """The three rigid parts (``PARTS``) in the grasp frame at an opening ``width``."""
+        width = float(_widths(width, 1)[0])
+        left = self._left0.copy()
+        left.apply_translation([width / 2.0, 0.0, 0.0])
+        right = self._right0.copy()
+        right.apply_translation([-width / 2.0, 0.0, 0.0])
+        return {"hand": self._hand.copy(), "left_finger": left, "right_finger": right}
+
+    def meshes(self, width: float = MAX_OPENING) -> trimesh.Trimesh:
+        """Hand and both fingers as one mesh in the grasp frame (not watertight as a
+        whole: three closed parts)."""
+        return trimesh.util.concatenate(list(self.part_meshes(width).values()))
+
+    def hull_vertices(self, width: float = MAX_OPENING) -> np.ndarray:
+        """Convex-hull vertices ``(V, 3)`` of all parts at ``width``, grasp frame."""
+        out = []
+        for hull, s in zip(self._hulls, self._open_sign, strict=True):
+            out.append(hull.vertices + np.array([s * width, 0.0, 0.0]))
+        return np.concatenate(out)
+
+    def lowest_z(self, poses: np.ndarray, width=MAX_OPENING) -> np.ndarray:
+        """Lowest world ``z`` ``(M,)`` reached by any hand part (its hull) at each pose.
+        Used for the support-plane constraint: a hand on a table needs this ``>= 0``."""
+        poses, single = _as_poses(poses)
+        w = _widths(width, len(poses))
+        z = np.full(len(poses), np.inf)
+        for hull, s in zip(self._hulls, self._open_sign, strict=True):
+            # world z of v + s*w*ex: R[2] . v + s*w*R[2, 0] + t_z
+            zz = hull.vertices @ poses[:, 2, :3].T  # (V, M)
+            zz = zz.min(axis=0) + s * w * poses[:, 2, 0] + poses[:, 2, 3]
+            z = np.minimum(z, zz)
+        return z[0:1] if single else z
+
+    # ----------------------------------------------------------------- collision
+    def collides_with_mesh(
+        self,
+        poses: np.ndarray,
+        mesh: trimesh.Trimesh,
+        width=MAX_OPENING,
+        margin: float = 0.0,
+        surface_samples: int = 512,
+    ) -> np.ndarray:
+        """Whether the hand at each pose touches ``mesh``: ``(M,)`` bool.
+
+        Two tests, OR-ed: FCL triangle intersection (the BVHs of the object and of the
+        hand parts are built once, as ``trimesh.collision.CollisionManager`` would, and
+        only the transform changes per pose), which misses a surface lying wholly inside
+        a part; and a containment test of ``surface_samples`` points on the object
+        against the parts' convex hulls, which catches those. With ``margin > 0`` the
+        FCL test becomes ``distance < margin``.
+
+        Shapes: poses (M, 4, 4) grasp-centre in the mesh frame; width scalar or (M,).
+        """
+        import fcl
+
+        poses, single = _as_poses(poses)
+        m = len(poses)
+        w = _widths(width, m)
+        hit = np.zeros(m, dtype=bool)
+        if m == 0:
+            return hit
+        if surface_samples > 0:
+            surface = self._surface_points(mesh, surface_samples)
+            hit |= self.collides_with_points(poses, surface, width=w, margin=margin)
+        obj = fcl.CollisionObject(self._object_bvh(mesh), fcl.Transform())
+        for i in np.nonzero(~hit)[0]:
+            tf = fcl.Transform(poses[i, :3, :3], poses[i, :3, 3])
+            for bvh in self._part_bvhs(float(w[i])):
+                part = fcl.CollisionObject(bvh, tf)
+                if margin > 0:
+                    d = fcl.distance(part, obj, fcl.DistanceRequest(), fcl.DistanceResult())
+                    touching = d < margin
+                else:
+                    n = fcl.collide(part, obj, fcl.CollisionRequest(), fcl.CollisionResult())
+                    touching = n > 0
+                if touching:
+                    hit[i] = True
+                    break
+        return hit[:1] if single else hit
+
+    def _object_bvh(self, mesh: trimesh.Trimesh):
+        cached = self._bvh_cache.get("object")
+        if cached is None or cached[0] is not mesh:
+            cached = (mesh, trimesh.collision.mesh_to_BVH(mesh))
+            self._bvh_cache["object"] = cached  # one object at a time: the sampler's
+        return cached[1]
+
+    def _part_bvhs(self, width: float):
+        key = round(width, 6)
+        if key not in self._bvh_widths:
+            if len(self._bvh_widths) > 64:
+                self._bvh_widths.clear()
+            self._bvh_widths[key] = [
+                trimesh.collision.mesh_to_BVH(part) for part in self.part_meshes(key).values()
+            ]
+        return self._bvh_widths[key]
+
+    def _surface_points(self, mesh: trimesh.Trimesh, count: int) -> np.ndarray:
+        cached = self._surface_cache.get("object")
+        if cached is not None and cached[0] is mesh and len(cached[1]) == count:
+            return cached[1]
+        # Deterministic, area-weighted samples (independent of any caller's rng).
+        rng = np.random.default_rng(0)
+        area = mesh.area_faces
+        faces = rng.choice(len(area), size=count, p=area / area.sum())
+        u, v = rng.random(count), rng.random(count)
+        flip = u + v > 1
+        u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+        tri = mesh.triangles[faces]
+        e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        pts = tri[:, 0] + u[:, None] * e1 + v[:, None] * e2
+        self._surface_cache["object"] = (mesh, pts)
+        return pts
+
+    def collides_with_points(
+        self,
+        poses: np.ndarray,
+        points: np.ndarray,
+        width=MAX_OPENING,
+        margin: float = 0.002,
+        chunk: int = 32,
+    ) -> np.ndarray:
+        """Whether any point lies inside a hand part (grown by ``margin``): ``(M,)`` bool.
+
+        The parts are their convex hulls (hand.obj and finger.obj are near-convex) as
+        half-spaces; points are moved into each grasp frame, culled by each part's
+        bounding box, and only the survivors meet the plane tests. Vectorised over poses
+        in chunks of ``chunk``.
+
+        Shapes: poses (M, 4, 4) grasp-centre, points (P, 3), both in the cloud frame;
+        width scalar or (M,).
+        """
+        poses, single = _as_poses(poses)
+        m = len(poses)
+        w = _widths(width, m)
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        out = np.zeros(m, dtype=bool)
+        if len(pts) == 0 or m == 0:
+            return out[:1] if single else out
+        pts32 = pts.astype(np.float32)
+        f32 = np.float32
+        for s in range(0, m, chunk):
+            e = min(s + chunk, m)
+            rot = poses[s:e, :3, :3]
+            t = poses[s:e, :3, 3]
+            # Local coordinates as three (P, c) float32 planes, one GEMM each, with the
+            # translation folded into the thresholds: local x_k = p . R[:, k] - t . R[:, k].
+            raw = [pts32 @ rot[:, :, k].T.astype(f32) for k in range(3)]
+            shift = np.einsum("mik,mi->km", rot, t)  # (3, c): t . R[:, k]
+            for group, (glo, ghi) in zip(self._groups, self._group_boxes, strict=True):
+                # The y/z slab of the group first (the fingers share theirs).
+                slab = (
+                    (raw[2] >= (glo[2] - margin + shift[2]).astype(f32))
+                    & (raw[2] <= (ghi[2] + margin + shift[2]).astype(f32))
+                    & (raw[1] >= (glo[1] - margin + shift[1]).astype(f32))
+                    & (raw[1] <= (ghi[1] + margin + shift[1]).astype(f32))
+                )
+                for part in group:
+                    hull = self._hulls[part]
+                    x0 = shift[0] + self._open_sign[part] * w[s:e]
+                    box = (
+                        slab
+                        & (raw[0] >= (hull.lo[0] - margin + x0).astype(f32))
+                        & (raw[0] <= (hull.hi[0] + margin + x0).astype(f32))
+                    )
+                    jp, ip = np.nonzero(box)  # point, pose (within the chunk)
+                    if len(ip) == 0:
+                        continue
+                    q = np.stack(
+                        [raw[0][jp, ip] - x0[ip], raw[1][jp, ip] - shift[1][ip],
+                         raw[2][jp, ip] - shift[2][ip]],
+                        axis=1,
+                    )
+                    sel = np.arange(len(ip))
+                    # Planes in blocks, largest facets first: most points leave early.
+                    for a, b in hull.blocks:
+                        sel = sel[np.all(q[sel] @ a.T + b <= margin, axis=1)]
+                        if len(sel) == 0:
+                            break
+                    out[s + ip[sel]] = True
+        return out[:1] if single else out
+
+    # ------------------------------------------------------------------- queries
+    def points_between_fingers(
+        self, pose: np.ndarray, points: np.ndarray, width=None
+    ) -> np.ndarray:
+        """Mask of the points in the closing region: the box between the pads,
+        ``|x| <= width/2``, ``|y| <= PAD_HALF_DEPTH``, ``|z| <= PAD_HALF_LENGTH``.
+
+        Shapes: pose (4, 4) -> (P,) bool; poses (M, 4, 4) -> (M, P) bool; points (P, 3).
+        """
+        poses, single = _as_poses(pose)
+        w = _widths(MAX_OPENING if width is None else width, len(poses))
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        local = (pts[None] - poses[:, None, :3, 3]) @ poses[:, :3, :3]
+        mask = (
+            (np.abs(local[..., 0]) <= w[:, None] / 2.0)
+            & (np.abs(local[..., 1]) <= PAD_HALF_DEPTH)
+            & (np.abs(local[..., 2]) <= PAD_HALF_LENGTH)
+        )
+        return mask[0] if single else mask
+
+    def outline(self, pose: np.ndarray, width=MAX_OPENING) -> np.ndarray:
+        """A schematic of the hand as line segments for drawing (ACRONYM's marker shape):
+        base to palm, the palm bar, and the two fingers to their tips.
+
+        Shapes: pose (4, 4) -> (4, 2, 3); poses (M, 4, 4) -> (M, 4, 2, 3), pose frame.
+        """
+        poses, single = _as_poses(pose)
+        w = _widths(width, len(poses))
+        palm = FINGER_JOINT_Z - HAND_DEPTH
+        tip = self.finger_tip_z
+        segs = np.zeros((len(poses), 4, 2, 3))
+        half = w / 2.0
+        segs[:, 0, 0] = [0.0, 0.0, -HAND_DEPTH]
+        segs[:, 0, 1] = [0.0, 0.0, palm]
+        segs[:, 1, 0, 0], segs[:, 1, 1, 0] = -half, half
+        segs[:, 1, :, 2] = palm
+        for k, sgn in ((2, 1.0), (3, -1.0)):
+            segs[:, k, :, 0] = sgn * half[:, None]
+            segs[:, k, 0, 2], segs[:, k, 1, 2] = palm, tip
+        world = segs @ np.swapaxes(poses[:, None, :3, :3], -1, -2) + poses[:, None, None, :3, 3]
+        return world[0] if single else world

@@ -1,0 +1,164 @@
+import numpy as np
+import pytest
+import trimesh
+
+from model.geometry import HAND_DEPTH, MAX_OPENING, base_to_centre, centre_to_base, grasp_frame
+from model.geometry import random_rotations
+from model.gripper import (
+    FINGER_JOINT_Z,
+    PandaHand,
+    R_GRASP_HAND,
+    grasp_from_urdf_hand,
+    urdf_hand_pose,
+)
+
+
+@pytest.fixture(scope="module")
+def hand():
+    return PandaHand()
+
+
+def _pose(centre, approach=(0, 0, -1), closing=(1, 0, 0)):
+    t = np.eye(4)
+    t[:3, :3] = grasp_frame(np.array(approach, float), np.array(closing, float))
+    t[:3, 3] = centre
+    return t
+
+
+def _random_poses(m, rng, spread=0.03):
+    t = np.tile(np.eye(4), (m, 1, 1))
+    t[:, :3, :3] = random_rotations(m, rng)
+    t[:, :3, 3] = rng.normal(size=(m, 3)) * spread
+    return t
+
+
+def _brute_force(hand, poses, points, width, margin):
+    """Every point against every part's full hull, no culling."""
+    local = (points[None] - poses[:, None, :3, 3]) @ poses[:, :3, :3]
+    out = np.zeros(len(poses), bool)
+    for hull, sign in zip(hand._hulls, hand._open_sign, strict=True):
+        q = local - np.array([sign * width, 0, 0])
+        out |= np.all(q @ hull.A.T + hull.b <= margin, axis=-1).any(axis=1)
+    return out
+
+
+def test_parts_in_grasp_frame(hand):
+    parts = hand.part_meshes(0.06)
+    left, right, palm = parts["left_finger"], parts["right_finger"], parts["hand"]
+    # Pads face each other across the closing axis at +-width/2 and straddle the centre.
+    assert left.bounds[0, 0] == pytest.approx(0.03, abs=5e-4)
+    assert right.bounds[1, 0] == pytest.approx(-0.03, abs=5e-4)
+    assert left.bounds[0, 2] < 0 < left.bounds[1, 2]
+    assert abs(left.bounds[:, 1]).max() < 0.012
+    # The palm lies behind the centre, its back face at the hand base.
+    assert palm.bounds[1, 2] < -0.03
+    assert palm.bounds[0, 2] < -HAND_DEPTH
+    assert len(hand.meshes(0.06).faces) == sum(len(p.faces) for p in parts.values())
+
+
+def test_centre_base_round_trip_and_offset():
+    rng = np.random.default_rng(1)
+    t = _random_poses(20, rng)
+    base = centre_to_base(t)
+    assert np.allclose(base_to_centre(base), t)
+    behind = t[:, :3, 3] - base[:, :3, 3]
+    assert np.allclose(np.linalg.norm(behind, axis=1), HAND_DEPTH)
+    assert np.allclose(np.einsum("mi,mi->m", behind, t[:, :3, 2]), HAND_DEPTH)
+
+
+def test_urdf_hand_pose_axes_and_round_trip():
+    rng = np.random.default_rng(2)
+    t = _random_poses(10, rng)
+    pos, quat = urdf_hand_pose(t)
+    assert pos.shape == (10, 3) and quat.shape == (10, 4)
+    assert np.allclose(np.linalg.norm(quat, axis=1), 1.0)
+    assert np.allclose(pos, centre_to_base(t)[:, :3, 3])
+    assert np.allclose(grasp_from_urdf_hand(pos, quat), t)
+    # The fingers slide along the hand link's y, which must be the grasp's closing x.
+    r_hand = t[:, :3, :3] @ R_GRASP_HAND
+    assert np.allclose(r_hand[:, :, 1], t[:, :3, 0])
+    assert np.allclose(r_hand[:, :, 0], -t[:, :3, 1])
+    p1, q1 = urdf_hand_pose(t[0])
+    assert p1.shape == (3,) and q1.shape == (4,)
+
+
+def test_hand_inside_box_collides_far_box_does_not(hand):
+    box = trimesh.creation.box([0.1, 0.1, 0.1])
+    inside = _pose([0, 0, 0.0])  # centre in the box: the fingers cut through its faces
+    far = _pose([0.5, 0.5, 0.5])
+    between = _pose([0, 0, 0])
+    small = trimesh.creation.box([0.03, 0.03, 0.03])  # fits between the open fingers
+    poses = np.stack([inside, far])
+    assert hand.collides_with_mesh(poses, box).tolist() == [True, False]
+    pts = trimesh.sample.sample_surface(box, 3000, seed=0)[0]
+    assert hand.collides_with_points(poses, pts, margin=0.0).tolist() == [True, False]
+    # A 3 cm cube held by the open hand touches nothing; closed to 2 cm it collides.
+    assert not hand.collides_with_mesh(between, small)[0]
+    assert hand.collides_with_mesh(between, small, width=0.02)[0]
+    small_pts = trimesh.sample.sample_surface(small, 3000, seed=0)[0]
+    assert not hand.collides_with_points(between, small_pts, margin=0.0)[0]
+    assert hand.collides_with_points(between, small_pts, width=0.02, margin=0.0)[0]
+
+
+def test_mesh_and_point_queries_agree(hand):
+    rng = np.random.default_rng(3)
+    cyl = trimesh.creation.cylinder(radius=0.025, height=0.1, sections=48)
+    poses = _random_poses(60, rng, spread=0.05)
+    mesh_hit = hand.collides_with_mesh(poses, cyl)
+    dense = trimesh.sample.sample_surface_even(cyl, 20000, seed=0)[0]
+    point_hit = hand.collides_with_points(poses, dense, margin=0.0)
+    assert 0 < mesh_hit.sum() < len(poses)
+    assert np.mean(mesh_hit == point_hit) >= 0.95
+    assert not np.any(point_hit & ~mesh_hit)  # a point inside a part is a real contact
+
+
+@pytest.mark.parametrize("width,margin", [(0.08, 0.002), (0.03, 0.0), (0.05, 0.01)])
+def test_points_query_matches_brute_force(hand, width, margin):
+    rng = np.random.default_rng(4)
+    poses = _random_poses(50, rng, spread=0.04)
+    pts = rng.normal(size=(700, 3)) * 0.05
+    fast = hand.collides_with_points(poses, pts, width=width, margin=margin, chunk=7)
+    assert np.array_equal(fast, _brute_force(hand, poses, pts, width, margin))
+
+
+def test_points_query_per_pose_widths(hand):
+    pose = _pose([0, 0, 0])
+    pts = np.array([[0.02, 0.0, 0.0]])  # 2 cm along the closing axis
+    poses = np.stack([pose, pose])
+    hit = hand.collides_with_points(poses, pts, width=np.array([0.08, 0.04]), margin=0.0)
+    assert hit.tolist() == [False, True]
+    assert hand.collides_with_points(poses, np.zeros((0, 3))).tolist() == [False, False]
+
+
+def test_points_between_fingers(hand):
+    pose = _pose([0.1, 0.2, 0.3], approach=(1, 0, 0), closing=(0, 1, 0))
+    z = pose[:3, 2]
+    pts = np.array([pose[:3, 3], pose[:3, 3] - 0.05 * z, pose[:3, 3] + 0.03 * pose[:3, 0],
+                    pose[:3, 3] + 0.05 * pose[:3, 0]])
+    assert hand.points_between_fingers(pose, pts).tolist() == [True, False, True, False]
+    narrow = hand.points_between_fingers(pose, pts, width=0.04)
+    assert narrow.tolist() == [True, False, False, False]
+    many = hand.points_between_fingers(np.stack([pose, pose]), pts, width=np.array([0.08, 0.04]))
+    assert many.shape == (2, 4) and many[1].tolist() == [True, False, False, False]
+
+
+def test_lowest_z_and_outline(hand):
+    top_down = _pose([0, 0, 0.05])  # approach -z: fingertips are the lowest point
+    assert hand.lowest_z(top_down)[0] == pytest.approx(0.05 - hand.finger_tip_z, abs=1e-6)
+    from_below = _pose([0, 0, 0.05], approach=(0, 0, 1))
+    assert hand.lowest_z(from_below)[0] < 0.05 - HAND_DEPTH
+    seg = hand.outline(top_down, 0.06)
+    assert seg.shape == (4, 2, 3)
+    assert seg[0, 0] == pytest.approx([0, 0, 0.05 + HAND_DEPTH])  # the base, up the z axis
+    assert {round(v, 6) for v in seg[2:, :, 0].ravel()} == {0.03, -0.03}
+    assert hand.outline(np.stack([top_down] * 3)).shape == (3, 4, 2, 3)
+    # The palm bar sits where the fingers are mounted, HAND_DEPTH - FINGER_JOINT_Z behind.
+    assert seg[1, :, 2] == pytest.approx([0.05 + HAND_DEPTH - FINGER_JOINT_Z] * 2)
+
+
+def test_widths_are_clipped_to_the_hand(hand):
+    pose = _pose([0, 0, 0])
+    pts = np.array([[0.045, 0.0, 0.0]])
+    # Asking for more than the hand opens behaves as fully open.
+    assert hand.collides_with_points(pose, pts, width=0.2, margin=0.0)[0] == \
+        hand.collides_with_points(pose, pts, width=MAX_OPENING, margin=0.0)[0]
