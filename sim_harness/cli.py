@@ -1,0 +1,232 @@
+"""``igsf-harness``: run the simulation protocol against the service, and report.
+
+    igsf-harness run --server http://127.0.0.1:8000 --method igsf --out results/igsf
+    igsf-harness run --spawn-server --server-env IGSF_RANDOM_INIT=compact \\
+        --server-env IGSF_GRPC_PORT=0 --method igsf --trials 1 --out results/smoke
+    igsf-harness run --server URL --method task_agnostic --workers 2 --out results/ta
+    igsf-harness run --server URL --objects my_scans/ --tasks pour,handover --mode floating ...
+    igsf-harness report results/igsf results/ta --out reports/
+
+``run`` is resumable: run the same command again and finished trials are skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from .methods import METHODS
+
+
+def _csv(s: str) -> list[str]:
+    return [x.strip() for x in s.split(",") if x.strip()]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="igsf-harness", description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    r = sub.add_parser("run", help="run trials of one method and append them to OUT/trials.jsonl")
+    srv = r.add_mutually_exclusive_group(required=True)
+    srv.add_argument("--server", help="the service's base URL, e.g. http://127.0.0.1:8000")
+    srv.add_argument(
+        "--spawn-server",
+        action="store_true",
+        help="start the service in a subprocess for this run and stop it after",
+    )
+    r.add_argument(
+        "--server-cmd",
+        default=None,
+        help="command for --spawn-server; {python} {host} {port} are filled in "
+        "(default: uvicorn on service.app:create_app)",
+    )
+    r.add_argument(
+        "--server-env",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="environment for the spawned service, e.g. IGSF_RANDOM_INIT=compact",
+    )
+    r.add_argument("--api-key", default=None)
+    r.add_argument(
+        "--objects",
+        nargs="*",
+        default=None,
+        help="object folders or folders of them (default: the 50 test objects, "
+        "generated into --cache if missing)",
+    )
+    r.add_argument(
+        "--cache",
+        type=Path,
+        default=None,
+        help="folder of the test objects (default: $IGSF_TEST_OBJECTS or data/test); "
+        "missing ones are generated there",
+    )
+    r.add_argument("--count", type=int, default=None, help="only the first N test objects")
+    r.add_argument(
+        "--tasks",
+        type=_csv,
+        default=None,
+        help="comma-separated tasks (default: pour,handover,drink,lift,grasp)",
+    )
+    r.add_argument("--trials", type=int, default=10, help="trials per object-task pair")
+    r.add_argument(
+        "--method", default="igsf", help=f"{', '.join(METHODS)}, or the name of any hosted model"
+    )
+    r.add_argument("--model", default=None, help="override the method's hosted model")
+    r.add_argument("--planner-mode", default=None, help="override the method's planner mode")
+    r.add_argument("--no-refine", action="store_true", help="send refine=false")
+    r.add_argument(
+        "--mode",
+        choices=("arm", "floating"),
+        default="arm",
+        help="the Panda arm (the protocol) or the floating hand (quick runs)",
+    )
+    r.add_argument("--workers", type=int, default=1, help="parallel trial processes")
+    r.add_argument("--num-grasps", type=int, default=10, help="grasps asked for per trial")
+    r.add_argument("--seed", type=int, default=0, help="base seed of every trial seed")
+    r.add_argument("--depth-noise", type=float, default=0.001, help="depth noise std (m)")
+    r.add_argument("--image", default="640x480", help="camera resolution WxH")
+    r.add_argument("--hfov", type=float, default=60.0, help="horizontal field of view (deg)")
+    r.add_argument("--grip-force", type=float, default=40.0, help="N per finger")
+    r.add_argument(
+        "--cloud-points",
+        type=int,
+        default=2048,
+        help="points of each trial's cloud saved under OUT/clouds (0: none)",
+    )
+    r.add_argument(
+        "--ontology", default=None, help="task ontology JSON (default: model/ontology.json)"
+    )
+    r.add_argument("--limit", type=int, default=None, help="run at most N trials (smoke tests)")
+    r.add_argument("--out", type=Path, required=True, help="result folder")
+    r.add_argument("--report", action="store_true", help="write OUT/report after the run")
+    r.add_argument("--no-progress", action="store_true")
+
+    p = sub.add_parser("report", help="tables, tests and plots from result folders")
+    p.add_argument("folders", nargs="+", type=Path)
+    p.add_argument("--out", type=Path, default=Path("reports"))
+    p.add_argument("--no-figures", action="store_true")
+    return ap
+
+
+def _env(pairs: list[str]) -> dict:
+    env = {}
+    for kv in pairs:
+        if "=" not in kv:
+            raise SystemExit(f"igsf-harness: --server-env wants KEY=VALUE, got {kv!r}")
+        k, v = kv.split("=", 1)
+        env[k] = v
+    return env
+
+
+def cmd_run(args) -> int:
+    from .camera import CameraConfig
+    from .methods import resolve
+    from .objects import prepare, resolve_object_folders, test_object_folders
+    from .panda import ControlConfig
+    from .runner import DEFAULT_SERVER_CMD, DEFAULT_TASKS, RunConfig, SpawnedServer, run
+    from .scene import SceneConfig
+    from .trial import TrialConfig
+
+    try:
+        w, h = (int(v) for v in args.image.lower().split("x"))
+    except ValueError:
+        raise SystemExit(
+            f"igsf-harness: --image wants WxH like 640x480, got {args.image!r}"
+        ) from None
+    try:
+        method = resolve(
+            args.method, args.model, args.planner_mode, False if args.no_refine else None
+        )
+        folders = (
+            resolve_object_folders(args.objects)
+            if args.objects
+            else test_object_folders(args.cache, args.count, progress=not args.no_progress)
+        )
+        trial = TrialConfig(
+            robot=args.mode,
+            num_grasps=args.num_grasps,
+            cloud_points=args.cloud_points,
+            ontology=args.ontology,
+            scene=SceneConfig(
+                camera=CameraConfig(
+                    width=w, height=h, hfov_deg=args.hfov, depth_noise=args.depth_noise
+                )
+            ),
+            control=ControlConfig(grip_force=args.grip_force),
+        )
+    except ValueError as e:
+        raise SystemExit(f"igsf-harness: {e}") from None
+    prepare(folders, workers=args.workers, progress=not args.no_progress)
+    tasks = args.tasks or list(DEFAULT_TASKS)
+
+    def go(url: str) -> dict:
+        cfg = RunConfig(
+            out=args.out,
+            objects=folders,
+            method=method,
+            tasks=tasks,
+            trials=args.trials,
+            server=url,
+            api_key=args.api_key,
+            workers=args.workers,
+            seed=args.seed,
+            trial=trial,
+            progress=not args.no_progress,
+            limit=args.limit,
+        )
+        return run(cfg)
+
+    try:
+        if args.spawn_server:
+            args.out.mkdir(parents=True, exist_ok=True)
+            t0 = time.perf_counter()
+            with SpawnedServer(
+                args.server_cmd or DEFAULT_SERVER_CMD,
+                env=_env(args.server_env),
+                log=args.out / "server.log",
+            ) as srv:
+                print(
+                    f"service ready at {srv.url} after {time.perf_counter() - t0:.1f} s",
+                    file=sys.stderr,
+                )
+                summary = go(srv.url)
+        else:
+            summary = go(args.server)
+    except (ValueError, RuntimeError, TimeoutError) as e:
+        raise SystemExit(f"igsf-harness: {e}") from None
+    print(json.dumps(summary))
+    if args.report:
+        from .report import build_report
+
+        build_report([args.out], args.out / "report")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from .report import build_report
+
+    try:
+        summary = build_report(args.folders, args.out, figures=not args.no_figures)
+    except (FileNotFoundError, ValueError) as e:
+        raise SystemExit(f"igsf-harness: {e}") from None
+    for m, s in summary.items():
+        print(
+            f"{m}: trials {s['trials']}, GSR {s['gsr']:.1f}%, TA {s['ta']:.1f}%, "
+            f"INSIDE {s['inside']:.1f}%, kin. validity {s['kinematic_validity']:.1f}%"
+        )
+    print(f"wrote {args.out / 'report.md'}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return {"run": cmd_run, "report": cmd_report}[args.cmd](args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,427 @@
+"""Run the protocol: objects x tasks x trials for one method, in parallel worker
+processes (each with its own PyBullet client and HTTP client), appending one JSON line
+per finished trial to ``<out>/trials.jsonl``.
+
+Resumable: a trial whose key (``method|object|task|index``) already has an ``ok`` row is
+skipped; error rows (connection lost, harness crash) are retried. Reproducible: a trial's
+seed is a SHA-256 of ``(base seed, object, task, index)``, the same for every method, so
+all methods see the same object poses and camera views (paired comparisons).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shlex
+import socket
+import subprocess
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional, Sequence
+
+from .methods import Method
+from .trial import TrialConfig, TrialRunner, TrialSpec, trial_config_dict
+
+TRIALS_FILE = "trials.jsonl"
+RUNS_FILE = "runs.jsonl"
+DEFAULT_TASKS = ("pour", "handover", "drink", "lift", "grasp")
+#: How ``--spawn-server`` starts the service; ``{python}``, ``{host}``, ``{port}`` are
+#: filled in. The app factory reads ``IGSF_*`` settings from the environment.
+DEFAULT_SERVER_CMD = (
+    "{python} -m uvicorn --factory service.app:create_app --host {host} --port {port}"
+)
+
+
+def trial_seed(obj: str, task: str, index: int, base: int = 0) -> int:
+    """A stable 63-bit seed for one trial (never Python's salted ``hash``)."""
+    digest = hashlib.sha256(f"{base}|{obj}|{task}|{index}".encode()).digest()
+    return int.from_bytes(digest[:8], "little") & ((1 << 63) - 1)
+
+
+@dataclass
+class RunConfig:
+    out: Path
+    objects: Sequence[Path]
+    method: Method
+    tasks: Sequence[str] = DEFAULT_TASKS
+    trials: int = 10
+    server: Optional[str] = None
+    api_key: Optional[str] = None
+    workers: int = 1
+    seed: int = 0
+    trial: TrialConfig = field(default_factory=TrialConfig)
+    progress: bool = True
+    limit: Optional[int] = None  # run at most this many trials (quick checks)
+    #: Instead of the service at ``server``: a picklable callable returning a planner
+    #: (``trial.Planner``), e.g. for offline tests or a planner in another process.
+    planner_factory: Optional[Callable[[], Callable]] = None
+    #: Resume into a folder whose config.json differs in method, seed or trial settings.
+    allow_mixed: bool = False
+
+    def __post_init__(self) -> None:
+        self.out = Path(self.out)
+        if self.trials < 1:
+            raise ValueError(f"trials must be >= 1, got {self.trials}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
+        if not self.objects:
+            raise ValueError("no objects to run on")
+        if not self.tasks:
+            raise ValueError("no tasks to run")
+
+
+def make_specs(cfg: RunConfig) -> list[TrialSpec]:
+    """Every trial of the run, grouped by object (a worker keeps its objects loaded)."""
+    specs = []
+    m = cfg.method
+    for folder in cfg.objects:
+        name = json.loads((Path(folder) / "object.json").read_text())["name"]
+        for task in cfg.tasks:
+            for i in range(cfg.trials):
+                specs.append(
+                    TrialSpec(
+                        str(folder),
+                        name,
+                        task,
+                        i,
+                        trial_seed(name, task, i, cfg.seed),
+                        m.name,
+                        m.model,
+                        m.mode,
+                        m.refine,
+                        cfg.trial.robot,
+                    )
+                )
+    return specs
+
+
+def read_rows(path: str | Path) -> list[dict]:
+    """Rows of a ``trials.jsonl`` (a half-written last line is ignored)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / TRIALS_FILE
+    if not path.is_file():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if not line:
+            continue
+        try:
+            rows.append(json.loads(line))
+        except ValueError:
+            continue
+    return rows
+
+
+def finished_keys(path: str | Path) -> set[str]:
+    """Keys of the trials already done (``ok`` rows; error rows are retried)."""
+    return {r["key"] for r in read_rows(path) if r.get("status") == "ok" and "key" in r}
+
+
+def latest_rows(rows: Sequence[dict], key=None) -> list[dict]:
+    """One row per key (``key(row)``, default the trial key): the last ``ok`` row, else
+    the last error row."""
+    best: dict = {}
+    for r in rows:
+        k = r.get("key") if key is None else key(r)
+        if k is None:
+            continue
+        if r.get("status") == "ok" or best.get(k, {}).get("status") != "ok":
+            best[k] = r
+    return list(best.values())
+
+
+# ------------------------------------------------------------------ workers
+_RUNNER: Optional[TrialRunner] = None
+
+
+def _init_worker(
+    trial_cfg: TrialConfig,
+    url: Optional[str],
+    api_key: Optional[str],
+    out: str,
+    planner_factory=None,
+) -> None:
+    global _RUNNER
+    from .trial import ServicePlanner
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    planner = (
+        planner_factory() if planner_factory is not None else ServicePlanner(url, api_key=api_key)
+    )
+    _RUNNER = TrialRunner(trial_cfg, planner, out)
+
+
+def _work(spec: TrialSpec) -> dict:
+    try:
+        return _RUNNER.run(spec)
+    except Exception as e:  # a harness or connection failure: recorded, retried on resume
+        return {
+            "key": spec.key,
+            "status": "error",
+            "run": spec.run,
+            "method": spec.method,
+            "robot": spec.robot,
+            "object": spec.object,
+            "task": spec.task,
+            "trial": spec.index,
+            "seed": spec.seed,
+            "error": f"{type(e).__name__}: {e}",
+            "traceback": traceback.format_exc(limit=6),
+        }
+
+
+def _postfix(stats: dict) -> dict:
+    n = max(stats["n"], 1)
+    return {
+        "GSR": f"{100 * stats['success'] / n:.1f}%",
+        "TA": f"{100 * stats['ta'] / n:.1f}%",
+        "err": stats["errors"],
+    }
+
+
+def run(cfg: RunConfig) -> dict:
+    """Run every unfinished trial; returns counts, wall time and trials per minute."""
+    if cfg.server is None and cfg.planner_factory is None:
+        raise ValueError("RunConfig.server is not set (a URL, or SpawnedServer(...).url)")
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    if cfg.planner_factory is None:
+        check_server(cfg.server, cfg.method, cfg.tasks, cfg.api_key)
+    specs = make_specs(cfg)
+    done = finished_keys(cfg.out)
+    todo = [s for s in specs if s.key not in done]
+    if cfg.limit is not None:
+        todo = todo[: cfg.limit]
+    _check_same_config(cfg)
+    (cfg.out / "config.json").write_text(json.dumps(_config_json(cfg), indent=2) + "\n")
+    t0 = time.perf_counter()
+    stats = {"n": 0, "success": 0, "ta": 0, "errors": 0}
+    bar = None
+    if cfg.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=len(todo),
+            desc=f"{cfg.method.name} ({cfg.trial.robot})",
+            unit="trial",
+            dynamic_ncols=True,
+        )
+    out_path = cfg.out / TRIALS_FILE
+    try:
+        with open(out_path, "a") as f:
+
+            def record(row: dict) -> None:
+                f.write(json.dumps(row, separators=(",", ":")) + "\n")
+                f.flush()
+                if row.get("status") == "ok":
+                    stats["n"] += 1
+                    stats["success"] += int(row["flags"]["success"])
+                    stats["ta"] += int(row["flags"]["task_aligned"])
+                else:
+                    stats["errors"] += 1
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(_postfix(stats))
+
+            if cfg.workers == 1 or len(todo) <= 1:
+                _init_worker(cfg.trial, cfg.server, cfg.api_key, str(cfg.out), cfg.planner_factory)
+                try:
+                    for spec in todo:
+                        record(_work(spec))
+                finally:
+                    _RUNNER.close()
+            else:
+                import multiprocessing as mp
+                from concurrent.futures import ProcessPoolExecutor, as_completed
+
+                with ProcessPoolExecutor(
+                    cfg.workers,
+                    mp_context=mp.get_context("spawn"),
+                    initializer=_init_worker,
+                    initargs=(
+                        cfg.trial,
+                        cfg.server,
+                        cfg.api_key,
+                        str(cfg.out),
+                        cfg.planner_factory,
+                    ),
+                ) as pool:
+                    futures = [pool.submit(_work, s) for s in todo]
+                    try:
+                        for fut in as_completed(futures):
+                            record(fut.result())
+                    except KeyboardInterrupt:
+                        for fut in futures:
+                            fut.cancel()
+                        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - t0
+    summary = {
+        "method": cfg.method.name,
+        "robot": cfg.trial.robot,
+        "workers": cfg.workers,
+        "planned": len(specs),
+        "skipped": len(specs) - len(todo),
+        "ran": stats["n"],
+        "errors": stats["errors"],
+        "wall_s": round(wall, 2),
+        "trials_per_min": round(60 * (stats["n"] + stats["errors"]) / wall, 2)
+        if wall > 0
+        else None,
+        "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
+    with open(cfg.out / RUNS_FILE, "a") as f:
+        f.write(json.dumps(summary) + "\n")
+    return summary
+
+
+#: Settings that change what a trial measures: a folder must not mix them.
+_PINNED = ("method", "seed", "trial")
+
+
+def _check_same_config(cfg: RunConfig) -> None:
+    path = cfg.out / "config.json"
+    if cfg.allow_mixed or not path.is_file() or not finished_keys(cfg.out):
+        return
+    old = json.loads(path.read_text())
+    new = json.loads(json.dumps(_config_json(cfg)))
+    diff = [k for k in _PINNED if old.get(k) != new.get(k)]
+    if diff:
+        raise ValueError(
+            f"{cfg.out} holds trials made with a different {', '.join(diff)}; resuming would "
+            "mix two experiments in one folder. Use another --out (or allow_mixed=True)."
+        )
+
+
+def _config_json(cfg: RunConfig) -> dict:
+    return {
+        "method": cfg.method.__dict__,
+        "tasks": list(cfg.tasks),
+        "trials": cfg.trials,
+        "objects": [str(o) for o in cfg.objects],
+        "server": cfg.server,
+        "seed": cfg.seed,
+        "workers": cfg.workers,
+        "trial": trial_config_dict(cfg.trial),
+    }
+
+
+# ------------------------------------------------------------------ the service
+def check_server(
+    url: str,
+    method: Method,
+    tasks: Sequence[str],
+    api_key: Optional[str] = None,
+) -> dict:
+    """Fail early, readably, when the service lacks the method's model, mode or a task."""
+    from client import GraspClient
+
+    with GraspClient(url, api_key=api_key, timeout=30.0) as c:
+        if not c.ready():
+            raise RuntimeError(f"the service at {url} is not ready (GET /readyz)")
+        models = c.models()
+        known = c.tasks().get("tasks", {})
+    hosted = models.get("models", {})
+    name = method.model or models.get("default")
+    if name not in hosted:
+        raise ValueError(
+            f"method {method.name!r} needs model {name!r}, but the service hosts "
+            f"{', '.join(sorted(hosted)) or 'nothing'}"
+        )
+    modes = hosted[name].get("modes")
+    if modes and method.mode and method.mode not in modes:
+        raise ValueError(
+            f"method {method.name!r} needs mode {method.mode!r}; model {name!r} "
+            f"offers {', '.join(modes)}"
+        )
+    missing = [t for t in tasks if t not in known]
+    if missing:
+        raise ValueError(f"tasks {missing} are not in the service's ontology ({', '.join(known)})")
+    return hosted[name]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class SpawnedServer:
+    """The service in a subprocess (``cmd`` template, see ``DEFAULT_SERVER_CMD``), ready
+    once ``GET /readyz`` answers 200; stopped (SIGTERM, then SIGKILL) on exit."""
+
+    def __init__(
+        self,
+        cmd: str = DEFAULT_SERVER_CMD,
+        *,
+        env: Optional[dict] = None,
+        host: str = "127.0.0.1",
+        port: Optional[int] = None,
+        log: Optional[Path] = None,
+        timeout: float = 180.0,
+    ):
+        self.host, self.port = host, port or free_port()
+        self.url = f"http://{host}:{self.port}"
+        self.cmd = shlex.split(
+            cmd.format(python=shlex.quote(sys.executable), host=host, port=self.port)
+        )
+        self.env = {**os.environ, **(env or {})}
+        root = str(Path(__file__).resolve().parent.parent)
+        self.env["PYTHONPATH"] = root + os.pathsep + self.env.get("PYTHONPATH", "")
+        self.log = log
+        self.timeout = timeout
+        self.proc: Optional[subprocess.Popen] = None
+
+    def __enter__(self) -> "SpawnedServer":
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def start(self) -> None:
+        import httpx
+
+        out = open(self.log, "ab") if self.log else subprocess.DEVNULL
+        self.proc = subprocess.Popen(
+            self.cmd,
+            env=self.env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            cwd=str(Path(__file__).resolve().parent.parent),
+        )
+        deadline = time.monotonic() + self.timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(
+                    f"the service exited with code {self.proc.returncode} before "
+                    f"it was ready: {' '.join(self.cmd)}"
+                    + (f" (log: {self.log})" if self.log else "")
+                )
+            try:
+                if httpx.get(self.url + "/readyz", timeout=2.0).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.25)
+        self.stop()
+        raise TimeoutError(
+            f"the service was not ready after {self.timeout:.0f} s: {' '.join(self.cmd)}"
+        )
+
+    def stop(self) -> None:
+        if self.proc is None or self.proc.poll() is not None:
+            return
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=5)

@@ -1,0 +1,478 @@
+"""One trial of the protocol (DESIGN §7), as one JSON-serialisable row.
+
+1. A fresh simulation: table, robot (parked out of view), the object at a seeded random
+   position and yaw on the table, left to settle.
+2. A seeded random camera viewpoint; render depth + segmentation (TinyRenderer),
+   back-project the object's pixels to a world-frame cloud, add depth noise.
+3. Ask the planner (the service, through ``client.GraspClient``) for ranked grasps.
+4. Take the returned grasps in order and execute the first the robot can reach (IK within
+   joint limits and 5 mm / 3°, collision-free pre-grasp and approach): pre-grasp 0.1 m
+   back along the approach, approach, close by force, lift 0.1 m, hold 5 s.
+5. Record what the metrics need (``metrics.py``): contacts at closing with their regions,
+   the grasp centre in the object frame, object height over time, IK residuals, the
+   kinematic validity of the top returned grasp, timings.
+
+Everything random comes from ``numpy.random.default_rng(seed)`` in a fixed order, and the
+physics starts from ``resetSimulation`` every time, so a trial is a pure function of its
+spec (and the planner's answer, which the service makes deterministic).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from model.data.physics import touched_regions_from_contacts
+from model.data.regions import REGIONS
+from model.data.views import object_target
+from model.geometry import pose_to_matrix
+
+from .metrics import TaskTable, inside_hull, pose_sq_error, target_distance, task_aligned
+from .objects import HarnessObject
+from .panda import ControlConfig, Reach, make_robot
+from .scene import ROBOT_BASE, TABLE_TOP, Scene, SceneConfig, pose7_from_matrix
+from .camera import random_viewpoint
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """Which trial: the object, the task, the trial index, its seed, the method (the
+    ``model`` / ``mode`` / ``refine`` it sends) and the robot (``TrialConfig.robot``)."""
+
+    object_folder: str
+    object: str
+    task: str
+    index: int
+    seed: int
+    method: str = "igsf"
+    model: Optional[str] = None
+    mode: Optional[str] = None
+    refine: bool = True
+    robot: str = "arm"
+
+    @property
+    def run(self) -> str:
+        return run_name(self.method, self.robot)
+
+    @property
+    def key(self) -> str:
+        return trial_key(self.method, self.object, self.task, self.index, self.robot)
+
+
+def run_name(method: str, robot: str = "arm") -> str:
+    """How results are grouped: the method, tagged with the robot unless it is the arm
+    (the protocol's): ``igsf``, ``igsf@floating``."""
+    return method if robot == "arm" else f"{method}@{robot}"
+
+
+def trial_key(method: str, obj: str, task: str, index: int, robot: str = "arm") -> str:
+    return f"{run_name(method, robot)}|{obj}|{task}|{index}"
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    robot: str = "arm"
+    num_grasps: int = 10
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    #: Points of the cloud saved per trial under ``clouds/`` (0 = none).
+    cloud_points: int = 2048
+    ontology: Optional[str] = None
+
+    def __post_init__(self) -> None:
+        if self.robot not in ("arm", "floating"):
+            raise ValueError(f"TrialConfig.robot must be 'arm' or 'floating', got {self.robot!r}")
+        if not 1 <= self.num_grasps <= 100:
+            raise ValueError(f"TrialConfig.num_grasps must lie in 1..100, got {self.num_grasps}")
+        if self.cloud_points < 0:
+            raise ValueError(f"TrialConfig.cloud_points must be >= 0, got {self.cloud_points}")
+
+
+@dataclass
+class PlanReply:
+    """What a planner answered. ``poses (K, 7)`` world (= cloud) frame, best first;
+    ``error`` is the service's readable refusal (e.g. too few points), if any."""
+
+    poses: np.ndarray
+    grasps: list = field(default_factory=list)
+    info: dict = field(default_factory=dict)
+    error: Optional[str] = None
+
+
+#: A planner: (cloud (P, 3) float32 world frame, spec, num_grasps) -> PlanReply.
+Planner = Callable[[np.ndarray, TrialSpec, int], PlanReply]
+
+
+class ServicePlanner:
+    """The service over HTTP (``client.GraspClient``). A 4xx answer (a cloud the service
+    refuses) becomes ``PlanReply.error``; connection failures and 5xx raise."""
+
+    def __init__(self, url: str, *, api_key: Optional[str] = None, timeout: float = 60.0):
+        from client import GraspClient
+
+        self.url = url
+        self.client = GraspClient(url, api_key=api_key, timeout=timeout, retries=6)
+
+    def __call__(self, points: np.ndarray, spec: TrialSpec, num_grasps: int) -> PlanReply:
+        from client import GraspServiceError
+
+        try:
+            res = self.client.plan(
+                points,
+                spec.task,
+                num_grasps=num_grasps,
+                refine=spec.refine,
+                return_affordance=False,
+                model=spec.model,
+                mode=spec.mode,
+            )
+        except GraspServiceError as e:
+            if 400 <= e.status < 500 and e.status not in (401, 404):
+                return PlanReply(np.zeros((0, 7)), error=f"HTTP {e.status}: {e.detail}")
+            raise
+        r = res.response
+        grasps = [
+            {
+                "pose": [round(v, 6) for v in g.pose],
+                "width": round(g.width, 5),
+                "stability": round(g.stability, 5),
+                "affordance": round(g.affordance, 5),
+                "score": round(g.score, 5),
+                "refined": g.refined,
+                "collision_free": g.collision_free,
+                "inside": g.inside,
+            }
+            for g in r.grasps
+        ]
+        info = {
+            "model": r.model.model_dump(),
+            "timing_ms": r.timing_ms.model_dump(),
+            "reason": r.reason,
+        }
+        return PlanReply(res.poses, grasps=grasps, info=info)
+
+    def close(self) -> None:
+        self.client.close()
+
+
+def _rz(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _r(v, n=5):
+    return None if v is None else round(float(v), n)
+
+
+def _pts(a: np.ndarray, n=5) -> list:
+    return np.round(np.asarray(a, dtype=np.float64), n).tolist()
+
+
+class TrialRunner:
+    """Runs trials in one PyBullet client; holds the objects it has loaded."""
+
+    def __init__(
+        self,
+        cfg: TrialConfig | None = None,
+        planner: Planner | None = None,
+        out_dir: str | Path | None = None,
+    ):
+        self.cfg = cfg or TrialConfig()
+        self.planner = planner
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.scene = Scene(self.cfg.scene)
+        self.tasks = TaskTable.load(self.cfg.ontology)
+        self._objects: dict[str, HarnessObject] = {}
+        self.robot = None
+
+    def close(self) -> None:
+        self.scene.close()
+        close = getattr(self.planner, "close", None)
+        if close is not None:
+            close()
+
+    def object(self, folder: str | Path) -> HarnessObject:
+        key = str(Path(folder).resolve())
+        if key not in self._objects:
+            if len(self._objects) >= 8:
+                self._objects.pop(next(iter(self._objects)))
+            self._objects[key] = HarnessObject.load(folder)
+        return self._objects[key]
+
+    # ------------------------------------------------------------------ setup
+    def setup(self, hobj: HarnessObject, rng: np.random.Generator) -> dict:
+        """Fresh world, robot parked, object placed at a random pose and settled."""
+        sc = self.cfg.scene
+        self.scene.reset()
+        self.robot = make_robot(self.cfg.robot, self.scene, self.cfg.control)
+        x = rng.uniform(*sc.object_x)
+        y = rng.uniform(*sc.object_y)
+        yaw = rng.uniform(-np.pi, np.pi)
+        pose = np.eye(4)
+        pose[:3, :3] = _rz(yaw)
+        pose[:3, 3] = [x, y, TABLE_TOP + sc.drop_height]
+        self.scene.place_object(hobj, pose)
+        settled = self.scene.settle()
+        return {"x": x, "y": y, "yaw": yaw, "settle_s": settled}
+
+    # ------------------------------------------------------------------ trial
+    def run(self, spec: TrialSpec) -> dict:
+        """One full trial; returns the row."""
+        if self.planner is None:
+            raise RuntimeError("TrialRunner.run needs a planner (e.g. ServicePlanner(url))")
+        if spec.robot != self.cfg.robot:
+            raise ValueError(
+                f"spec is for robot {spec.robot!r}, this runner drives {self.cfg.robot!r}"
+            )
+        t0 = time.perf_counter()
+        timings: dict[str, float] = {}
+        hobj = self.object(spec.object_folder)
+        rng = np.random.default_rng(spec.seed)
+        placed = self.setup(hobj, rng)
+        start = self.scene.object_pose()
+        timings["setup"] = time.perf_counter() - t0
+
+        target = start[:3, :3] @ object_target(hobj.obj) + start[:3, 3]
+        cam_T = random_viewpoint(
+            rng,
+            target,
+            np.asarray(ROBOT_BASE),
+            self.cfg.scene.camera,
+            clear=lambda eye, tgt: self.scene.clear_view(eye, tgt, self.robot.body),
+        )
+        cap = self.scene.capture(cam_T, rng)
+        timings["render"] = cap.seconds
+        row = self._base_row(spec, hobj, start, placed, cap)
+        row["cloud_file"] = self._save_cloud(spec, cap.points)
+
+        t = time.perf_counter()
+        if len(cap.points) == 0:
+            reply = PlanReply(np.zeros((0, 7)), error="the camera saw no object pixels")
+        else:
+            reply = self.planner(cap.points, spec, self.cfg.num_grasps)
+        timings["plan"] = time.perf_counter() - t
+        row["plan"] = {"n_grasps": int(len(reply.poses)), "error": reply.error, **reply.info}
+        row["returned"] = reply.grasps or [{"pose": _pts(p, 6)} for p in reply.poses]
+
+        t = time.perf_counter()
+        chosen, top = self.choose(reply.poses)
+        timings["choose"] = time.perf_counter() - t
+        row["top"] = top
+        t = time.perf_counter()
+        row.update(self.execute_chosen(chosen, hobj, start))
+        timings["execute"] = time.perf_counter() - t
+        row["flags"] = self.flags(row, hobj, spec.task, start, reply.poses)
+        timings["total"] = time.perf_counter() - t0
+        row["timings"] = {k: round(v, 4) for k, v in timings.items()}
+        return row
+
+    def _base_row(
+        self, spec: TrialSpec, hobj: HarnessObject, start: np.ndarray, placed: dict, cap
+    ) -> dict:
+        intr = self.cfg.scene.camera.intrinsics
+        return {
+            "key": spec.key,
+            "status": "ok",
+            "run": spec.run,
+            "method": spec.method,
+            "model": spec.model,
+            "mode": spec.mode,
+            "refine": spec.refine,
+            "robot": self.cfg.robot,
+            "object": hobj.name,
+            "category": hobj.category,
+            "object_folder": str(spec.object_folder),
+            "task": spec.task,
+            "trial": spec.index,
+            "seed": spec.seed,
+            "object_regions": hobj.regions,
+            "object_start": _pts(pose7_from_matrix(start), 6),
+            "placement": {k: _r(v) for k, v in placed.items()},
+            "camera": {
+                "T": _pts(cap.camera_T, 6),
+                "intrinsics": _pts(intr.as_array(), 3),
+                "depth_noise": self.cfg.scene.camera.depth_noise,
+            },
+            "cloud_points": int(len(cap.points)),
+        }
+
+    def _save_cloud(self, spec: TrialSpec, points: np.ndarray) -> Optional[str]:
+        n = self.cfg.cloud_points
+        if self.out_dir is None or n == 0 or len(points) == 0:
+            return None
+        pts = points
+        if len(pts) > n:
+            sub = np.random.default_rng(spec.seed ^ 0x5EED).choice(len(pts), n, replace=False)
+            pts = pts[np.sort(sub)]
+        rel = Path("clouds") / (spec.key.replace("|", "__").replace("/", "_") + ".npy")
+        path = self.out_dir / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.save(path, np.asarray(pts, dtype=np.float32))
+        return str(rel)
+
+    # ------------------------------------------------------------------ choosing
+    def choose(self, poses: np.ndarray) -> tuple[Optional[tuple[int, Reach]], Optional[dict]]:
+        """The first returned grasp the robot can execute, and the check of the top one."""
+        top = None
+        chosen = None
+        for rank, pose in enumerate(np.asarray(poses, dtype=np.float64).reshape(-1, 7)):
+            # The top grasp is checked in full (kinematic validity asks both questions);
+            # the others may be rejected on a cheap hand-only collision test first.
+            reach = self.robot.check(pose_to_matrix(pose), full=rank == 0)
+            if rank == 0:
+                top = reach.summary()
+            if reach.ok:
+                chosen = (rank, reach)
+                break
+        self.robot.park()
+        return chosen, top
+
+    # ------------------------------------------------------------------ execution
+    def execute_chosen(self, chosen, hobj: HarnessObject, start: np.ndarray) -> dict:
+        if chosen is None:
+            return {"chosen": None, "execution": None}
+        rank, reach = chosen
+        T = reach.centre_T
+        obj_T = np.linalg.inv(start) @ T
+        info = {
+            "rank": rank,
+            "pose_world": _pts(pose7_from_matrix(T), 6),
+            "pose_object": _pts(pose7_from_matrix(obj_T), 6),
+            **reach.summary(),
+        }
+        return {"chosen": info, "execution": self.execute(reach, hobj)}
+
+    def execute(self, reach: Reach, hobj: HarnessObject) -> dict:
+        """Approach, close by force, lift, hold; the facts of what happened."""
+        sc, robot, ctl = self.scene, self.robot, self.cfg.control
+        body = sc.body
+        z0 = sc.object_com_height()
+        steps = 0
+        robot.start(reach)
+        robot.approach(reach, ctl.approach_time)
+        sc.step(sc.steps(0.1))
+        steps += sc.steps(ctl.approach_time) + sc.steps(0.1)
+
+        robot.squeeze()
+        n_close, done = sc.steps(ctl.close_time), 0
+        while done < n_close:
+            sc.step(6)
+            done += 6
+            if done >= sc.steps(0.15) and robot.finger_speed() < 0.005:
+                break
+        steps += done
+        closing = self._contacts(hobj)
+        closing["time"] = _r(done / sc.cfg.rate, 3)
+        closing["width"] = _r(robot.finger_width(), 5)
+        closing["other_links"] = robot.other_contacts(body)
+        closing["moved_mm"] = _r(1000 * abs(sc.object_com_height() - z0), 2)
+
+        heights: list[list[float]] = []
+        every = max(1, sc.steps(ctl.sample_every))
+        early = False
+        touching_any = closing["n_points"][0] + closing["n_points"][1] + closing["other_links"] > 0
+        if touching_any:
+            t_lift = sc.steps(ctl.lift_time)
+            heights.append([0.0, _r(sc.object_com_height() - z0)])
+
+            def sample(i: int) -> None:
+                if i % every == 0:
+                    heights.append([_r(i / sc.cfg.rate, 2), _r(sc.object_com_height() - z0)])
+
+            robot.lift(reach, ctl.lift_time, on_step=sample)
+            steps += t_lift
+            n_hold = sc.steps(ctl.hold_time)
+            for i in range(1, n_hold + 1):
+                robot.hold_step()
+                if i % every == 0:
+                    rise = sc.object_com_height() - z0
+                    heights.append([_r(ctl.lift_time + i / sc.cfg.rate, 2), _r(rise)])
+                    # Dropped: nothing of the robot touches it and it is below the target
+                    # height; it cannot come back up.
+                    if (
+                        rise < ctl.lift_height - ctl.rise_tolerance
+                        and not sc.p.getContactPoints(bodyA=robot.body, bodyB=body, **sc.kw)
+                        and i >= sc.steps(0.3)
+                    ):
+                        early = True
+                        steps += i
+                        break
+            else:
+                steps += n_hold
+        rise = sc.object_com_height() - z0
+        touching = robot.touching_both(body)
+        success = bool(touching and rise >= ctl.lift_height - ctl.rise_tolerance)
+        return {
+            "closing": closing,
+            "heights": heights,
+            "rise": _r(rise),
+            "touching_both": touching,
+            "success": success,
+            "early_stop": early,
+            "sim_steps": int(steps),
+        }
+
+    def _contacts(self, hobj: HarnessObject) -> dict:
+        """Finger-object contacts now, in the object frame, with their regions."""
+        sc = self.scene
+        per = self.robot.finger_contacts(sc.body)
+        finger = np.concatenate([np.full(len(c[0]), k) for k, c in enumerate(per)]).astype(int)
+        pts_w = np.concatenate([c[0] for c in per]) if len(finger) else np.zeros((0, 3))
+        force = np.concatenate([c[1] for c in per]) if len(finger) else np.zeros(0)
+        pts = sc.to_object_frame(pts_w)
+        regions = hobj.obj.point_regions(pts) if len(pts) else np.zeros(0, int)
+        touched = touched_regions_from_contacts(finger, regions, force)
+        return {
+            "finger": finger.tolist(),
+            "points_object": _pts(pts),
+            "normal_force": _pts(force, 3),
+            "regions": [REGIONS[int(r)] if r >= 0 else None for r in regions],
+            "touched": [REGIONS[int(r)] if r >= 0 else None for r in touched],
+            "n_points": [int((finger == 0).sum()), int((finger == 1).sum())],
+        }
+
+    # ------------------------------------------------------------------ flags
+    def flags(
+        self, row: dict, hobj: HarnessObject, task: str, start: np.ndarray, poses: np.ndarray
+    ) -> dict:
+        """The per-trial metric inputs (``metrics.py``)."""
+        targets = self.tasks.targets(task, hobj.regions)
+        inv = np.linalg.inv(start)
+        ex = row.get("execution")
+        centre = None
+        if row.get("chosen") is not None:
+            centre = (inv @ pose_to_matrix(np.asarray(row["chosen"]["pose_world"])))[:3, 3]
+        elif len(poses):
+            centre = (inv @ pose_to_matrix(np.asarray(poses[0], dtype=np.float64)))[:3, 3]
+        touched = ex["closing"]["touched"] if ex else [None, None]
+        regions = [r for r in (ex["closing"]["regions"] if ex else []) if r is not None]
+        top = row.get("top")
+        gt = hobj.gt
+        executed = row.get("chosen") is not None
+        return {
+            "targets": targets,
+            "executed": executed,
+            "success": bool(ex["success"]) if ex else False,
+            "task_aligned": task_aligned(touched, targets) if ex else False,
+            "target_fraction": _r(np.mean([r in targets for r in regions]), 4) if regions else None,
+            "inside": inside_hull(centre, hobj.hull) if centre is not None else False,
+            "kinematic_valid": bool(top["valid"]) if top else False,
+            "grasp_centre_object": _pts(centre, 6) if centre is not None else None,
+            "pose_sq_error": _r(pose_sq_error(centre, gt.centres, gt.regions, targets), 7)
+            if (executed and gt is not None)
+            else None,
+            "target_distance": _r(target_distance(centre, hobj.region_centroids, targets), 5)
+            if executed
+            else None,
+        }
+
+
+def trial_config_dict(cfg: TrialConfig) -> dict:
+    """The config as plain JSON (for the run's ``config.json``)."""
+    d = asdict(cfg)
+    d["scene"]["camera"]["intrinsics"] = cfg.scene.camera.intrinsics.as_array().tolist()
+    return d

@@ -1,0 +1,89 @@
+"""End to end: a live service (random-init model, uvicorn in a subprocess), a 2-object,
+1-task, 1-trial run through the CLI, resuming, and a valid report."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytest.importorskip("pybullet")
+pytest.importorskip("uvicorn")
+
+LAUNCHER = (
+    "import uvicorn; from service.app import create_app; from service.settings import Settings; "
+    "uvicorn.run(create_app(Settings(random_init='compact', grpc_port=0, torch_threads=1)), "
+    "host='{host}', port={port}, log_level='warning')"
+)
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory):
+    from sim_harness.runner import SpawnedServer
+
+    log = tmp_path_factory.mktemp("service") / "server.log"
+    srv = SpawnedServer(f'{{python}} -c "{LAUNCHER}"', log=log, timeout=120)
+    try:
+        srv.start()
+    except (RuntimeError, TimeoutError) as e:
+        tail = log.read_text()[-3000:] if log.is_file() else ""
+        pytest.fail(f"the service did not start: {e}\n{tail}")
+    yield srv
+    srv.stop()
+
+
+def _run_args(url, objects, out, method):
+    return [
+        "run",
+        "--server",
+        url,
+        "--objects",
+        *map(str, objects),
+        "--tasks",
+        "lift",
+        "--trials",
+        "1",
+        "--method",
+        method,
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
+
+
+def test_two_objects_one_task_one_trial_against_the_service(
+    service, tmp_path, cylinder_folder, box_folder
+):
+    from sim_harness.cli import main
+
+    out = tmp_path / "run"
+    objects = [cylinder_folder, box_folder]
+    # Mode "random": a random-init model still returns grasps to execute (its igsf mode
+    # typically finds none feasible).
+    assert main(_run_args(service.url, objects, out, "random")) == 0
+    rows = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
+    assert len(rows) == 2 and all(r["status"] == "ok" for r in rows), rows
+    for r in rows:
+        assert r["plan"]["error"] is None and r["plan"]["n_grasps"] >= 1
+        assert r["plan"]["model"]["sha256"] == "random-init"
+        assert len(r["returned"][0]["pose"]) == 7 and r["top"] is not None
+        assert r["cloud_points"] >= 64 and (out / r["cloud_file"]).is_file()
+    # Running the same command again runs nothing.
+    assert main(_run_args(service.url, objects, out, "random")) == 0
+    assert len((out / "trials.jsonl").read_text().splitlines()) == 2
+    rep = tmp_path / "report"
+    assert main(["report", str(out), "--out", str(rep)]) == 0
+    s = json.loads((rep / "summary.json").read_text())["random"]
+    assert s["trials"] == 2
+    for k in ("gsr", "ta", "inside", "kinematic_validity"):
+        assert 0.0 <= s[k] <= 100.0
+    assert "pose_mse" in s
+    md = (rep / "report.md").read_text()
+    assert "Table 3" in md and "Where trials fail" in md
+
+
+def test_unknown_model_is_refused_readably(service, tmp_path, cylinder_folder):
+    from sim_harness.cli import main
+
+    with pytest.raises(SystemExit, match="hosts"):
+        main(_run_args(service.url, [cylinder_folder], tmp_path / "x", "no_such_model"))
