@@ -1,0 +1,178 @@
+"""Training loss of IGSF (paper eq. 17)::
+
+    L = λ_t L_trans + λ_r L_rot + λ_s L_stab + λ_w L_width + λ_ce L_CE + λ_dice L_Dice
+
+- ``L_trans``: Smooth-L1 on the grasp-centre offset, positives only, in units of
+  ``translation_scale`` (quadratic below ~1 cm, linear above).
+- ``L_rot``: ``1 - max(|<q, q*>|, |<q, q* ⊗ (0,0,0,1)>|)``, positives only. ``|·|``
+  makes it invariant to ``q -> -q``; the second term is the target turned 180° about its
+  approach axis (``R* Rz(π)``), the parallel-jaw symmetry (DESIGN §2). It equals
+  ``1 - cos(θ/2)`` for the smaller geodesic angle ``θ`` of the two twins.
+- ``L_width``: Smooth-L1 on the jaw opening, positives only.
+- ``L_stab``: BCE on the stability logit over labelled queries (positive or negative).
+- ``L_CE + L_Dice``: per-point region cross-entropy plus soft Dice, ignoring points
+  labelled ``NO_REGION``.
+
+Targets are per input point, as the dataset stores them; the query targets are
+gathered at ``output.query_idx``.
+"""
+from __future__ import annotations
+
+from typing import Mapping
+
+import torch
+from torch.nn import functional as F
+
+from .config import LossConfig
+from .data.regions import NO_REGION
+from .igsf import IGSFOutput
+from .ops import gather_points
+
+__all__ = ["quat_multiply", "flip_about_approach", "rotation_loss", "dice_loss",
+           "igsf_loss", "TARGET_KEYS"]
+
+#: Per-point target tensors the loss reads (B batch, N points)
+TARGET_KEYS = ("grasp_pos", "grasp_neg", "grasp_offset", "grasp_quat", "grasp_width", "regions")
+
+
+def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Hamilton product of wxyz quaternions ``(..., 4)`` (broadcasting): the rotation
+    ``R(a) R(b)``."""
+    aw, ax, ay, az = a.unbind(-1)
+    bw, bx, by, bz = b.unbind(-1)
+    return torch.stack([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ], -1)
+
+
+_RZ_PI = (0.0, 0.0, 0.0, 1.0)  # wxyz of a 180° turn about z
+
+
+def flip_about_approach(q: torch.Tensor) -> torch.Tensor:
+    """The symmetric twin of a grasp, ``q ⊗ (0, 0, 0, 1)``: ``R Rz(π)``, a 180° turn about
+    the grasp's own approach axis ``z``. ``(..., 4) -> (..., 4)``, wxyz."""
+    return quat_multiply(q, q.new_tensor(_RZ_PI))
+
+
+def rotation_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Sign- and symmetry-invariant quaternion distance, elementwise.
+
+    ``pred``, ``target`` : (..., 4) wxyz (``pred`` unit, ``target`` normalised here)
+    -> (...,) in ``[0, 1 - 1/√2]``, zero iff the rotations agree up to the 180° flip.
+    """
+    t = F.normalize(target, dim=-1)
+    d1 = (pred * t).sum(-1).abs()
+    d2 = (pred * flip_about_approach(t)).sum(-1).abs()
+    return 1.0 - torch.maximum(d1, d2)
+
+
+def dice_loss(probs: torch.Tensor, labels: torch.Tensor, valid: torch.Tensor,
+              smooth: float = 1.0) -> torch.Tensor:
+    """Soft Dice loss over classes present in the labels.
+
+    ``probs (B, N, R)``, ``labels (B, N)`` long, ``valid (B, N)`` bool -> scalar.
+    Sums run over the whole batch; classes absent from the labels are left to the
+    cross-entropy (their Dice would only reward predicting nothing).
+    """
+    r = probs.shape[-1]
+    v = valid.unsqueeze(-1).to(probs.dtype)
+    onehot = F.one_hot(labels.clamp_min(0), r).to(probs.dtype) * v
+    p = probs * v
+    inter = (p * onehot).sum((0, 1))
+    denom = p.sum((0, 1)) + onehot.sum((0, 1))
+    dice = 1.0 - (2.0 * inter + smooth) / (denom + smooth)
+    present = onehot.sum((0, 1)) > 0
+    if not bool(present.any()):
+        return probs.sum() * 0.0
+    return dice[present].mean()
+
+
+def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    # where, not multiply: targets of unlabelled points may be NaN placeholders
+    return torch.where(mask, x, torch.zeros_like(x)).sum() / mask.sum().clamp_min(1)
+
+
+def igsf_loss(out: IGSFOutput, targets: Mapping[str, torch.Tensor],
+              cfg: LossConfig | None = None) -> dict[str, torch.Tensor]:
+    """Eq. 17.
+
+    Parameters
+    ----------
+    out : the network output; needs ``out.query_idx`` (queries at input points)
+    targets : per input point, ``B`` clouds, ``N`` points:
+        ``grasp_pos (B, N)`` bool/0-1, the point is a positive query;
+        ``grasp_neg (B, N)`` bool/0-1, a labelled negative (neither = unlabelled);
+        ``grasp_offset (B, N, 3)`` grasp centre - point, metres;
+        ``grasp_quat (B, N, 4)`` wxyz; ``grasp_width (B, N)`` metres;
+        ``regions (B, N)`` long region index or ``NO_REGION`` (-1)
+    cfg : weights and scales (default :class:`LossConfig`)
+
+    Returns
+    -------
+    dict of scalar tensors: ``translation``, ``rotation``, ``width``, ``stability``,
+    ``region_ce``, ``region_dice`` (unweighted components) and ``total`` (weighted sum).
+    Components without labels in the batch are 0 (and carry no gradient).
+    """
+    cfg = cfg or LossConfig()
+    if out.query_idx is None:
+        raise ValueError("igsf_loss needs queries at input points (out.query_idx); "
+                         "arbitrary query points have no per-point targets")
+    missing = [k for k in TARGET_KEYS if k not in targets]
+    if missing:
+        raise ValueError(f"targets lack {', '.join(missing)}; expected {', '.join(TARGET_KEYS)}")
+    idx = out.query_idx
+    pts_pos = targets["grasp_pos"]
+    b, n = pts_pos.shape[:2]
+    if idx.shape[0] != b:
+        raise ValueError(f"targets are for {b} clouds, the output for {idx.shape[0]}")
+
+    def at_queries(t: torch.Tensor) -> torch.Tensor:
+        t = t.to(out.offsets.device)
+        if t.dim() == 2:
+            return torch.gather(t, 1, idx)
+        return gather_points(t, idx)
+
+    pos = at_queries(targets["grasp_pos"].float()) > 0.5
+    neg = at_queries(targets["grasp_neg"].float()) > 0.5
+    # Pose targets of non-positive points are never used; zero them so that NaN
+    # placeholders cannot reach the loss or (as 0 * NaN) its gradient.
+    p3 = pos.unsqueeze(-1)
+    off_t = torch.where(p3, at_queries(targets["grasp_offset"].float()), 0.0)
+    quat_t = torch.where(p3, at_queries(targets["grasp_quat"].float()),
+                         off_t.new_tensor([1.0, 0.0, 0.0, 0.0]))
+    width_t = torch.where(pos, at_queries(targets["grasp_width"].float()), 0.0)
+
+    s = cfg.translation_scale
+    trans = F.smooth_l1_loss(out.offsets / s, off_t / s, reduction="none", beta=1.0).sum(-1)
+    l_trans = _masked_mean(trans, pos)
+    l_rot = _masked_mean(rotation_loss(out.quats, quat_t), pos)
+    w = cfg.width_scale
+    l_width = _masked_mean(F.smooth_l1_loss(out.widths / w, width_t / w, reduction="none",
+                                            beta=1.0), pos)
+    labelled = pos | neg
+    bce = F.binary_cross_entropy_with_logits(
+        out.stability_logits, pos.float(), reduction="none",
+        pos_weight=out.stability_logits.new_tensor(cfg.stability_pos_weight))
+    l_stab = _masked_mean(bce, labelled)
+
+    zero = out.offsets.sum() * 0.0
+    if out.region_logits is not None:
+        labels = targets["regions"].to(out.region_logits.device).long()
+        valid = labels != NO_REGION
+        logits = out.region_logits
+        if bool(valid.any()):
+            l_ce = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), labels.reshape(-1),
+                                   ignore_index=NO_REGION)
+        else:
+            l_ce = logits.sum() * 0.0
+        l_dice = dice_loss(logits.softmax(-1), labels, valid)
+    else:
+        l_ce = l_dice = zero
+
+    total = (cfg.translation * l_trans + cfg.rotation * l_rot + cfg.width * l_width
+             + cfg.stability * l_stab + cfg.region_ce * l_ce + cfg.region_dice * l_dice)
+    return {"translation": l_trans, "rotation": l_rot, "width": l_width,
+            "stability": l_stab, "region_ce": l_ce, "region_dice": l_dice, "total": total}
