@@ -1,0 +1,217 @@
+"""Deterministic task-conditioned refinement (DESIGN §5.4, paper eqs. 14-16).
+
+1. Threshold the task map, ``A_T(p) >= θ`` (eq. 14), cluster the surviving points with
+   DBSCAN and take the cluster holding the most affordance mass; its affordance-weighted
+   centroid is ``c_T``.
+2. Move each stable candidate by a bounded step toward it (eq. 15):
+   ``t' = t + min(η_T, ‖c_T − t‖) · (c_T − t)/‖c_T − t‖`` — never past ``c_T``.
+3. Rotate by ``ΔR_T`` (eq. 16): turn the approach axis toward the direction from ``c_T``
+   into the object (from the outside onto the region) by at most ``α_T``, then project
+   back onto SO(3) with an SVD.
+4. Check the constraints of eq. 6 against the observed cloud: collision-free with the real
+   Panda hand geometry, grasp centre inside the cloud's convex hull, hand above the
+   support plane and not approaching from below it. A refined grasp that breaks one is
+   retried with the step (and turn) halved, up to ``max_halvings`` times, and otherwise
+   falls back to the unrefined grasp. The flags returned are the ones that were checked:
+   a grasp is never reported as satisfying a constraint it breaks.
+
+No randomness anywhere: same input, same output.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import HAND_DEPTH, project_to_so3
+
+
+@dataclass(frozen=True)
+class RefineParams:
+    """Per-task refinement parameters (they live in the ontology file)."""
+
+    threshold: float = 0.5        # θ: task-map threshold (eq. 14)
+    step: float = 0.03            # η_T: largest translation step (m) (eq. 15)
+    max_turn_deg: float = 20.0    # α_T: largest approach turn toward the region (eq. 16)
+    eps: float = 0.02             # DBSCAN neighbourhood (m)
+    min_samples: int = 8          # DBSCAN core size
+    min_stability: float = 0.3    # only candidates at least this stable are moved
+    max_halvings: int = 4         # back-off attempts before falling back
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.threshold < 1.0:
+            raise ValueError(f"threshold must lie in (0, 1), got {self.threshold}")
+        if self.step < 0 or self.max_turn_deg < 0 or self.eps <= 0 or self.min_samples < 1:
+            raise ValueError("step, max_turn_deg must be >= 0; eps > 0; min_samples >= 1")
+
+
+@dataclass
+class Region:
+    """The chosen affordance cluster: ``centroid (3,)``, ``members (P,)`` point indices."""
+
+    centroid: np.ndarray
+    members: np.ndarray
+    mass: float
+
+
+def task_region(points: np.ndarray, task_map: np.ndarray, params: RefineParams) -> Region | None:
+    """Eq. 14 + DBSCAN: the densest-in-affordance cluster of ``points (N, 3)`` whose
+    ``task_map (N,)`` clears the threshold, or ``None`` when nothing does."""
+    from sklearn.cluster import DBSCAN
+
+    idx = np.nonzero(task_map >= params.threshold)[0]
+    if len(idx) < params.min_samples:
+        return None
+    labels = DBSCAN(eps=params.eps, min_samples=params.min_samples).fit_predict(points[idx])
+    best, best_mass = None, -1.0
+    for lab in np.unique(labels):
+        if lab < 0:
+            continue
+        members = idx[labels == lab]
+        mass = float(task_map[members].sum())
+        if mass > best_mass + 1e-9:  # ties keep the lower label: deterministic
+            best, best_mass = members, mass
+    if best is None:
+        return None
+    w = task_map[best].astype(np.float64)
+    centroid = (points[best] * w[:, None]).sum(0) / w.sum()
+    return Region(centroid=centroid, members=best, mass=best_mass)
+
+
+def bounded_step(t: np.ndarray, target: np.ndarray, eta: float) -> np.ndarray:
+    """Eq. 15 for translations ``t (K, 3)``: a step of at most ``eta`` toward ``target``,
+    never past it."""
+    d = target[None, :] - t
+    dist = np.linalg.norm(d, axis=1, keepdims=True)
+    step = np.minimum(eta, dist)
+    return t + np.where(dist > 1e-12, step * d / np.maximum(dist, 1e-12), 0.0)
+
+
+def turn_approach(r: np.ndarray, direction: np.ndarray, max_angle: float) -> np.ndarray:
+    """Rotate grasp frames ``r (K, 3, 3)`` so their approach axis (column z) turns toward
+    the unit ``direction (3,)`` by at most ``max_angle`` rad, about the axis z × d; then
+    project onto SO(3) (eq. 16)."""
+    out = np.array(r, dtype=np.float64, copy=True)
+    z = out[:, :, 2]
+    axis = np.cross(z, direction[None, :])
+    s = np.linalg.norm(axis, axis=1)
+    c = np.clip(z @ direction, -1.0, 1.0)
+    angle = np.minimum(np.arctan2(s, c), max_angle)
+    for k in np.nonzero(s > 1e-9)[0]:
+        a = axis[k] / s[k]
+        kx = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        delta = np.eye(3) + np.sin(angle[k]) * kx + (1 - np.cos(angle[k])) * kx @ kx
+        out[k] = delta @ out[k]
+    return project_to_so3(out)
+
+
+class Constraints:
+    """Eq. 6 against an observed cloud ``points (N, 3)``.
+
+    ``up (3,)`` is the support normal in the cloud frame (default ``+z``); the support
+    plane passes through the lowest point of the cloud along ``up``.
+    """
+
+    def __init__(self, points: np.ndarray, hand, *, up: np.ndarray | None = None,
+                 width: float = 0.08, margin: float = 0.002, max_upward: float = 0.2):
+        from scipy.spatial import ConvexHull, QhullError
+
+        self.points = np.asarray(points, dtype=np.float64)
+        self.hand = hand
+        self.width = width
+        self.margin = margin
+        self.up = np.asarray(up if up is not None else (0.0, 0.0, 1.0), dtype=np.float64)
+        self.up = self.up / np.linalg.norm(self.up)
+        self.floor = float((self.points @ self.up).min())
+        self.max_upward = max_upward
+        try:  # facet planes a·p + b <= 0 inside; a point test is one small GEMM
+            self._planes = ConvexHull(self.points).equations
+        except (QhullError, ValueError):  # degenerate cloud (flat, a line): nothing inside
+            self._planes = None
+
+    def collision_free(self, poses: np.ndarray) -> np.ndarray:
+        return ~self.hand.collides_with_points(poses, self.points, width=self.width,
+                                               margin=self.margin)
+
+    def inside(self, poses: np.ndarray) -> np.ndarray:
+        if self._planes is None:
+            return np.zeros(len(poses), dtype=bool)
+        c = poses[:, :3, 3]
+        return np.all(c @ self._planes[:, :3].T + self._planes[:, 3] <= 1e-9, axis=1)
+
+    def above_support(self, poses: np.ndarray) -> np.ndarray:
+        z = poses[:, :3, 2]
+        centre = poses[:, :3, 3]
+        base = centre - HAND_DEPTH * z
+        not_from_below = z @ self.up <= self.max_upward
+        base_above = base @ self.up >= self.floor
+        return not_from_below & base_above
+
+    def check(self, poses: np.ndarray) -> dict[str, np.ndarray]:
+        return {"collision_free": self.collision_free(poses), "inside": self.inside(poses),
+                "above_support": self.above_support(poses)}
+
+
+@dataclass
+class RefineResult:
+    """``poses (K, 4, 4)`` grasp-centre transforms; ``refined (K,)`` whether each moved;
+    the constraint flags of the returned poses; ``region`` the target cluster or None."""
+
+    poses: np.ndarray
+    refined: np.ndarray
+    collision_free: np.ndarray
+    inside: np.ndarray
+    above_support: np.ndarray
+    region: Region | None
+    reason: str | None = None
+
+
+def refine(poses: np.ndarray, stability: np.ndarray, points: np.ndarray, task_map: np.ndarray,
+           constraints: Constraints, params: RefineParams) -> RefineResult:
+    """Refine candidate grasps ``poses (K, 4, 4)`` toward the task region of the cloud.
+
+    Parameters
+    ----------
+    poses : (K, 4, 4) grasp-centre transforms, cloud frame
+    stability : (K,) predicted stability in [0, 1]
+    points : (N, 3) the observed (downsampled) cloud, same frame
+    task_map : (N,) task affordance A_T per point
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    k = len(poses)
+    flags = constraints.check(poses) if k else {n: np.zeros(0, bool) for n in
+                                                ("collision_free", "inside", "above_support")}
+    result = RefineResult(poses.copy(), np.zeros(k, bool), flags["collision_free"],
+                          flags["inside"], flags["above_support"], None)
+    if k == 0:
+        return result
+    region = task_region(points, task_map, params)
+    result.region = region
+    if region is None:
+        result.reason = "no task-affordance region above the threshold; grasps left unrefined"
+        return result
+    into = points.mean(0) - region.centroid
+    n = np.linalg.norm(into)
+    direction = into / n if n > 1e-9 else None
+    todo = np.nonzero(stability >= params.min_stability)[0]
+    scale = 1.0
+    for _ in range(params.max_halvings + 1):
+        if len(todo) == 0:
+            break
+        cand = poses[todo].copy()
+        cand[:, :3, 3] = bounded_step(poses[todo, :3, 3], region.centroid, params.step * scale)
+        if direction is not None and params.max_turn_deg > 0:
+            cand[:, :3, :3] = turn_approach(poses[todo, :3, :3], direction,
+                                            np.deg2rad(params.max_turn_deg) * scale)
+        f = constraints.check(cand)
+        ok = f["collision_free"] & f["inside"] & f["above_support"]
+        for j in np.nonzero(ok)[0]:
+            i = todo[j]
+            result.poses[i] = cand[j]
+            result.refined[i] = True
+            result.collision_free[i] = True
+            result.inside[i] = True
+            result.above_support[i] = True
+        todo = todo[~ok]
+        scale *= 0.5
+    return result
