@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Literal
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -24,25 +24,25 @@ class Settings(BaseSettings):
         default_factory=dict,
         description='More hosted models, JSON: {"task_agnostic": "path.safetensors", ...}.')
     default_model: str = Field(default="igsf", description="Name of the default model.")
-    random_init: Optional[str] = Field(
+    random_init: str | None = Field(
         default=None, description="Serve a randomly initialised config (tests/demos only).")
     device: Literal["cpu", "cuda", "auto"] = "auto"
     torch_threads: int = Field(default=0, ge=0, description="0 = PyTorch's default.")
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)
     grpc_port: int = Field(default=50051, ge=0, le=65535, description="0 disables gRPC.")
-    api_key: Optional[str] = Field(default=None, description="Require x-api-key when set.")
+    api_key: str | None = Field(default=None, description="Require x-api-key when set.")
     max_points: int = Field(default=200_000, ge=64)
     max_body_bytes: int = Field(default=32 * 1024 * 1024, ge=1024)
     max_queue: int = Field(default=64, ge=1)
     max_batch: int = Field(default=8, ge=1)
     batch_wait_ms: float = Field(default=3.0, ge=0.0)
     deadline_s: float = Field(default=30.0, gt=0.0)
-    ontology: Optional[Path] = Field(default=None, description="Task ontology JSON file.")
+    ontology: Path | None = Field(default=None, description="Task ontology JSON file.")
 
     @field_validator("api_key")
     @classmethod
-    def _empty_key_is_none(cls, v: Optional[str]) -> Optional[str]:
+    def _empty_key_is_none(cls, v: str | None) -> str | None:
         return v or None
 
 
