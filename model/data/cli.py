@@ -1,0 +1,295 @@
+"""``igsf-data``: generate the procedural training/test data.
+
+Every stage writes into one object folder per object and skips work that is already on
+disk, so an interrupted run resumes where it stopped. Seeds derive from the object seed,
+so the same command always regenerates the same data.
+
+    igsf-data objects --split test --out data/test            # the 50 fixed test objects
+    igsf-data objects --split train --count 300 --out data/train
+    igsf-data labels  --root data/train --workers 2           # ACRONYM-style grasps.h5
+    igsf-data views   --root data/train --workers 2           # partial views (views.npz)
+    igsf-data all     --split train --count 300 --out data/train --workers 2
+    igsf-data preview --root data/test --out preview.png
+    igsf-data list-test
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from .mesh import is_object_folder
+
+
+@dataclass(frozen=True)
+class StageConfig:
+    """What one worker does to one object folder."""
+
+    candidates: int = 600
+    views: int = 8
+    label: bool = True
+    render: bool = True
+
+
+def _object_folders(root: Path) -> list[Path]:
+    if is_object_folder(root):
+        return [root]
+    folders = sorted(p for p in root.iterdir() if is_object_folder(p)) if root.is_dir() else []
+    if not folders:
+        raise SystemExit(f"igsf-data: no object folders (with object.json) under {root}")
+    return folders
+
+
+def _build_one(spec, out: Path) -> tuple[str, float]:
+    from .objects import build
+
+    folder = out / spec.name
+    meta = folder / "object.json"
+    if meta.is_file() and json.loads(meta.read_text()).get("seed") == spec.seed:
+        return spec.name, 0.0
+    t0 = time.perf_counter()
+    build(spec).save(folder)
+    return spec.name, time.perf_counter() - t0
+
+
+def _process_one(folder: Path, stages: StageConfig) -> dict:
+    """Label and render one object folder; returns a summary row (timings in seconds)."""
+    from .mesh import LabelledObject
+
+    row: dict = {"object": folder.name}
+    obj = None
+    seed = json.loads((folder / "object.json").read_text())["seed"]
+    if stages.label:
+        from .labels import label_object
+
+        t0 = time.perf_counter()
+        summary = label_object(folder, n_candidates=stages.candidates, seed=seed)
+        row["label_s"] = round(time.perf_counter() - t0, 3)
+        row.update(_summary_dict(summary))
+    if stages.render and stages.views > 0:
+        from .views import render_views, save_views, views_path
+
+        if views_path(folder).is_file():
+            row["views_s"] = 0.0
+        else:
+            obj = obj or LabelledObject.load(folder)
+            t0 = time.perf_counter()
+            save_views(folder, render_views(obj, stages.views, seed=seed))
+            row["views_s"] = round(time.perf_counter() - t0, 3)
+    return row
+
+
+def _summary_dict(summary) -> dict:
+    fields = getattr(summary, "__dataclass_fields__", None)
+    if fields is None:
+        return dict(summary) if isinstance(summary, dict) else {}
+    out = {}
+    for k in fields:
+        v = getattr(summary, k)
+        if isinstance(v, (int, float, str, bool)) or v is None:
+            out[k] = v
+    return out
+
+
+def _run_pool(fn, items, workers: int, desc: str) -> list:
+    """Run ``fn(*item)`` over items with a progress bar; workers = 1 runs in-process."""
+    results = []
+    if workers <= 1:
+        for item in tqdm(items, desc=desc, unit="obj"):
+            results.append(fn(*item))
+        return results
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(fn, *item) for item in items]
+        for fut in tqdm(as_completed(futures), total=len(futures), desc=desc, unit="obj"):
+            results.append(fut.result())
+    return results
+
+
+def cmd_objects(args) -> int:
+    from .objects import split_specs
+
+    specs = split_specs(args.split, args.count)
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = _run_pool(_build_one, [(s, args.out) for s in specs], args.workers, "objects")
+    built = sum(1 for _, t in rows if t > 0)
+    print(f"{len(specs)} object folders in {args.out} ({built} built, {len(specs) - built} kept)")
+    return 0
+
+
+def _process_folders(folders: list[Path], stages: StageConfig, workers: int, log: Path,
+                     desc: str) -> int:
+    rows = _run_pool(_process_one, [(f, stages) for f in folders], workers, desc)
+    with log.open("a") as fh:
+        for row in rows:
+            fh.write(json.dumps(row) + "\n")
+    _print_totals(rows)
+    return 0
+
+
+def _print_totals(rows: list[dict]) -> None:
+    if not rows:
+        return
+    n = len(rows)
+    for key in ("label_s", "views_s"):
+        vals = [r[key] for r in rows if r.get(key)]
+        if vals:
+            print(f"{key}: {sum(vals):.1f} s total, {sum(vals) / len(vals):.2f} s per object "
+                  f"({len(vals)} of {n} objects did work)")
+    cands = [r["n_verified"] for r in rows if r.get("n_verified")]
+    pos = [r["n_positive"] for r in rows if r.get("n_verified")]
+    if cands:
+        print(f"candidates: {sum(cands)} verified, {sum(pos)} stable "
+              f"({100.0 * sum(pos) / max(sum(cands), 1):.1f}%)")
+
+
+def cmd_labels(args) -> int:
+    stages = StageConfig(candidates=args.candidates, render=False)
+    folders = _object_folders(args.root)
+    return _process_folders(folders, stages, args.workers, args.root / "labels_log.jsonl",
+                            "labels")
+
+
+def cmd_views(args) -> int:
+    stages = StageConfig(views=args.views, label=False)
+    folders = _object_folders(args.root)
+    return _process_folders(folders, stages, args.workers, args.root / "views_log.jsonl",
+                            "views")
+
+
+def cmd_all(args) -> int:
+    cmd_objects(args)
+    stages = StageConfig(candidates=args.candidates, views=args.views)
+    from .objects import split_specs
+
+    folders = [args.out / s.name for s in split_specs(args.split, args.count)]
+    return _process_folders(folders, stages, args.workers, args.out / "data_log.jsonl",
+                            "label+views")
+
+
+def cmd_preview(args) -> int:
+    import numpy as np
+
+    from .mesh import LabelledObject
+    from .preview import render_preview
+
+    folders = _object_folders(args.root)[: args.max]
+    objects = [LabelledObject.load(f) for f in folders]
+    grasps = None
+    if args.grasps > 0:
+        from .acronym import read_acronym_h5
+
+        grasps = []
+        for f in folders:
+            h5 = f / "grasps.h5"
+            if not h5.is_file():
+                grasps.append(np.zeros((0, 4, 4)))
+                continue
+            gs = read_acronym_h5(h5)
+            good = np.nonzero(gs.success)[0]
+            pick = good[np.linspace(0, len(good) - 1, min(args.grasps, len(good))).astype(int)] \
+                if len(good) else good
+            grasps.append(gs.centres[pick])
+    render_preview(objects, args.out, grasps=grasps)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_list_test(args) -> int:
+    from .objects import split_specs
+
+    for s in split_specs("test"):
+        print(f"{s.name}\t{s.category}\t{s.seed}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    """A few test objects, fully labelled and rendered, plus a preview with grasps."""
+    from .objects import split_specs
+
+    specs = split_specs("test")[: args.count]
+    args.out.mkdir(parents=True, exist_ok=True)
+    for s in specs:
+        _build_one(s, args.out)
+    stages = StageConfig(candidates=args.candidates, views=2)
+    rows = _run_pool(_process_one, [(args.out / s.name, stages) for s in specs], args.workers,
+                     "demo")
+    _print_totals(rows)
+    preview = args.out / "preview.png"
+    cmd_preview(argparse.Namespace(root=args.out, out=preview, max=len(specs), grasps=4))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="igsf-data", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    def add_workers(sp):
+        sp.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+
+    def add_split(sp):
+        sp.add_argument("--split", choices=["train", "test"], required=True)
+        sp.add_argument("--count", type=int, default=None,
+                        help="number of training objects (required for --split train)")
+        sp.add_argument("--out", type=Path, required=True, help="data folder to write")
+
+    sp = sub.add_parser("objects", help="write object folders for a split")
+    add_split(sp)
+    add_workers(sp)
+    sp.set_defaults(fn=cmd_objects)
+
+    sp = sub.add_parser("labels", help="ACRONYM-style grasp labels (grasps.h5) per object")
+    sp.add_argument("--root", type=Path, required=True)
+    sp.add_argument("--candidates", type=int, default=StageConfig.candidates,
+                    help="antipodal candidates verified per object")
+    add_workers(sp)
+    sp.set_defaults(fn=cmd_labels)
+
+    sp = sub.add_parser("views", help="partial-view clouds (views.npz) per object")
+    sp.add_argument("--root", type=Path, required=True)
+    sp.add_argument("--views", type=int, default=StageConfig.views)
+    add_workers(sp)
+    sp.set_defaults(fn=cmd_views)
+
+    sp = sub.add_parser("all", help="objects, labels and views for a split")
+    add_split(sp)
+    sp.add_argument("--candidates", type=int, default=StageConfig.candidates)
+    sp.add_argument("--views", type=int, default=StageConfig.views)
+    add_workers(sp)
+    sp.set_defaults(fn=cmd_all)
+
+    sp = sub.add_parser("preview", help="PNG of objects coloured by region (+ labelled grasps)")
+    sp.add_argument("--root", type=Path, required=True)
+    sp.add_argument("--out", type=Path, default=Path("preview.png"))
+    sp.add_argument("--max", type=int, default=10, help="at most this many objects")
+    sp.add_argument("--grasps", type=int, default=3, help="stable grasps drawn per object")
+    sp.set_defaults(fn=cmd_preview)
+
+    sp = sub.add_parser("list-test", help="print the 50 fixed test objects")
+    sp.set_defaults(fn=cmd_list_test)
+
+    sp = sub.add_parser("demo", help="a few test objects, labelled, rendered and previewed")
+    sp.add_argument("--out", type=Path, default=Path("data/demo"))
+    sp.add_argument("--count", type=int, default=4)
+    sp.add_argument("--candidates", type=int, default=200)
+    add_workers(sp)
+    sp.set_defaults(fn=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if getattr(args, "split", None) == "train" and not args.count:
+        print("igsf-data: --split train needs --count N", file=sys.stderr)
+        return 2
+    return args.fn(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
