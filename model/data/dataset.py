@@ -211,7 +211,7 @@ def targets_are_fresh(folder: str | Path, contact_radius: float = CONTACT_RADIUS
 def object_folders(root: str | Path | Sequence[str | Path],
                    names: Iterable[str] | None = None) -> list[Path]:
     """Object folders under ``root`` (a folder of object folders, one object folder, or
-    a list of them), optionally only those whose folder name is in ``names``."""
+    a list of either), optionally only those whose folder name is in ``names``."""
     if isinstance(root, (str, Path)):
         root = Path(root)
         if is_object_folder(root):
@@ -221,7 +221,7 @@ def object_folders(root: str | Path | Sequence[str | Path],
         else:
             raise FileNotFoundError(f"{root} is neither an object folder nor a folder of them")
     else:
-        folders = [Path(p) for p in root]
+        folders = [f for r in root for f in object_folders(r)]
     if names is not None:
         keep = set(names)
         folders = [p for p in folders if p.name in keep]

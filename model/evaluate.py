@@ -1,0 +1,187 @@
+"""Validation of a network (per-point and per-query metrics) and of the planner
+(top-1 grasps per task) on held-out views. Used by ``igsf-train`` and
+``igsf-eval``; results are plain dicts ready for JSON.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .data.regions import REGIONS
+from .metrics import average_precision, coverage, pose_match
+
+
+def _spread(n_items: int, k: int) -> np.ndarray:
+    if k <= 0 or k >= n_items:
+        return np.arange(n_items)
+    return np.unique(np.linspace(0, n_items - 1, k).round().astype(int))
+
+
+@torch.no_grad()
+def evaluate_network(net, dataset, *, max_views: int = 200, device="cpu",
+                     batch_size: int = 8) -> dict:
+    """Region IoU (per region and mean), stability AP at the FPS queries (positives:
+    a stable contact within the dataset's radius; every other query is a negative), and
+    grasp coverage: the share of ground-truth stable grasp centres seen in the view that
+    have a predicted positive (S ≥ 0.5) within 2 cm."""
+    net.eval()
+    idx = _spread(len(dataset), max_views)
+    r = len(REGIONS)
+    inter, union = np.zeros(r), np.zeros(r)
+    scores, labels, covs = [], [], []
+    for s in range(0, len(idx), batch_size):
+        items = [dataset[int(i)] for i in idx[s:s + batch_size]]
+        batch = {k: torch.stack([it[k] for it in items]).to(device) for k in items[0]}
+        out = net(batch["points"])
+        if out.region_logits is not None:
+            pred = out.region_logits.argmax(-1).cpu().numpy()
+            tgt = batch["regions"].cpu().numpy()
+            for c in range(r):
+                p, t = pred == c, tgt == c
+                inter[c] += np.logical_and(p, t).sum()
+                union[c] += np.logical_or(p, t).sum()
+        qi = out.query_idx
+        pos_q = torch.gather(batch["grasp_pos"], 1, qi).cpu().numpy() > 0.5
+        stab = out.stability.cpu().numpy()
+        scores.append(stab.ravel())
+        labels.append(pos_q.ravel())
+        centres = out.grasp_centres.cpu().numpy()
+        pts = batch["points"].cpu().numpy()
+        off = batch["grasp_offset"].cpu().numpy()
+        gp = batch["grasp_pos"].cpu().numpy() > 0.5
+        for b in range(len(items)):
+            gt_c = np.unique(np.round(pts[b][gp[b]] + off[b][gp[b]], 4), axis=0)
+            if len(gt_c) == 0:
+                continue
+            pred_c = centres[b][stab[b] >= 0.5]
+            covs.append(coverage(_as_poses(pred_c), _as_poses(gt_c), 0.02))
+    report: dict = {"views": int(len(idx))}
+    if union.sum() > 0:
+        ious = np.where(union > 0, inter / np.maximum(union, 1), np.nan)
+        report["region_miou"] = float(np.nanmean(ious))
+        report.update({f"iou_{name}": (None if np.isnan(v) else float(v))
+                       for name, v in zip(REGIONS, ious)})
+    report["stability_ap"] = average_precision(np.concatenate(scores), np.concatenate(labels))
+    report["stability_positive_share"] = float(np.concatenate(labels).mean())
+    report["grasp_coverage"] = float(np.mean(covs)) if covs else float("nan")
+    return report
+
+
+def _as_poses(centres: np.ndarray) -> np.ndarray:
+    t = np.tile(np.eye(4), (len(centres), 1, 1))
+    t[:, :3, 3] = centres
+    return t
+
+
+def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
+                     progress: bool = True) -> dict:
+    """Top-1 metrics of the planner on held-out object folders (views in the object
+    frame, z up, as the harness sends them):
+
+    - ``top1_precision``: the top grasp lies within 2 cm and 20° (symmetric) of a
+      ground-truth stable grasp of the object;
+    - ``top1_task_alignment[task]``: the majority ground-truth region of the view points
+      between the finger pads is one the ontology counts for the task on this object;
+    - ``feasible_share``: returned grasps flagged collision-free and inside (the planner's
+      own checks), and ``mesh_collision_free_share``: the same grasps checked against the
+      object's true mesh with the real hand geometry.
+    """
+    from tqdm import tqdm
+
+    from .data.acronym import read_acronym_h5
+    from .data.mesh import LabelledObject
+    from .data.views import load_views
+
+    tasks = list(tasks or planner.tasks)
+    onto = planner.ontology
+    prec, feas, mesh_ok = [], [], []
+    align: dict[str, list[float]] = {t: [] for t in tasks}
+    for folder in tqdm(list(folders), desc="planner eval", disable=not progress):
+        obj = LabelledObject.load(folder)
+        gs = read_acronym_h5(folder / "grasps.h5")
+        stable = gs.centres[gs.success]
+        present = obj.regions
+        views = load_views(folder)
+        for v in views[:views_per_object]:
+            if len(v.points) < 64:
+                continue
+            for task in tasks:
+                out = planner.plan(v.points, task, num_grasps=5)
+                if len(out) == 0:
+                    prec.append(0.0)
+                    align[task].append(0.0)
+                    continue
+                from .geometry import pose_to_matrix
+
+                poses = pose_to_matrix(out.poses)
+                top = poses[0]
+                prec.append(float(pose_match(top[None], stable, 0.02, 20.0).any()))
+                between = planner.hand.points_between_fingers(top, v.points,
+                                                              width=max(out.widths[0], 0.01))
+                ok = 0.0
+                if between.any():
+                    reg = np.bincount(v.regions[between].astype(int), minlength=len(REGIONS))
+                    majority = REGIONS[int(reg.argmax())]
+                    ok = float(majority in onto.select_targets(task, present))
+                align[task].append(ok)
+                feas.extend((out.collision_free & out.inside).tolist())
+                mesh_ok.extend((~planner.hand.collides_with_mesh(poses, obj.mesh)).tolist())
+    per_task = {t: (float(np.mean(v)) if v else float("nan")) for t, v in align.items()}
+    return {
+        "top1_precision": float(np.mean(prec)) if prec else float("nan"),
+        "top1_task_alignment": per_task,
+        "top1_task_alignment_mean": float(np.nanmean(list(per_task.values()))),
+        "feasible_share": float(np.mean(feas)) if feas else float("nan"),
+        "mesh_collision_free_share": float(np.mean(mesh_ok)) if mesh_ok else float("nan"),
+        "plans": len(prec),
+    }
+
+
+def main(argv=None) -> int:
+    """``igsf-eval``: network and planner metrics of a weights file on held-out views."""
+    import argparse
+    import json
+    from pathlib import Path
+
+    from .data.dataset import GraspViewDataset, object_folders
+    from .planner import Planner
+    from .weights import WeightsError, load_checked, read_card, write_card
+
+    p = argparse.ArgumentParser(prog="igsf-eval", description=main.__doc__)
+    p.add_argument("--weights", type=Path, required=True)
+    p.add_argument("--data", type=Path, default=Path("data/test"), help="held-out object folders")
+    p.add_argument("--views", type=int, default=400, help="views for the network metrics")
+    p.add_argument("--views-per-object", type=int, default=2, help="views per object (planner)")
+    p.add_argument("--out", type=Path, default=None, help="JSON report (default: print)")
+    p.add_argument("--update-card", action="store_true",
+                   help="write the metrics into the weights' model card")
+    p.add_argument("--threads", type=int, default=1)
+    a = p.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    try:
+        net, _ = load_checked(a.weights)
+    except WeightsError as exc:
+        print(f"igsf-eval: {exc}")
+        return 2
+    ds = GraspViewDataset(a.data, net.cfg.encoder.num_points, augment=False)
+    report = evaluate_network(net, ds, max_views=a.views)
+    planner = Planner.from_weights(a.weights)
+    report.update(evaluate_planner(planner, object_folders(a.data),
+                                   views_per_object=a.views_per_object))
+    text = json.dumps(report, indent=2)
+    if a.out:
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        a.out.write_text(text + "\n")
+    print(text)
+    if a.update_card:
+        card = read_card(a.weights)
+        flat = {k: v for k, v in report.items() if isinstance(v, (int, float))}
+        flat.update({f"top1_task_alignment_{t}": v
+                     for t, v in report["top1_task_alignment"].items()})
+        card["metrics"] = {**card.get("metrics", {}), **flat}
+        write_card(a.weights, card)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

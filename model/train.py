@@ -1,0 +1,301 @@
+"""``igsf-train``: train an IGSF network on generated (or real) views.
+
+    igsf-train --config compact --data data/train --val data/test --steps 4000 \\
+        --batch-size 32 --out runs/compact
+    torchrun --nproc-per-node 4 -m model.train ...      # several GPUs (DDP)
+
+Adam (lr 1e-4, batch 32 by default), the losses of eq. 17, the design's augmentations.
+Checkpoints every ``--ckpt-every`` steps to ``OUT/checkpoint.pt`` and resumes from it
+(``--resume``, on by default); per-interval train losses and per-evaluation validation
+metrics go to ``OUT/log.jsonl``; the last validation report to ``OUT/val.json``; the
+final weights to ``OUT/<name>.safetensors`` with their card.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import torch
+from torch.utils.data import DataLoader
+
+from .config import get_config
+from .igsf import IGSF
+from .losses import igsf_loss
+
+
+@dataclass
+class TrainConfig:
+    config: str = "compact"
+    data: list[str] = field(default_factory=lambda: ["data/train"])
+    val: Optional[str] = "data/test"
+    out: str = "runs/compact"
+    name: str = "igsf_compact"
+    steps: int = 4000
+    batch_size: int = 32
+    lr: float = 1e-4
+    weight_decay: float = 0.0
+    queries: int = 256
+    positive_share: float = 0.5
+    unlabelled_negative: bool = True
+    seed: int = 0
+    workers: int = 1
+    threads: int = 0
+    log_every: int = 25
+    ckpt_every: int = 200
+    eval_every: int = 1000
+    val_views: int = 200
+    resume: bool = True
+    max_minutes: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch_size", "queries", "log_every", "ckpt_every", "eval_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}")
+        if not 0.0 <= self.positive_share <= 1.0:
+            raise ValueError(f"positive_share must lie in [0, 1], got {self.positive_share}")
+        get_config(self.config)  # raises, listing the known names
+
+
+def sample_queries(grasp_pos: torch.Tensor, q: int, share: float,
+                   gen: torch.Generator) -> torch.Tensor:
+    """Training queries ``(B, q)``: up to ``share·q`` positives per cloud, the rest drawn
+    uniformly from all points (so the stability stream sees the cloud as the planner's
+    FPS queries do)."""
+    b, n = grasp_pos.shape
+    out = torch.empty(b, q, dtype=torch.long)
+    for i in range(b):
+        pos = torch.nonzero(grasp_pos[i] > 0.5).flatten()
+        k = min(int(round(share * q)), len(pos))
+        pick = pos[torch.randperm(len(pos), generator=gen)[:k]] if k else pos[:0]
+        rest = torch.randint(0, n, (q - k,), generator=gen)
+        out[i] = torch.cat([pick, rest])
+    return out
+
+
+def _dist() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not torch.distributed.is_initialized():
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        torch.distributed.init_process_group(backend)
+    rank = torch.distributed.get_rank() if world > 1 else 0
+    return rank, world
+
+
+def _device(rank: int) -> torch.device:
+    if torch.cuda.is_available():
+        local = int(os.environ.get("LOCAL_RANK", rank))
+        torch.cuda.set_device(local)
+        return torch.device("cuda", local)
+    return torch.device("cpu")
+
+
+def train(tc: TrainConfig) -> dict:
+    """Run (or resume) one training job; returns the final validation report."""
+    from tqdm import tqdm
+
+    from .data.dataset import GraspViewDataset
+
+    rank, world = _dist()
+    device = _device(rank)
+    if tc.threads:
+        torch.set_num_threads(tc.threads)
+    torch.manual_seed(tc.seed + rank)
+    out = Path(tc.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = get_config(tc.config)
+    net = IGSF(cfg).to(device)
+    opt = torch.optim.Adam(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    step, elapsed = 0, 0.0
+    ckpt = out / "checkpoint.pt"
+    if tc.resume and ckpt.is_file():
+        state = torch.load(ckpt, map_location=device, weights_only=True)
+        net.load_state_dict(state["model"])
+        opt.load_state_dict(state["optim"])
+        step, elapsed = int(state["step"]), float(state.get("elapsed", 0.0))
+        if rank == 0:
+            print(f"resumed from {ckpt} at step {step}")
+    model = net
+    if world > 1:
+        model = torch.nn.parallel.DistributedDataParallel(
+            net, device_ids=[device.index] if device.type == "cuda" else None)
+
+    ds = GraspViewDataset(tc.data, cfg.encoder.num_points, augment=True, seed=tc.seed,
+                          progress=rank == 0)
+    sampler = (torch.utils.data.distributed.DistributedSampler(ds, seed=tc.seed)
+               if world > 1 else None)
+    gen = torch.Generator().manual_seed(tc.seed * 1000 + rank)
+    val_ds = None
+    if tc.val and rank == 0:
+        val_ds = GraspViewDataset(tc.val, cfg.encoder.num_points, augment=False, progress=True)
+    steps_per_epoch = max(1, len(ds) // (tc.batch_size * world))
+    log = (out / "log.jsonl").open("a") if rank == 0 else None
+    if rank == 0:
+        (out / "train_config.json").write_text(json.dumps(asdict(tc), indent=2) + "\n")
+        print(f"{len(ds)} training views, {steps_per_epoch} steps per epoch, "
+              f"{net.num_parameters():,} parameters, device {device}")
+    bar = tqdm(total=tc.steps, initial=step, desc="train", disable=rank != 0, unit="step")
+    report: dict = {}
+    t_start = time.perf_counter() - elapsed
+    running: dict[str, float] = {}
+    n_run = 0
+    stop = False
+    while step < tc.steps and not stop:
+        epoch = step // steps_per_epoch
+        ds.set_epoch(epoch)
+        if sampler is not None:
+            sampler.set_epoch(epoch)
+        loader = DataLoader(ds, batch_size=tc.batch_size, shuffle=sampler is None,
+                            sampler=sampler, num_workers=tc.workers, drop_last=True,
+                            generator=torch.Generator().manual_seed(tc.seed + epoch),
+                            persistent_workers=False)
+        skip = step % steps_per_epoch  # resume mid-epoch: same order, skip what was done
+        for b_i, batch in enumerate(loader):
+            if b_i < skip:
+                continue
+            if step >= tc.steps:
+                break
+            model.train()
+            batch = {k: v.to(device) for k, v in batch.items()}
+            if tc.unlabelled_negative:
+                # Contact-GraspNet: a point without a stable contact nearby is a negative.
+                batch["grasp_neg"] = 1.0 - batch["grasp_pos"]
+            qidx = sample_queries(batch["grasp_pos"].cpu(), tc.queries, tc.positive_share,
+                                  gen).to(device)
+            pred = model(batch["points"], query_idx=qidx)
+            losses = igsf_loss(pred, batch, cfg.loss)
+            opt.zero_grad(set_to_none=True)
+            losses["total"].backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+            opt.step()
+            step += 1
+            for k, v in losses.items():
+                running[k] = running.get(k, 0.0) + float(v.detach())
+            n_run += 1
+            bar.update(1)
+            if rank == 0 and step % tc.log_every == 0:
+                row = {"step": step, "epoch": epoch, "time_s": round(time.perf_counter() - t_start, 1),
+                       **{f"train_{k}": round(v / n_run, 5) for k, v in running.items()}}
+                log.write(json.dumps(row) + "\n")
+                log.flush()
+                bar.set_postfix(loss=f"{row['train_total']:.3f}")
+                running, n_run = {}, 0
+            if rank == 0 and step % tc.ckpt_every == 0:
+                _save_ckpt(ckpt, net, opt, step, time.perf_counter() - t_start)
+            if rank == 0 and val_ds is not None and step % tc.eval_every == 0:
+                report = _validate(net, val_ds, tc, device, step, log, out)
+            if tc.max_minutes and (time.perf_counter() - t_start) / 60 > tc.max_minutes:
+                stop = True
+                break
+    bar.close()
+    if rank == 0:
+        _save_ckpt(ckpt, net, opt, step, time.perf_counter() - t_start)
+        if val_ds is not None and (not report or report.get("step") != step):
+            report = _validate(net, val_ds, tc, device, step, log, out)
+        _export(net, tc, out, step, time.perf_counter() - t_start, report)
+        log.close()
+    if world > 1:
+        torch.distributed.destroy_process_group()
+    return report
+
+
+def _save_ckpt(path: Path, net, opt, step: int, elapsed: float) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save({"model": net.state_dict(), "optim": opt.state_dict(), "step": step,
+                "elapsed": elapsed}, tmp)
+    os.replace(tmp, path)
+
+
+def _validate(net, val_ds, tc: TrainConfig, device, step: int, log, out: Path) -> dict:
+    from .evaluate import evaluate_network
+
+    report = evaluate_network(net, val_ds, max_views=tc.val_views, device=device)
+    report["step"] = step
+    (out / "val.json").write_text(json.dumps(report, indent=2) + "\n")
+    log.write(json.dumps({"step": step, **{f"val_{k}": v for k, v in report.items()
+                                           if isinstance(v, (int, float))}}) + "\n")
+    log.flush()
+    return report
+
+
+def _export(net, tc: TrainConfig, out: Path, step: int, seconds: float, report: dict) -> Path:
+    from .weights import write_card
+
+    path = out / f"{tc.name}.safetensors"
+    net.save_weights(path)
+    write_card(path, {
+        "name": tc.name,
+        "version": "1",
+        "config_name": tc.config,
+        "config": net.cfg.to_dict(),
+        "train_command": "igsf-train " + " ".join(_cli_args(tc)),
+        "train_config": asdict(tc),
+        "steps": step,
+        "training_time_s": round(seconds, 1),
+        "hardware": f"{platform.processor() or platform.machine()}, "
+                    f"{os.cpu_count()} CPU threads" + (
+                        f", {torch.cuda.get_device_name()}" if torch.cuda.is_available() else ""),
+        "metrics": {k: v for k, v in report.items() if isinstance(v, (int, float))},
+    })
+    return path
+
+
+def _cli_args(tc: TrainConfig) -> list[str]:
+    return ["--config", tc.config, "--data", *tc.data, "--val", str(tc.val), "--out", tc.out,
+            "--name", tc.name, "--steps", str(tc.steps), "--batch-size", str(tc.batch_size),
+            "--lr", str(tc.lr), "--seed", str(tc.seed)]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = TrainConfig()
+    p = argparse.ArgumentParser(prog="igsf-train", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", default=d.config, help="model config (compact, paper, variants)")
+    p.add_argument("--data", nargs="+", default=d.data, help="training data folder(s)")
+    p.add_argument("--val", default=d.val, help="validation data folder ('' to skip)")
+    p.add_argument("--out", default=d.out)
+    p.add_argument("--name", default=d.name, help="weights file name (without suffix)")
+    p.add_argument("--steps", type=int, default=d.steps)
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--queries", type=int, default=d.queries)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--workers", type=int, default=d.workers, help="DataLoader workers")
+    p.add_argument("--threads", type=int, default=d.threads, help="torch threads (0 = default)")
+    p.add_argument("--log-every", type=int, default=d.log_every)
+    p.add_argument("--ckpt-every", type=int, default=d.ckpt_every)
+    p.add_argument("--eval-every", type=int, default=d.eval_every)
+    p.add_argument("--val-views", type=int, default=d.val_views)
+    p.add_argument("--max-minutes", type=float, default=d.max_minutes,
+                   help="stop (and export) after this much wall time; resume later")
+    p.add_argument("--no-resume", dest="resume", action="store_false")
+    return p
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    a = build_parser().parse_args(argv)
+    try:
+        tc = TrainConfig(config=a.config, data=a.data, val=a.val or None, out=a.out,
+                         name=a.name, steps=a.steps, batch_size=a.batch_size, lr=a.lr,
+                         queries=a.queries, seed=a.seed, workers=a.workers, threads=a.threads,
+                         log_every=a.log_every, ckpt_every=a.ckpt_every,
+                         eval_every=a.eval_every, val_views=a.val_views, resume=a.resume,
+                         max_minutes=a.max_minutes)
+    except ValueError as exc:
+        print(f"igsf-train: {exc}")
+        return 2
+    report = train(tc)
+    if report:
+        print(json.dumps({k: v for k, v in report.items() if not isinstance(v, dict)}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,61 @@
+"""igsf-train end to end on a tiny generated set: outputs, resume, checked weights."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from model.planner import Planner
+from model.train import TrainConfig, sample_queries, train
+from model.weights import WeightsError, load_checked, read_card
+
+
+def config(tiny_data, out, steps):
+    return TrainConfig(config="compact", data=[str(tiny_data)], val=str(tiny_data), out=str(out),
+                       name="tiny", steps=steps, batch_size=2, queries=32, log_every=1,
+                       ckpt_every=1, eval_every=100, val_views=2, threads=1, workers=0)
+
+
+def test_sample_queries_take_positives_first():
+    pos = torch.zeros(2, 100)
+    pos[0, :10] = 1
+    q = sample_queries(pos, 16, 0.5, torch.Generator().manual_seed(0))
+    assert q.shape == (2, 16) and q.dtype == torch.long
+    assert set(q[0, :8].tolist()) <= set(range(10))  # half the queries are positives
+    assert (q >= 0).all() and (q < 100).all()
+
+
+def test_bad_config_names_the_field():
+    with pytest.raises(ValueError, match="batch_size"):
+        TrainConfig(batch_size=0)
+    with pytest.raises(ValueError, match="known"):
+        TrainConfig(config="huge")
+
+
+@pytest.mark.slow
+def test_train_resume_and_checked_weights(tiny_data, tmp_path):
+    out = tmp_path / "run"
+    report = train(config(tiny_data, out, steps=3))
+    assert report["step"] == 3 and 0.0 <= report["region_miou"] <= 1.0
+    rows = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows if "train_total" in r] == [1, 2, 3]
+    # Resume: a longer run continues from the checkpoint instead of starting over.
+    train(config(tiny_data, out, steps=5))
+    rows = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows if "train_total" in r] == [1, 2, 3, 4, 5]
+    assert torch.load(out / "checkpoint.pt", weights_only=True)["step"] == 5
+
+    weights = out / "tiny.safetensors"
+    card = read_card(weights)
+    assert card["steps"] == 5 and card["config_name"] == "compact" and len(card["sha256"]) == 64
+    assert (out / "tiny.md").read_text().startswith("# Model card: tiny")
+    planner = Planner.from_weights(weights)
+    assert planner.info["sha256"] == card["sha256"]
+    cloud = np.random.default_rng(0).normal(size=(500, 3)).astype(np.float32) * 0.03
+    assert planner.plan(cloud, "lift", mode="random").poses.shape == (10, 7)
+
+    data = bytearray(weights.read_bytes())
+    data[-1] ^= 0xFF
+    weights.write_bytes(bytes(data))
+    with pytest.raises(WeightsError, match="sha256 mismatch"):
+        load_checked(weights)
