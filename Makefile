@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DATA ?= data
 WORKERS ?= 2
 
-.PHONY: setup demo test test-fast lint data-test data-train clean
+.PHONY: setup serve demo test test-fast lint openapi proto data-test data-train train clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -16,7 +16,15 @@ $(STAMP): pyproject.toml constraints.txt
 
 setup: $(STAMP)
 
-## The main job until the service lands: generate a few test objects, label one, render a preview.
+HOST ?= 127.0.0.1
+PORT ?= 8000
+GRPC_PORT ?= 50051
+
+## The main job: the HTTP + gRPC service with the shipped weights.
+serve: $(STAMP)
+	$(BIN)/igsf serve --host $(HOST) --port $(PORT) --grpc-port $(GRPC_PORT)
+
+## Generate a few test objects, label them, render a preview PNG.
 demo: $(STAMP)
 	$(BIN)/igsf-data demo --out $(DATA)/demo
 
@@ -36,6 +44,19 @@ data-test: $(STAMP)
 ## The training set (see README for sizes and timings).
 data-train: $(STAMP)
 	$(BIN)/igsf-data all --split train --count 300 --out $(DATA)/train --workers $(WORKERS)
+
+## Regenerate openapi.json from the app (a test fails when it is stale).
+openapi: $(STAMP)
+	$(BIN)/python -m service.openapi openapi.json
+
+## Regenerate the gRPC stubs from service/proto/igsf.proto.
+proto: $(STAMP)
+	$(BIN)/python -m grpc_tools.protoc -I . --python_out=. --grpc_python_out=. --pyi_out=. service/proto/igsf.proto
+
+## Train the shipped compact model (resumable; see model/weights/igsf_compact.md).
+train: $(STAMP)
+	$(BIN)/igsf-train --config compact --data $(DATA)/train --val $(DATA)/test --out runs/compact \
+		--name igsf_compact --batch-size 16 --threads 1
 
 clean:
 	rm -rf $(VENV) .pytest_cache
