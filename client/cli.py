@@ -1,0 +1,257 @@
+"""``igsf-client``: plan grasps for a cloud file from the command line.
+
+    igsf-client plan mug.ply --task handover -n 5          # a table
+    igsf-client plan scan.pcd --task pour --json > out.json
+    igsf-client plan cloud.npy --task lift --save result.json
+    igsf-client tasks | models | health
+
+The server comes from ``--server`` or ``IGSF_SERVER`` (default http://127.0.0.1:8000),
+the API key from ``--api-key`` or ``IGSF_API_KEY``. Clouds: PLY, PCD (ascii/binary), NPY,
+XYZ/TXT/CSV (see ``client.io``).
+
+Exit codes: 0 success; 1 the service is up but not ready (``health``); 2 bad usage, an
+unreadable cloud file or a request the service refused (4xx); 3 the service could not
+be reached, timed out or failed (5xx, 503 after retries).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Optional, Sequence
+
+import httpx
+
+from .http import GraspClient, GraspServiceError, PlanResult
+from .io import load_cloud
+
+PROG = "igsf-client"
+DEFAULT_SERVER = "http://127.0.0.1:8000"
+EXIT_OK, EXIT_NOT_READY, EXIT_BAD_INPUT, EXIT_UNREACHABLE = 0, 1, 2, 3
+
+
+class _Fail(Exception):
+    def __init__(self, message: str, code: int):
+        super().__init__(message)
+        self.code = code
+
+
+def _add_connection(p: argparse.ArgumentParser, *, top: bool) -> None:
+    # On subcommands the defaults are suppressed so that `igsf-client --server X plan ...`
+    # and `igsf-client plan ... --server X` both work without one overwriting the other.
+    d = (lambda v: v) if top else (lambda v: argparse.SUPPRESS)
+    p.add_argument("--server", default=d(os.environ.get("IGSF_SERVER") or DEFAULT_SERVER),
+                   help="service URL (env IGSF_SERVER; default %s)" % DEFAULT_SERVER)
+    p.add_argument("--api-key", default=d(os.environ.get("IGSF_API_KEY") or None),
+                   help="API key sent as x-api-key (env IGSF_API_KEY)")
+    p.add_argument("--timeout", type=_positive_float, default=d(30.0), metavar="S",
+                   help="seconds to wait for an answer (default 30)")
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"{text} must be > 0")
+    return v
+
+
+def _num_grasps(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 1 <= v <= 100:
+        raise argparse.ArgumentTypeError(f"{v} is out of range; give 1 to 100")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG, description="Client of the IGSF task-oriented grasp service.",
+        epilog="exit codes: 0 ok, 1 not ready, 2 bad input or refused request, "
+               "3 service unreachable or failed",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    _add_connection(parser, top=True)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    plan = sub.add_parser("plan", help="plan grasps for a cloud file and a task",
+                          description="Plan ranked 6-DoF grasps for one object cloud. Poses "
+                          "are [x y z qw qx qy qz] (metres, grasp centre) in the cloud's frame.")
+    plan.add_argument("cloud", type=Path, metavar="CLOUD",
+                      help="point cloud file: .ply, .pcd, .npy, .xyz, .txt, .csv")
+    plan.add_argument("--task", required=True, help="task name (see `igsf-client tasks`)")
+    plan.add_argument("-n", "--num-grasps", type=_num_grasps, default=10, metavar="N",
+                      help="grasps to return, 1-100 (default 10)")
+    plan.add_argument("--no-refine", action="store_true", help="skip the refinement")
+    plan.add_argument("--mode", help="planner mode: igsf (default), stability_only, "
+                      "affordance_only, random")
+    plan.add_argument("--model", help="a hosted model (see `igsf-client models`)")
+    plan.add_argument("--json", action="store_true",
+                      help="print the full response as JSON instead of a table")
+    plan.add_argument("--save", type=Path, metavar="OUT.json",
+                      help="also write the full response (GraspResponse JSON) to a file")
+    plan.add_argument("--no-affordance", action="store_true",
+                      help="leave the per-point affordance maps out of --json/--save output "
+                      "(the table never needs them)")
+    _add_connection(plan, top=False)
+
+    for name, text in (("tasks", "list the tasks and their target regions"),
+                       ("models", "list the hosted models"),
+                       ("health", "check that the service is live and ready")):
+        p = sub.add_parser(name, help=text, description=text)
+        if name != "health":
+            p.add_argument("--json", action="store_true", help="print JSON")
+        _add_connection(p, top=False)
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return _COMMANDS[args.command](args)
+    except _Fail as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return exc.code
+    except KeyboardInterrupt:
+        return 130
+
+
+def _client(args: argparse.Namespace) -> GraspClient:
+    return GraspClient(args.server, api_key=args.api_key, timeout=args.timeout)
+
+
+def _call(args: argparse.Namespace, fn):
+    """Run ``fn(client)``; service and transport failures become one readable line."""
+    try:
+        with _client(args) as c:
+            return fn(c)
+    except GraspServiceError as exc:
+        code = EXIT_BAD_INPUT if 400 <= exc.status < 500 else EXIT_UNREACHABLE
+        hint = " (give --api-key or set IGSF_API_KEY)" if exc.status == 401 else ""
+        raise _Fail(f"the service refused the request: HTTP {exc.status}: {exc.detail}{hint}"
+                    if code == EXIT_BAD_INPUT else
+                    f"the service failed: HTTP {exc.status}: {exc.detail}", code) from None
+    except httpx.TimeoutException:
+        raise _Fail(f"no answer from {args.server} within {args.timeout:g} s "
+                    "(raise --timeout?)", EXIT_UNREACHABLE) from None
+    except httpx.ConnectError as exc:
+        raise _Fail(f"cannot reach the service at {args.server} ({_reason(exc)}); is it "
+                    "running? (`igsf serve`; or set --server / IGSF_SERVER)",
+                    EXIT_UNREACHABLE) from None
+    except (httpx.InvalidURL, httpx.UnsupportedProtocol) as exc:
+        raise _Fail(f"bad --server URL {args.server!r}: {exc}", EXIT_BAD_INPUT) from None
+    except httpx.HTTPError as exc:
+        raise _Fail(f"talking to {args.server} failed: {_reason(exc)}",
+                    EXIT_UNREACHABLE) from None
+    except ValueError as exc:  # a body that is not the contract's JSON
+        raise _Fail(f"unexpected answer from {args.server}: {exc}", EXIT_UNREACHABLE) from None
+
+
+def _reason(exc: Exception) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[-1] if text else type(exc).__name__
+
+
+# --------------------------------------------------------------------------- commands
+def cmd_plan(args: argparse.Namespace) -> int:
+    try:
+        cloud = load_cloud(args.cloud)
+    except ValueError as exc:
+        raise _Fail(str(exc), EXIT_BAD_INPUT) from None
+    note = f"read {len(cloud.points)} points from {args.cloud} ({cloud.format})"
+    if cloud.dropped:
+        note += f"; dropped {cloud.dropped} of {cloud.total} rows with NaN/Inf"
+    print(note, file=sys.stderr)
+    full = (args.json or args.save is not None) and not args.no_affordance
+    result: PlanResult = _call(args, lambda c: c.plan(
+        cloud.points, args.task, num_grasps=args.num_grasps, refine=not args.no_refine,
+        return_affordance=full, model=args.model, mode=args.mode))
+    text = result.response.model_dump_json(indent=2)
+    if args.save is not None:
+        try:
+            args.save.write_text(text + "\n")
+        except OSError as exc:
+            raise _Fail(f"cannot write {args.save}: {exc.strerror or exc}",
+                        EXIT_BAD_INPUT) from None
+        print(f"saved the response to {args.save}", file=sys.stderr)
+    print(text if args.json else format_table(result))
+    return EXIT_OK
+
+
+def format_table(result: PlanResult) -> str:
+    """The grasps of a result as a fixed-width table, best first."""
+    r = result.response
+    t = r.timing_ms
+    lines = [f"task {r.task}, model {r.model.name} v{r.model.version} "
+             f"({r.model.sha256[:12]}), {len(r.grasps)} grasps, {t.total:.1f} ms "
+             f"(preprocess {t.preprocess:.1f}, inference {t.inference:.1f}, "
+             f"refine {t.refine:.1f})"]
+    if r.reason:
+        lines.append(f"note: {r.reason}")
+    if not r.grasps:
+        lines.append("no grasps")
+        return "\n".join(lines)
+    cols = ("rank", "x", "y", "z", "qw", "qx", "qy", "qz", "width", "stability",
+            "affordance", "score", "flags")
+    widths = (4, 8, 8, 8, 7, 7, 7, 7, 7, 9, 10, 7)
+    lines.append(" ".join(c.rjust(w) for c, w in zip(cols[:-1], widths, strict=True)) + "  flags")
+    for i, g in enumerate(r.grasps, 1):
+        flags = ("R" if g.refined else "-") + ("C" if g.collision_free else "-") + \
+                ("I" if g.inside else "-")
+        x, y, z, qw, qx, qy, qz = g.pose
+        cells = [f"{i}", f"{x:.4f}", f"{y:.4f}", f"{z:.4f}", f"{qw:.4f}", f"{qx:.4f}",
+                 f"{qy:.4f}", f"{qz:.4f}", f"{g.width:.4f}", f"{g.stability:.3f}",
+                 f"{g.affordance:.3f}", f"{g.score:.3f}"]
+        row = " ".join(c.rjust(w) for c, w in zip(cells, widths, strict=True))
+        lines.append(f"{row}  {flags}")
+    lines.append("x y z, width in metres (grasp centre, cloud frame); "
+                 "flags: R refined, C collision-free, I inside the cloud's hull")
+    return "\n".join(lines)
+
+
+def cmd_tasks(args: argparse.Namespace) -> int:
+    body = _call(args, lambda c: c.tasks())
+    if args.json:
+        print(json.dumps(body, indent=2))
+        return EXIT_OK
+    tasks = body.get("tasks", {})
+    pad = max((len(t) for t in tasks), default=0)
+    for task, regions in tasks.items():
+        print(f"{task.ljust(pad)}  {', '.join(regions)}")
+    return EXIT_OK
+
+
+def cmd_models(args: argparse.Namespace) -> int:
+    body = _call(args, lambda c: c.models())
+    if args.json:
+        print(json.dumps(body, indent=2))
+        return EXIT_OK
+    default = body.get("default")
+    for name, info in body.get("models", {}).items():
+        mark = " (default)" if name == default else ""
+        print(f"{name}{mark}: {info.get('name', '?')} v{info.get('version', '?')} "
+              f"sha256 {str(info.get('sha256', ''))[:12]}, config {info.get('config', '?')}, "
+              f"device {info.get('device', '?')}, modes {', '.join(info.get('modes', []))}")
+    return EXIT_OK
+
+
+def cmd_health(args: argparse.Namespace) -> int:
+    def check(c: GraspClient):
+        return c.health(), c.ready()
+
+    live, ready = _call(args, check)
+    status = live.get("status", "?") if isinstance(live, dict) else live
+    print(f"{args.server}: live ({status}), {'ready' if ready else 'NOT ready'}")
+    return EXIT_OK if ready else EXIT_NOT_READY
+
+
+_COMMANDS = {"plan": cmd_plan, "tasks": cmd_tasks, "models": cmd_models, "health": cmd_health}
+
+
+if __name__ == "__main__":
+    sys.exit(main())

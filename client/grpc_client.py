@@ -1,0 +1,160 @@
+"""A gRPC client of the IGSF planner (``service/proto/igsf.proto``), returning the same
+``PlanResult`` as the HTTP clients.
+
+    from client.grpc_client import GrpcGraspClient
+    with GrpcGraspClient("127.0.0.1:50051", api_key="...") as c:
+        result = c.plan(points, task="handover", num_grasps=5)
+        result.poses          # (K, 7) float64, [x, y, z, qw, qx, qy, qz], cloud frame
+        c.health()            # "SERVING"
+
+Needs the ``serve`` extra (grpcio, grpcio-health-checking) and the generated stubs in
+``service/proto``; both are imported when a client is made, never by ``import client``,
+so the HTTP client keeps working without them.
+
+Differences from HTTP: the wire carries float32, so values match the HTTP answer to
+float32 precision; the affordance map has the points and the task map but no per-region
+maps (``regions`` is empty). gRPC status codes map back to the HTTP statuses of
+``GraspServiceError``: INVALID_ARGUMENT 422, UNAUTHENTICATED 401, RESOURCE_EXHAUSTED 503,
+DEADLINE_EXCEEDED 504, UNAVAILABLE 503. RESOURCE_EXHAUSTED (queue full) and UNAVAILABLE
+are retried with exponential backoff, like a 503 over HTTP.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any, Optional
+
+import numpy as np
+
+from .http import GraspServiceError, PlanResult
+from .schemas import AffordanceMap, Grasp, GraspResponse, ModelInfo, Timing
+
+# Status names rather than grpc.StatusCode members: grpc is imported lazily.
+HTTP_STATUS = {
+    "INVALID_ARGUMENT": 422,
+    "OUT_OF_RANGE": 422,
+    "FAILED_PRECONDITION": 422,
+    "UNAUTHENTICATED": 401,
+    "PERMISSION_DENIED": 403,
+    "NOT_FOUND": 404,
+    "RESOURCE_EXHAUSTED": 503,
+    "UNAVAILABLE": 503,
+    "DEADLINE_EXCEEDED": 504,
+    "UNIMPLEMENTED": 501,
+}
+_RETRY = ("RESOURCE_EXHAUSTED", "UNAVAILABLE")
+_MAX_MESSAGE = 64 * 1024 * 1024
+
+
+def _imports():
+    try:
+        import grpc
+        from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+        from service.proto import igsf_pb2, igsf_pb2_grpc
+    except ImportError as exc:
+        raise ImportError(
+            f"the gRPC client needs grpcio, grpcio-health-checking and the IGSF stubs "
+            f"(service/proto): install the serve extra, `pip install -e .[serve]` ({exc})"
+        ) from exc
+    return grpc, health_pb2, health_pb2_grpc, igsf_pb2, igsf_pb2_grpc
+
+
+class GrpcGraspClient:
+    """Synchronous gRPC client over an insecure channel. Use as a context manager or call
+    ``close()``.
+
+    Parameters
+    ----------
+    target : ``host:port`` of the gRPC server (``igsf serve --grpc-port``)
+    api_key : sent as the ``x-api-key`` metadata entry when given
+    timeout : per-call deadline in seconds
+    retries, backoff : retries of RESOURCE_EXHAUSTED / UNAVAILABLE, first delay in seconds
+    """
+
+    def __init__(self, target: str = "127.0.0.1:50051", *, api_key: Optional[str] = None,
+                 timeout: float = 30.0, retries: int = 3, backoff: float = 0.1):
+        (self._grpc, self._health_pb2, health_pb2_grpc, self._pb2,
+         pb2_grpc) = _imports()
+        self.target = target
+        self.timeout = timeout
+        self.retries = retries
+        self.backoff = backoff
+        self._metadata = (("x-api-key", api_key),) if api_key else ()
+        self._channel = self._grpc.insecure_channel(
+            target, options=[("grpc.max_receive_message_length", _MAX_MESSAGE),
+                             ("grpc.max_send_message_length", _MAX_MESSAGE)])
+        self._planner = pb2_grpc.GraspPlannerStub(self._channel)
+        self._health = health_pb2_grpc.HealthStub(self._channel)
+
+    def __enter__(self) -> "GrpcGraspClient":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._channel.close()
+
+    def _call(self, method, request):
+        for attempt in range(self.retries + 1):
+            try:
+                return method(request, timeout=self.timeout, metadata=self._metadata)
+            except self._grpc.RpcError as exc:
+                name = exc.code().name
+                detail = exc.details() or name
+                # A message over the size limit is RESOURCE_EXHAUSTED too; retrying is futile.
+                futile = "larger than max" in detail
+                if name not in _RETRY or futile or attempt == self.retries:
+                    raise GraspServiceError(HTTP_STATUS.get(name, 500), detail) from None
+            time.sleep(self.backoff * 2**attempt)
+        raise AssertionError("unreachable")
+
+    def plan(self, points: np.ndarray, task: str, num_grasps: int = 10, refine: bool = True,
+             return_affordance: bool = True, model: Optional[str] = None,
+             mode: Optional[str] = None) -> PlanResult:
+        """Plan grasps for ``points (M, 3)`` (metres, any frame) and a task; the same
+        result type as ``GraspClient.plan``."""
+        pts = np.asarray(points, dtype=np.float32)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise ValueError(f"points must have shape (M, 3), got {pts.shape}")
+        if num_grasps < 1:
+            # 0 would mean "the default" on the proto wire; refuse it like HTTP does.
+            raise ValueError(f"num_grasps must be 1-100, got {num_grasps}")
+        req = self._pb2.PlanRequest(
+            points_f32=np.ascontiguousarray(pts, dtype="<f4").tobytes(), task=task,
+            num_grasps=int(num_grasps), refine=bool(refine),
+            return_affordance=bool(return_affordance), model=model or "", mode=mode or "")
+        return PlanResult(response_from_proto(self._call(self._planner.Plan, req)))
+
+    def health(self, service: str = "") -> str:
+        """The ``grpc.health.v1`` status of ``service`` ("" = the whole server, or
+        ``igsf.v1.GraspPlanner``): ``"SERVING"``, ``"NOT_SERVING"``, ..."""
+        req = self._health_pb2.HealthCheckRequest(service=service)
+        resp = self._call(self._health.Check, req)
+        return self._health_pb2.HealthCheckResponse.ServingStatus.Name(resp.status)
+
+
+def response_from_proto(msg: Any) -> GraspResponse:
+    """A proto ``PlanResponse`` as the shared ``GraspResponse`` schema."""
+    grasps = [
+        Grasp(pose=list(g.pose), width=g.width, stability=g.stability,
+              affordance=g.affordance, score=g.score, refined=g.refined,
+              collision_free=g.collision_free, inside=g.inside,
+              base_transform=np.asarray(g.base_transform, dtype=np.float64)
+              .reshape(4, 4).tolist())
+        for g in msg.grasps
+    ]
+    affordance = None
+    if msg.affordance_points_f32 or msg.task_map_f32:
+        pts = np.frombuffer(msg.affordance_points_f32, dtype="<f4").reshape(-1, 3)
+        task_map = np.frombuffer(msg.task_map_f32, dtype="<f4")
+        affordance = AffordanceMap(points=pts.astype(np.float64).tolist(),
+                                   task=task_map.astype(np.float64).tolist(), regions={})
+    t = msg.timing
+    return GraspResponse(
+        grasps=grasps, affordance=affordance, task=msg.task,
+        model=ModelInfo(name=msg.model.name, version=msg.model.version,
+                        sha256=msg.model.sha256),
+        timing_ms=Timing(preprocess=t.preprocess_ms, inference=t.inference_ms,
+                         refine=t.refine_ms, total=t.total_ms),
+        reason=msg.reason or None)
