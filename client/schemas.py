@@ -14,20 +14,44 @@ from typing import Optional
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic.json_schema import SkipJsonSchema
 
 MIN_POINTS = 64
 MAX_GRASPS = 100
+#: Largest coordinate magnitude accepted (m); anything beyond is a unit or sensor error.
+MAX_COORD = 1000.0
+
+
+def _example_cloud() -> np.ndarray:
+    """96 points on a 6 cm x 6 cm x 10 cm box: a tiny valid cloud for the schema example."""
+    g = np.linspace(-0.03, 0.03, 4)
+    z = np.linspace(0.0, 0.1, 6)
+    side = np.array([(x, -0.03, h) for x in g for h in z] + [(x, 0.03, h) for x in g for h in z]
+                    + [(-0.03, y, h) for y in g for h in z] + [(0.03, y, h) for y in g for h in z])
+    return side.astype(np.float32)
+
+
+_EXAMPLE_B64 = base64.b64encode(np.ascontiguousarray(_example_cloud(), "<f4").tobytes()).decode()
 
 
 class GraspRequest(BaseModel):
     """A cloud of one object plus a task."""
 
-    model_config = ConfigDict(extra="forbid")
-
-    points: Optional[list[list[float]]] = Field(
-        default=None, description="The cloud as [[x, y, z], ...], metres, any frame."
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "oneOf": [{"required": ["points"]}, {"required": ["points_b64"]}],
+            "examples": [{"points_b64": _EXAMPLE_B64, "task": "handover", "num_grasps": 5}],
+        },
     )
-    points_b64: Optional[str] = Field(
+
+    points: list[list[float]] | SkipJsonSchema[None] = Field(
+        default=None, description="The cloud as [[x, y, z], ...], metres, any frame.",
+        json_schema_extra={"items": {"type": "array", "minItems": 3, "maxItems": 3,
+                                     "items": {"type": "number", "minimum": -MAX_COORD,
+                                               "maximum": MAX_COORD}}},
+    )
+    points_b64: str | SkipJsonSchema[None] = Field(
         default=None,
         description="Instead of `points`: base64 of little-endian float32, shape (M, 3).",
     )
@@ -36,8 +60,9 @@ class GraspRequest(BaseModel):
                             description="How many ranked grasps to return.")
     refine: bool = Field(default=True, description="Apply the deterministic refinement.")
     return_affordance: bool = Field(default=True, description="Include the per-point maps.")
-    model: Optional[str] = Field(default=None, description="A hosted model (GET /v1/models).")
-    mode: Optional[str] = Field(
+    model: str | SkipJsonSchema[None] = Field(
+        default=None, description="A hosted model (GET /v1/models).")
+    mode: str | SkipJsonSchema[None] = Field(
         default=None,
         description="Planner mode: igsf (default), stability_only, affordance_only, random.",
     )
@@ -69,6 +94,8 @@ class GraspRequest(BaseModel):
             arr = np.asarray(rows, dtype=np.float32).reshape(-1, 3)
         if not np.isfinite(arr).all():
             raise ValueError("the cloud contains NaN or Inf; drop invalid depth pixels first")
+        if len(arr) and np.abs(arr).max() > MAX_COORD:
+            raise ValueError(f"coordinates beyond ±{MAX_COORD:g} m; send metres")
         if len(arr) < MIN_POINTS:
             raise ValueError(f"the cloud has {len(arr)} points, at least {MIN_POINTS} are needed")
         return arr

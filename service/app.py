@@ -121,7 +121,9 @@ def create_app(settings: Settings | None = None, planners: dict | None = None) -
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException):
-        return _err(exc.status_code, str(exc.detail))
+        if exc.status_code == 400:  # undecodable body: the same 422 as malformed JSON
+            return _err(422, "body: could not be parsed as UTF-8 JSON")
+        return _err(exc.status_code, str(exc.detail), getattr(exc, "headers", None))
 
     @app.middleware("http")
     async def _count(request: Request, call_next):
@@ -183,4 +185,6 @@ def create_app(settings: Settings | None = None, planners: dict | None = None) -
     async def prometheus() -> Response:
         return Response(metrics.render(), media_type="text/plain; version=0.0.4")
 
+    from .viewer import router as viewer_router
+    app.include_router(viewer_router)
     return app

@@ -55,3 +55,16 @@ def test_bad_clouds_say_why():
 def test_unknown_fields_rejected():
     with pytest.raises(ValidationError, match="extra"):
         GraspRequest(points=[[0, 0, 0]], task="pour", colour="red")
+
+
+def test_coordinates_beyond_a_kilometre_rejected():
+    pts = cloud()
+    pts[0, 0] = 5e4
+    with pytest.raises(ValueError, match="send metres"):
+        GraspRequest(points_b64=GraspRequest.encode_points(pts), task="pour").cloud()
+
+
+def test_schema_says_exactly_one_cloud_field():
+    schema = GraspRequest.model_json_schema()
+    assert schema["oneOf"] == [{"required": ["points"]}, {"required": ["points_b64"]}]
+    assert schema["properties"]["points"]["items"]["minItems"] == 3

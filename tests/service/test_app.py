@@ -180,3 +180,14 @@ def test_full_queue_is_503_with_retry_after(settings, planner, mug_cloud):
         t.join(10)
     assert r.status_code == 503 and r.headers["retry-after"] == "1"
     assert results[0].status_code == 200
+
+
+def test_undecodable_body_is_422(client):
+    r = client.post("/v1/grasp", content=b"\xff\xfe\x00junk",
+                    headers={"content-type": "application/json"})
+    assert r.status_code == 422 and "JSON" in r.json()["detail"]
+
+
+def test_undeclared_method_is_405_with_allow(client):
+    r = client.request("TRACE", "/v1/tasks")
+    assert r.status_code == 405 and "GET" in r.headers["allow"]
