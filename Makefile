@@ -60,3 +60,19 @@ train: $(STAMP)
 
 clean:
 	rm -rf $(VENV) .pytest_cache
+
+## Docker (docker/, README "Docker"); needs no .venv. The GPU image:
+##   make docker-build DOCKERFILE=docker/Dockerfile.cuda IMAGE=igsf:cuda
+##   make docker-run IMAGE=igsf:cuda DOCKER_RUN_FLAGS='--gpus all'
+DOCKER ?= docker
+DOCKERFILE ?= docker/Dockerfile
+IMAGE ?= igsf:cpu
+DOCKER_RUN_FLAGS ?=
+
+.PHONY: docker-build docker-run
+
+docker-build:
+	$(DOCKER) build -f $(DOCKERFILE) -t $(IMAGE) .
+
+docker-run:
+	$(DOCKER) run --rm -p $(PORT):8000 -p $(GRPC_PORT):50051 $(DOCKER_RUN_FLAGS) $(IMAGE)
