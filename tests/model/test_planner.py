@@ -1,0 +1,95 @@
+"""The planner with a small random-init network: shapes, frames, modes, batching,
+determinism, degenerate input."""
+import numpy as np
+import pytest
+
+from model.geometry import pose_to_matrix
+from model.planner import MODES, PlanItem, Planner
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return Planner.random_init("compact", seed=0)
+
+
+@pytest.fixture(scope="module")
+def cloud():
+    from client.io import read_cloud
+    from service.settings import DEFAULT_WEIGHTS
+
+    return read_cloud(DEFAULT_WEIGHTS.parents[2] / "examples" / "mug.ply")
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_every_mode_returns_consistent_arrays(planner, cloud, mode):
+    out = planner.plan(cloud, "handover", num_grasps=6, mode=mode)
+    k = len(out)
+    assert k <= 6 and out.poses.shape == (k, 7) and out.base_transforms.shape == (k, 4, 4)
+    for name in ("widths", "stability", "affordance", "scores", "refined", "collision_free",
+                 "inside"):
+        assert getattr(out, name).shape == (k,), name
+    if k:
+        np.testing.assert_allclose(np.linalg.norm(out.poses[:, 3:], axis=1), 1, atol=1e-9)
+        assert (out.poses[:, 3] >= 0).all()
+        t = pose_to_matrix(out.poses)
+        np.testing.assert_allclose(out.base_transforms[:, :3, 3],
+                                   t[:, :3, 3] - 0.1034 * t[:, :3, 2], atol=1e-9)
+    assert out.points.shape == (planner.num_points, 3) and out.task_map.shape == (planner.num_points,)
+    assert out.region_probs.shape == (planner.num_points, 5)
+
+
+def test_random_mode_is_uniform_in_the_bounding_box_and_repeatable(planner, cloud):
+    a = planner.plan(cloud, "lift", num_grasps=50, mode="random")
+    b = planner.plan(cloud, "lift", num_grasps=50, mode="random")
+    np.testing.assert_array_equal(a.poses, b.poses)
+    lo, hi = cloud.min(0), cloud.max(0)
+    assert ((a.poses[:, :3] >= lo - 1e-6) & (a.poses[:, :3] <= hi + 1e-6)).all()
+
+
+def test_outputs_follow_the_cloud_frame(planner, cloud):
+    """Translating the input translates every grasp by the same vector."""
+    shift = np.array([0.5, -0.2, 0.3], np.float32)
+    a = planner.plan(cloud, "drink", mode="stability_only")
+    b = planner.plan(cloud + shift, "drink", mode="stability_only")
+    assert len(a) == len(b)
+    if len(a):
+        np.testing.assert_allclose(b.poses[:, :3] - a.poses[:, :3], np.tile(shift, (len(a), 1)),
+                                   atol=2e-5)
+        np.testing.assert_allclose(b.poses[:, 3:], a.poses[:, 3:], atol=1e-5)
+
+
+def test_batch_equals_one_by_one(planner, cloud):
+    rng = np.random.default_rng(0)
+    clouds = [cloud, cloud[rng.permutation(len(cloud))[:1500]] + 0.01, cloud * 1.1]
+    items = [PlanItem(points=c, task=t, mode="stability_only")
+             for c, t in zip(clouds, ["pour", "lift", "grasp"], strict=True)]
+    batched = planner.plan_batch(items)
+    for item, res in zip(items, batched, strict=True):
+        single = planner.plan(item.points, item.task, mode="stability_only")
+        np.testing.assert_allclose(res.poses, single.poses, atol=1e-5)
+        np.testing.assert_allclose(res.stability, single.stability, atol=1e-5)
+
+
+def test_batch_reports_bad_items_without_failing_the_rest(planner, cloud):
+    out = planner.plan_batch([PlanItem(points=cloud, task="fly"),
+                              PlanItem(points=cloud, task="lift", mode="random")])
+    assert isinstance(out[0], ValueError) and "known tasks" in str(out[0])
+    assert len(out[1]) == 10
+
+
+def test_large_raw_cloud_and_short_cloud(planner, cloud):
+    big = np.repeat(cloud, 7, axis=0) + np.random.default_rng(1).normal(
+        scale=5e-4, size=(7 * len(cloud), 3)).astype(np.float32)
+    assert planner.plan(big, "lift", mode="random").points.shape == (planner.num_points, 3)
+    short = cloud[:300]
+    out = planner.plan(short, "lift", mode="random")
+    assert out.points.shape == (planner.num_points, 3)  # padded by repetition
+
+
+@pytest.mark.parametrize("pts, reason", [
+    (np.zeros((200, 3), np.float32), "no extent"),
+    (np.c_[np.linspace(0, 1, 200), np.zeros(200), np.zeros(200)].astype(np.float32), "line"),
+])
+def test_degenerate_clouds_give_no_grasps_and_a_reason(planner, pts, reason):
+    out = planner.plan(pts, "lift")
+    assert len(out) == 0 and reason in out.reason

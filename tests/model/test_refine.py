@@ -1,0 +1,135 @@
+"""Refinement (eqs. 14-16): bounded, toward the centroid, deterministic, never infeasible."""
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from model.geometry import grasp_frame, rotation_angle_between
+from model.gripper import PandaHand
+from model.refine import Constraints, RefineParams, bounded_step, refine, task_region, turn_approach
+
+
+@pytest.fixture(scope="module")
+def hand():
+    return PandaHand()
+
+
+def cylinder_cloud(n=1500, r=0.03, h=0.12, seed=0):
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(0, 2 * np.pi, n)
+    z = rng.uniform(0, h, n)
+    pts = np.c_[r * np.cos(a), r * np.sin(a), z]
+    return pts
+
+
+def side_grasp(z, angle=0.0, r=0.03):
+    """A grasp across the cylinder at height z, approaching from direction ``angle``."""
+    approach = -np.array([np.cos(angle), np.sin(angle), 0.0])
+    closing = np.array([-np.sin(angle), np.cos(angle), 0.0])
+    t = np.eye(4)
+    t[:3, :3] = grasp_frame(approach, closing)
+    t[:3, 3] = [0.0, 0.0, z]
+    return t
+
+
+@given(t=st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3),
+       c=st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3),
+       eta=st.floats(0.0, 0.2))
+@settings(max_examples=200, deadline=None)
+def test_bounded_step_never_passes_the_target(t, c, eta):
+    t, c = np.asarray(t)[None], np.asarray(c)
+    t2 = bounded_step(t, c, eta)[0]
+    before, after = np.linalg.norm(c - t[0]), np.linalg.norm(c - t2)
+    assert np.linalg.norm(t2 - t[0]) <= eta + 1e-9
+    assert after <= before + 1e-9
+    assert np.isclose(after, max(before - eta, 0.0), atol=1e-9)
+
+
+def test_turn_approach_is_bounded_and_a_rotation():
+    r = np.stack([side_grasp(0.05, a)[:3, :3] for a in np.linspace(0, 3, 7)])
+    d = np.array([0.0, 0.0, -1.0])
+    out = turn_approach(r, d, np.deg2rad(20))
+    np.testing.assert_allclose(np.linalg.det(out), 1.0, atol=1e-9)
+    ang = rotation_angle_between(r, out, symmetric=False)
+    assert (ang <= np.deg2rad(20) + 1e-6).all()
+    before = np.arccos(np.clip(r[:, :, 2] @ d, -1, 1))
+    after = np.arccos(np.clip(out[:, :, 2] @ d, -1, 1))
+    assert (after < before).all()
+
+
+def test_task_region_picks_the_heaviest_cluster():
+    pts = cylinder_cloud()
+    task = np.zeros(len(pts))
+    top = pts[:, 2] > 0.1
+    task[top] = 0.9
+    task[(pts[:, 2] < 0.02) & (pts[:, 0] > 0)] = 0.6
+    region = task_region(pts, task, RefineParams())
+    assert region is not None
+    assert region.centroid[2] > 0.1
+    assert set(region.members.tolist()) <= set(np.nonzero(top)[0].tolist())
+
+
+def test_refine_moves_toward_the_region_without_passing_it(hand):
+    pts = cylinder_cloud()
+    task = (pts[:, 2] > 0.09).astype(float)
+    params = RefineParams(step=0.02, max_turn_deg=0.0)
+    poses = np.stack([side_grasp(0.04, a) for a in (0.0, 1.0, 2.0)])
+    cons = Constraints(pts, hand)
+    res = refine(poses, np.full(3, 0.9), pts, task, cons, params)
+    c = res.region.centroid
+    assert res.refined.any()
+    for p0, p1, moved in zip(poses, res.poses, res.refined, strict=True):
+        d0, d1 = np.linalg.norm(c - p0[:3, 3]), np.linalg.norm(c - p1[:3, 3])
+        if moved:
+            assert d1 < d0 and np.linalg.norm(p1[:3, 3] - p0[:3, 3]) <= 0.02 + 1e-9
+        else:
+            np.testing.assert_array_equal(p0, p1)
+    # Flags are true of what is returned.
+    np.testing.assert_array_equal(res.collision_free, cons.collision_free(res.poses))
+    np.testing.assert_array_equal(res.inside, cons.inside(res.poses))
+
+
+@given(seed=st.integers(0, 10_000))
+@settings(max_examples=25, deadline=None)
+def test_refine_never_reports_a_constraint_it_breaks(seed):
+    hand = PandaHand()
+    rng = np.random.default_rng(seed)
+    pts = cylinder_cloud(800, seed=seed % 7)
+    task = (pts[:, 2] > rng.uniform(0.02, 0.1)).astype(float)
+    poses = np.stack([side_grasp(rng.uniform(0.0, 0.12), rng.uniform(0, 2 * np.pi))
+                      for _ in range(6)])
+    poses[:, :3, 3] += rng.normal(scale=0.01, size=(6, 3))
+    cons = Constraints(pts, hand)
+    stab = rng.uniform(0, 1, 6)
+    params = RefineParams(step=rng.uniform(0.0, 0.06), max_turn_deg=rng.uniform(0, 40))
+    res = refine(poses, stab, pts, task, cons, params)
+    truth = cons.check(res.poses)
+    for name in ("collision_free", "inside", "above_support"):
+        np.testing.assert_array_equal(getattr(res, name), truth[name])
+    assert not (res.refined & ~truth["collision_free"]).any()
+    # Same input, same output (also through a fresh Constraints object).
+    again = refine(poses, stab, pts, task, Constraints(pts, hand), params)
+    np.testing.assert_array_equal(again.poses, res.poses)
+    np.testing.assert_array_equal(again.refined, res.refined)
+
+
+def test_empty_region_falls_back_to_unrefined(hand):
+    pts = cylinder_cloud()
+    poses = np.stack([side_grasp(0.05)])
+    res = refine(poses, np.ones(1), pts, np.zeros(len(pts)), Constraints(pts, hand),
+                 RefineParams())
+    assert res.region is None and not res.refined.any()
+    np.testing.assert_array_equal(res.poses, poses)
+    assert "no task-affordance region" in res.reason
+
+
+def test_support_plane_rejects_approach_from_below(hand):
+    pts = cylinder_cloud()
+    t = np.eye(4)
+    t[:3, :3] = grasp_frame(np.array([0, 0, 1.0]), np.array([1.0, 0, 0]))  # upward approach
+    t[:3, 3] = [0, 0, 0.01]
+    assert not Constraints(pts, hand).above_support(t[None])[0]
+    down = np.eye(4)
+    down[:3, :3] = grasp_frame(np.array([0, 0, -1.0]), np.array([1.0, 0, 0]))
+    down[:3, 3] = [0, 0, 0.1]
+    assert Constraints(pts, hand).above_support(down[None])[0]

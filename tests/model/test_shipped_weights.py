@@ -1,0 +1,72 @@
+"""The shipped default model: it loads with its card, and on a generated test mug the top
+handover grasp lies on the handle and the top drink grasp on the rim."""
+import numpy as np
+import pytest
+
+from model.data.objects import build, split_specs
+from model.data.regions import REGION_INDEX
+from model.geometry import pose_to_matrix
+from model.planner import Planner
+from model.weights import read_card
+from service.settings import DEFAULT_WEIGHTS
+
+pytestmark = pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(),
+                                reason=f"no shipped weights at {DEFAULT_WEIGHTS}")
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return Planner.from_weights(DEFAULT_WEIGHTS)
+
+
+@pytest.fixture(scope="module")
+def mug():
+    from client.io import read_cloud
+
+    obj = build(split_specs("test")[0])  # mug_1000000, the bundled examples/mug.ply
+    pts = read_cloud(DEFAULT_WEIGHTS.parents[2] / "examples" / "mug.ply")
+    return obj, pts, obj.point_regions(pts)
+
+
+def majority_region(planner, out, pts, regions, k=0):
+    between = planner.hand.points_between_fingers(pose_to_matrix(out.poses[k]), pts,
+                                                  width=max(out.widths[k], 0.01))
+    assert between.any(), "no cloud point between the finger pads of the top grasp"
+    return int(np.bincount(regions[between], minlength=5).argmax())
+
+
+def test_card_matches_the_file(planner):
+    card = read_card(DEFAULT_WEIGHTS)
+    assert planner.info["sha256"] == card["sha256"]
+    assert card["config_name"] == "compact" and card["steps"] > 0
+    assert "region_miou" in card["metrics"]
+
+
+def test_top_handover_grasp_on_the_handle(planner, mug):
+    _, pts, regions = mug
+    out = planner.plan(pts, "handover", num_grasps=5)
+    assert len(out) > 0, out.reason
+    assert majority_region(planner, out, pts, regions) == REGION_INDEX["handle"]
+
+
+def test_top_drink_grasp_on_the_rim(planner, mug):
+    _, pts, regions = mug
+    out = planner.plan(pts, "drink", num_grasps=5)
+    assert len(out) > 0, out.reason
+    assert majority_region(planner, out, pts, regions) == REGION_INDEX["rim"]
+
+
+def test_returned_grasps_are_feasible_and_unit(planner, mug):
+    obj, pts, _ = mug
+    out = planner.plan(pts, "lift", num_grasps=10)
+    assert out.collision_free.all() and out.inside.all()
+    np.testing.assert_allclose(np.linalg.norm(out.poses[:, 3:], axis=1), 1.0, atol=1e-9)
+    assert (out.poses[:, 3] >= 0).all()
+    assert (out.widths <= 0.08 + 1e-9).all()
+
+
+def test_same_input_same_output(planner, mug):
+    _, pts, _ = mug
+    a, b = planner.plan(pts, "pour"), planner.plan(pts, "pour")
+    np.testing.assert_array_equal(a.poses, b.poses)
+    np.testing.assert_array_equal(a.task_map, b.task_map)
