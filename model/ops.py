@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from .data.sampling import fps_numpy as _fps_numpy
+
 __all__ = [
     "farthest_point_sample",
     "downsample_indices",
@@ -72,47 +74,6 @@ def farthest_point_sample(
         out = _fps_numpy(pts, m, start.numpy())
         return torch.from_numpy(out).to(xyz.device)
     return _fps_torch(xyz.detach().float(), m, start.to(xyz.device))
-
-
-def _fps_numpy(pts: np.ndarray, m: int, start: np.ndarray) -> np.ndarray:
-    b, n, _ = pts.shape
-    out = np.empty((b, m), dtype=np.int64)
-    # One contiguous array per coordinate: elementwise ufuncs on them beat (N, 3) rows.
-    cx, cy, cz = (np.ascontiguousarray(pts[..., k]) for k in range(3))
-    mind = np.full((b, n), np.inf, dtype=np.float32)
-    t = np.empty((b, n), dtype=np.float32)
-    u = np.empty((b, n), dtype=np.float32)
-    if b == 1:  # scalar indexing: the cheapest loop for a single cloud (the planner's case)
-        x, y, z, md, tt, uu = cx[0], cy[0], cz[0], mind[0], t[0], u[0]
-        far = int(start[0])
-        row = out[0]
-        for i in range(m):
-            row[i] = far
-            np.subtract(x, x[far], out=tt)
-            np.multiply(tt, tt, out=tt)
-            np.subtract(y, y[far], out=uu)
-            np.multiply(uu, uu, out=uu)
-            np.add(tt, uu, out=tt)
-            np.subtract(z, z[far], out=uu)
-            np.multiply(uu, uu, out=uu)
-            np.add(tt, uu, out=tt)
-            np.minimum(md, tt, out=md)
-            far = int(md.argmax())
-        return out
-    far = start.reshape(b, 1).astype(np.int64)
-    for i in range(m):
-        out[:, i] = far[:, 0]
-        np.subtract(cx, np.take_along_axis(cx, far, 1), out=t)
-        np.multiply(t, t, out=t)
-        np.subtract(cy, np.take_along_axis(cy, far, 1), out=u)
-        np.multiply(u, u, out=u)
-        np.add(t, u, out=t)
-        np.subtract(cz, np.take_along_axis(cz, far, 1), out=u)
-        np.multiply(u, u, out=u)
-        np.add(t, u, out=t)
-        np.minimum(mind, t, out=mind)
-        far = mind.argmax(1)[:, None]
-    return out
 
 
 def _fps_torch(xyz: torch.Tensor, m: int, start: torch.Tensor) -> torch.Tensor:

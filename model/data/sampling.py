@@ -33,36 +33,10 @@ def farthest_point_sampling(points: np.ndarray, n: int, start: int = 0) -> np.nd
         raise ValueError("cannot sample from an empty cloud")
     if not 0 <= start < p:
         raise ValueError(f"start must lie in [0, {p}), got {start}")
-    # float32 halves the memory traffic of the inner loop; the picks only depend on
-    # distance comparisons, which float32 resolves at millimetre scale without trouble.
-    # Coordinates are kept as three contiguous (B, P) planes: elementwise ufuncs with
-    # out= buffers are ~3x faster here than an einsum over (B, P, 3).
-    x, y, z = (np.ascontiguousarray(pts[..., k], dtype=np.float32) for k in range(3))
     m = min(n, p)
-    idx = np.empty((b, m), dtype=np.int64)
-    idx[:, 0] = start
-    dist = (x - x[:, start:start + 1]) ** 2 + (y - y[:, start:start + 1]) ** 2
-    dist += (z - z[:, start:start + 1]) ** 2
-    tmp = np.empty_like(x)
-    acc = np.empty_like(x)
-    for i in range(1, m):
-        if b == 1:  # scalar indexing avoids fancy-index overhead on the common case
-            j = int(np.argmax(dist[0]))
-            idx[0, i] = j
-            xj, yj, zj = x[0, j], y[0, j], z[0, j]
-        else:
-            j = np.argmax(dist, axis=1)
-            idx[:, i] = j
-            xj, yj, zj = (c[np.arange(b), j][:, None] for c in (x, y, z))
-        np.subtract(x, xj, out=tmp)
-        np.multiply(tmp, tmp, out=acc)
-        np.subtract(y, yj, out=tmp)
-        tmp *= tmp
-        acc += tmp
-        np.subtract(z, zj, out=tmp)
-        tmp *= tmp
-        acc += tmp
-        np.minimum(dist, acc, out=dist)
+    # float32: the picks only depend on distance comparisons, which float32 resolves at
+    # millimetre scale without trouble, at half the memory traffic.
+    idx = fps_numpy(np.asarray(pts, dtype=np.float32), m, np.full(b, start, dtype=np.int64))
     if n > m:
         idx = idx[:, np.arange(n) % m]
     return idx if batched else idx[0]
@@ -80,3 +54,47 @@ def random_sampling(num_points: int, n: int, rng: np.random.Generator) -> np.nda
         return rng.choice(num_points, size=n, replace=False).astype(np.int64)
     extra = rng.integers(0, num_points, size=n - num_points)
     return np.concatenate([rng.permutation(num_points), extra]).astype(np.int64)
+
+
+def fps_numpy(pts: np.ndarray, m: int, start: np.ndarray) -> np.ndarray:
+    """The farthest-point-sampling loop: ``pts (B, P, 3) float32``, ``m <= P`` picks,
+    per-cloud ``start (B,)`` indices -> ``(B, m) int64``. Ties go to the lowest index.
+    Shared by :func:`farthest_point_sampling` and ``model.ops.farthest_point_sample``."""
+    b, n, _ = pts.shape
+    out = np.empty((b, m), dtype=np.int64)
+    # One contiguous array per coordinate: elementwise ufuncs on them beat (N, 3) rows.
+    cx, cy, cz = (np.ascontiguousarray(pts[..., k]) for k in range(3))
+    mind = np.full((b, n), np.inf, dtype=np.float32)
+    t = np.empty((b, n), dtype=np.float32)
+    u = np.empty((b, n), dtype=np.float32)
+    if b == 1:  # scalar indexing: the cheapest loop for a single cloud (the planner's case)
+        x, y, z, md, tt, uu = cx[0], cy[0], cz[0], mind[0], t[0], u[0]
+        far = int(start[0])
+        row = out[0]
+        for i in range(m):
+            row[i] = far
+            np.subtract(x, x[far], out=tt)
+            np.multiply(tt, tt, out=tt)
+            np.subtract(y, y[far], out=uu)
+            np.multiply(uu, uu, out=uu)
+            np.add(tt, uu, out=tt)
+            np.subtract(z, z[far], out=uu)
+            np.multiply(uu, uu, out=uu)
+            np.add(tt, uu, out=tt)
+            np.minimum(md, tt, out=md)
+            far = int(md.argmax())
+        return out
+    far = start.reshape(b, 1).astype(np.int64)
+    for i in range(m):
+        out[:, i] = far[:, 0]
+        np.subtract(cx, np.take_along_axis(cx, far, 1), out=t)
+        np.multiply(t, t, out=t)
+        np.subtract(cy, np.take_along_axis(cy, far, 1), out=u)
+        np.multiply(u, u, out=u)
+        np.add(t, u, out=t)
+        np.subtract(cz, np.take_along_axis(cz, far, 1), out=u)
+        np.multiply(u, u, out=u)
+        np.add(t, u, out=t)
+        np.minimum(mind, t, out=mind)
+        far = mind.argmax(1)[:, None]
+    return out
