@@ -97,17 +97,24 @@ def _summary_dict(summary) -> dict:
     return out
 
 
-def _run_pool(fn, items, workers: int, desc: str) -> list:
-    """Run ``fn(*item)`` over items with a progress bar; workers = 1 runs in-process."""
+def _run_pool(fn, items, workers: int, desc: str, on_result=None) -> list:
+    """Run ``fn(*item)`` over items with a progress bar; workers = 1 runs in-process.
+    ``on_result`` sees each result as soon as it is done (so logs survive a stop)."""
     results = []
+
+    def done(r):
+        results.append(r)
+        if on_result is not None:
+            on_result(r)
+
     if workers <= 1:
         for item in tqdm(items, desc=desc, unit="obj"):
-            results.append(fn(*item))
+            done(fn(*item))
         return results
     with ProcessPoolExecutor(max_workers=workers) as pool:
         futures = [pool.submit(fn, *item) for item in items]
         for fut in tqdm(as_completed(futures), total=len(futures), desc=desc, unit="obj"):
-            results.append(fut.result())
+            done(fut.result())
     return results
 
 
@@ -124,10 +131,13 @@ def cmd_objects(args) -> int:
 
 def _process_folders(folders: list[Path], stages: StageConfig, workers: int, log: Path,
                      desc: str) -> int:
-    rows = _run_pool(_process_one, [(f, stages) for f in folders], workers, desc)
     with log.open("a") as fh:
-        for row in rows:
+        def write(row: dict) -> None:
             fh.write(json.dumps(row) + "\n")
+            fh.flush()
+
+        rows = _run_pool(_process_one, [(f, stages) for f in folders], workers, desc,
+                         on_result=write)
     _print_totals(rows)
     return 0
 
