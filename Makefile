@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DATA ?= data
 WORKERS ?= 2
 
-.PHONY: setup serve demo test test-fast lint openapi proto data-test data-train train clean
+.PHONY: setup serve demo test test-fast lint fuzz bench openapi proto data-test data-train train clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -44,6 +44,15 @@ data-test: $(STAMP)
 ## The training set (see README for sizes and timings).
 data-train: $(STAMP)
 	$(BIN)/igsf-data all --split train --count 300 --out $(DATA)/train --workers $(WORKERS)
+
+## The long contract fuzz (schemathesis, >= 1,000 requests) against a live server.
+fuzz: $(STAMP)
+	$(BIN)/python benchmarks/fuzz.py --max-examples 200
+
+## Benchmarks: planner latency and HTTP load (results in benchmarks/results/).
+bench: $(STAMP)
+	$(BIN)/python benchmarks/planner_latency.py --weights model/weights/igsf_compact.safetensors
+	$(BIN)/python benchmarks/load.py --clients 1,8 --seconds 30
 
 ## Regenerate openapi.json from the app (a test fails when it is stale).
 openapi: $(STAMP)
