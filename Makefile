@@ -45,9 +45,9 @@ data-test: $(STAMP)
 data-train: $(STAMP)
 	$(BIN)/igsf-data all --split train --count 300 --out $(DATA)/train --workers $(WORKERS)
 
-## The long contract fuzz (schemathesis, >= 1,000 requests) against a live server.
+## The long contract fuzz (schemathesis, about 1,200 requests) against a live server.
 fuzz: $(STAMP)
-	$(BIN)/python benchmarks/fuzz.py --max-examples 200
+	$(BIN)/python benchmarks/fuzz.py --max-examples 400
 
 ## Benchmarks: planner latency and HTTP load (results in benchmarks/results/).
 bench: $(STAMP)
