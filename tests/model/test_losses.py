@@ -15,16 +15,6 @@ from model.igsf import IGSF
 from model.losses import dice_loss, flip_about_approach, igsf_loss, quat_multiply, rotation_loss
 
 
-@pytest.fixture(autouse=True)
-def _one_intra_op_thread():
-    """On a shared small CPU, a second intra-op thread that is not scheduled stalls every
-    parallel region (100x slower steps seen here); these tiny tensors gain nothing from it."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _rand_quats(n: int, seed: int = 0) -> torch.Tensor:
     g = torch.Generator().manual_seed(seed)
     return F.normalize(torch.randn(n, 4, generator=g, dtype=torch.float64), dim=-1)

@@ -22,16 +22,6 @@ from model.losses import igsf_loss
 from model.ops import farthest_point_sample, gather_points
 
 
-@pytest.fixture(autouse=True)
-def _one_intra_op_thread():
-    """On a shared small CPU, a second intra-op thread that is not scheduled stalls every
-    parallel region (100x slower steps seen here); these tiny tensors gain nothing from it."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def tiny_config(**overrides) -> IGSFConfig:
     """Same structure as the presets, a few thousand parameters, 128 points."""
     cfg = IGSFConfig(

@@ -17,16 +17,6 @@ from model.ops import (
 )
 
 
-@pytest.fixture(autouse=True)
-def _one_intra_op_thread():
-    """On a shared small CPU, a second intra-op thread that is not scheduled stalls every
-    parallel region (100x slower steps seen here); these tiny tensors gain nothing from it."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _cloud(b: int, n: int, seed: int = 0) -> torch.Tensor:
     g = torch.Generator().manual_seed(seed)
     return torch.rand(b, n, 3, generator=g) * 0.2 - 0.1
