@@ -82,6 +82,9 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
       ground-truth stable grasp of the object;
     - ``top1_task_alignment[task]``: the majority ground-truth region of the view points
       between the finger pads is one the ontology counts for the task on this object;
+    - ``top1_task_alignment_visible[task]``: the same, with the targets chosen from the
+      regions visible in the view (at least 2 % of its points) rather than on the whole
+      object, so a handle hidden behind the mug does not count against the planner;
     - ``feasible_share``: returned grasps flagged collision-free and inside (the planner's
       own checks), and ``mesh_collision_free_share``: the same grasps checked against the
       object's true mesh with the real hand geometry.
@@ -96,6 +99,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
     onto = planner.ontology
     prec, feas, mesh_ok = [], [], []
     align: dict[str, list[float]] = {t: [] for t in tasks}
+    align_vis: dict[str, list[float]] = {t: [] for t in tasks}
     for folder in tqdm(list(folders), desc="planner eval", disable=not progress):
         obj = LabelledObject.load(folder)
         gs = read_acronym_h5(folder / "grasps.h5")
@@ -105,11 +109,14 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
         for v in views[:views_per_object]:
             if len(v.points) < 64:
                 continue
+            share = np.bincount(v.regions.astype(int), minlength=len(REGIONS)) / len(v.regions)
+            visible = tuple(r for r, s in zip(REGIONS, share) if s >= 0.02)
             for task in tasks:
                 out = planner.plan(v.points, task, num_grasps=5)
                 if len(out) == 0:
                     prec.append(0.0)
                     align[task].append(0.0)
+                    align_vis[task].append(0.0)
                     continue
                 from .geometry import pose_to_matrix
 
@@ -118,19 +125,24 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
                 prec.append(float(pose_match(top[None], stable, 0.02, 20.0).any()))
                 between = planner.hand.points_between_fingers(top, v.points,
                                                               width=max(out.widths[0], 0.01))
-                ok = 0.0
+                ok = ok_vis = 0.0
                 if between.any():
                     reg = np.bincount(v.regions[between].astype(int), minlength=len(REGIONS))
                     majority = REGIONS[int(reg.argmax())]
                     ok = float(majority in onto.select_targets(task, present))
+                    ok_vis = float(majority in onto.select_targets(task, visible))
                 align[task].append(ok)
+                align_vis[task].append(ok_vis)
                 feas.extend((out.collision_free & out.inside).tolist())
                 mesh_ok.extend((~planner.hand.collides_with_mesh(poses, obj.mesh)).tolist())
     per_task = {t: (float(np.mean(v)) if v else float("nan")) for t, v in align.items()}
+    per_task_vis = {t: (float(np.mean(v)) if v else float("nan")) for t, v in align_vis.items()}
     return {
         "top1_precision": float(np.mean(prec)) if prec else float("nan"),
         "top1_task_alignment": per_task,
         "top1_task_alignment_mean": float(np.nanmean(list(per_task.values()))),
+        "top1_task_alignment_visible": per_task_vis,
+        "top1_task_alignment_visible_mean": float(np.nanmean(list(per_task_vis.values()))),
         "feasible_share": float(np.mean(feas)) if feas else float("nan"),
         "mesh_collision_free_share": float(np.mean(mesh_ok)) if mesh_ok else float("nan"),
         "plans": len(prec),
@@ -178,6 +190,8 @@ def main(argv=None) -> int:
         flat = {k: v for k, v in report.items() if isinstance(v, (int, float))}
         flat.update({f"top1_task_alignment_{t}": v
                      for t, v in report["top1_task_alignment"].items()})
+        flat.update({f"top1_task_alignment_visible_{t}": v
+                     for t, v in report["top1_task_alignment_visible"].items()})
         card["metrics"] = {**card.get("metrics", {}), **flat}
         write_card(a.weights, card)
     return 0

@@ -323,20 +323,9 @@ class Planner:
             if mode == "affordance_only":
                 score = aff
             order = np.argsort(-score, kind="stable")
-            top = order[: self.candidates_per_request]
-            poses, w, stab, aff, score = poses[top], w[top], stab[top], aff[top], score[top]
-            if mode == "igsf" and item.refine and task_map is not None:
-                params = self.ontology.refine_params(item.task)
-                r = refine(poses, stab, pts, task_map, cons, params)
-                poses, refined = r.poses, r.refined
-                flags = {"collision_free": r.collision_free, "inside": r.inside,
-                         "above_support": r.above_support}
-                reason = r.reason
-                aff = self._grasp_affordance(poses, w, pts, task_map)
-                score = stab + self.lam * aff
-            else:
-                flags = cons.check(poses)
-                refined = np.zeros(len(poses), bool)
+            do_refine = mode == "igsf" and item.refine and task_map is not None
+            poses, w, stab, aff, score, refined, flags, reason = self._refine_and_filter(
+                item, order, poses, w, stab, aff, score, pts, task_map, cons, do_refine, reason)
             feasible = flags["collision_free"] & flags["above_support"] & flags["inside"]
             order = np.argsort(-score, kind="stable")
             order = order[feasible[order]]
@@ -363,6 +352,46 @@ class Planner:
             region_probs=probs if item.return_affordance else None,
             reason=reason,
         )
+
+    def _refine_and_filter(self, item, order, poses, w, stab, aff, score, pts, task_map, cons,
+                           do_refine, reason):
+        """Refine and check the candidates best first, ``candidates_per_request`` at a time,
+        until the chunks seen hold ``num_grasps`` feasible grasps (or every candidate has
+        been seen): the usual request touches one chunk, and an object whose best-scored
+        grasps all collide (a bottle too wide for the hand at its body) still gets the
+        feasible ones further down the list."""
+        parts = []
+        n_ok = 0
+        params = self.ontology.refine_params(item.task) if do_refine else None
+        step = max(1, self.candidates_per_request)
+        for s0 in range(0, len(order), step):
+            top = order[s0:s0 + step]
+            p_, w_, st_, a_, sc_ = poses[top], w[top], stab[top], aff[top], score[top]
+            if do_refine:
+                def a_of(ps, idx, w_=w_):
+                    return self._grasp_affordance(ps, w_[idx], pts, task_map)
+
+                r = refine(p_, st_, pts, task_map, cons, params, affordance=a_of)
+                p_, ref_ = r.poses, r.refined
+                fl = {"collision_free": r.collision_free, "inside": r.inside,
+                      "above_support": r.above_support}
+                reason = reason if s0 else r.reason
+                a_ = self._grasp_affordance(p_, w_, pts, task_map)
+                sc_ = st_ + self.lam * a_
+            else:
+                fl = cons.check(p_)
+                ref_ = np.zeros(len(p_), bool)
+            parts.append((p_, w_, st_, a_, sc_, ref_, fl))
+            n_ok += int((fl["collision_free"] & fl["inside"] & fl["above_support"]).sum())
+            if n_ok >= item.num_grasps:
+                break
+        if not parts:
+            z = np.zeros(0, bool)
+            return (poses[:0], w[:0], stab[:0], aff[:0], score[:0], z,
+                    {"collision_free": z, "inside": z, "above_support": z}, reason)
+        cat = [np.concatenate([pt[i] for pt in parts]) for i in range(6)]
+        flags = {k: np.concatenate([pt[6][k] for pt in parts]) for k in parts[0][6]}
+        return (*cat, flags, reason)
 
     def _random_grasps(self, pts: np.ndarray, item: PlanItem):
         """Uniform positions in the cloud's bounding box, uniform rotations; seeded by the

@@ -14,12 +14,18 @@
    retried with the step (and turn) halved, up to ``max_halvings`` times, and otherwise
    falls back to the unrefined grasp. The flags returned are the ones that were checked:
    a grasp is never reported as satisfying a constraint it breaks.
+5. When the caller passes ``affordance`` (the planner's ``A(G)``), a refined grasp must
+   also hold at least as much task affordance between its fingers as before. The
+   centroid of a ring-shaped region (a rim) lies in the air at its middle, and a step
+   toward it can carry a grasp off the very region it should reach; such a step is
+   backed off like an infeasible one.
 
 No randomness anywhere: same input, same output.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -167,7 +173,9 @@ class RefineResult:
 
 
 def refine(poses: np.ndarray, stability: np.ndarray, points: np.ndarray, task_map: np.ndarray,
-           constraints: Constraints, params: RefineParams) -> RefineResult:
+           constraints: Constraints, params: RefineParams,
+           affordance: Optional[Callable[[np.ndarray, np.ndarray], np.ndarray]] = None
+           ) -> RefineResult:
     """Refine candidate grasps ``poses (K, 4, 4)`` toward the task region of the cloud.
 
     Parameters
@@ -176,6 +184,9 @@ def refine(poses: np.ndarray, stability: np.ndarray, points: np.ndarray, task_ma
     stability : (K,) predicted stability in [0, 1]
     points : (N, 3) the observed (downsampled) cloud, same frame
     task_map : (N,) task affordance A_T per point
+    affordance : optional ``A(G)``: ``affordance(poses (J, 4, 4), index (J,)) -> (J,)``,
+        ``index`` saying which input grasps they are (for their widths); a refined grasp
+        is kept only when it does not lower it
     """
     poses = np.asarray(poses, dtype=np.float64)
     k = len(poses)
@@ -194,6 +205,7 @@ def refine(poses: np.ndarray, stability: np.ndarray, points: np.ndarray, task_ma
     n = np.linalg.norm(into)
     direction = into / n if n > 1e-9 else None
     todo = np.nonzero(stability >= params.min_stability)[0]
+    before = affordance(poses, np.arange(k)) if affordance is not None and len(todo) else None
     scale = 1.0
     for _ in range(params.max_halvings + 1):
         if len(todo) == 0:
@@ -205,6 +217,8 @@ def refine(poses: np.ndarray, stability: np.ndarray, points: np.ndarray, task_ma
                                             np.deg2rad(params.max_turn_deg) * scale)
         f = constraints.check(cand)
         ok = f["collision_free"] & f["inside"] & f["above_support"]
+        if before is not None:
+            ok &= affordance(cand, todo) >= before[todo] - 1e-6
         for j in np.nonzero(ok)[0]:
             i = todo[j]
             result.poses[i] = cand[j]

@@ -93,3 +93,4 @@ def test_large_raw_cloud_and_short_cloud(planner, cloud):
 def test_degenerate_clouds_give_no_grasps_and_a_reason(planner, pts, reason):
     out = planner.plan(pts, "lift")
     assert len(out) == 0 and reason in out.reason
+

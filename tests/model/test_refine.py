@@ -133,3 +133,33 @@ def test_support_plane_rejects_approach_from_below(hand):
     down[:3, :3] = grasp_frame(np.array([0, 0, -1.0]), np.array([1.0, 0, 0]))
     down[:3, 3] = [0, 0, 0.1]
     assert Constraints(pts, hand).above_support(down[None])[0]
+
+
+def test_a_step_toward_a_ring_centroid_is_kept_only_if_it_stays_on_the_ring(hand):
+    """The centroid of a rim lies in the air at the middle of the opening: without the
+    affordance check the bounded step carries a rim grasp off the rim; with it the grasp
+    keeps at least the affordance it had."""
+    r, h = 0.05, 0.12
+    pts = cylinder_cloud(n=4000, r=r, h=h)
+    rim = pts[:, 2] > h - 0.01
+    task_map = rim.astype(np.float64)
+    t = np.eye(4)
+    t[:3, :3] = grasp_frame(np.array([0.0, 0.0, -1.0]), np.array([1.0, 0.0, 0.0]))
+    t[:3, 3] = [r - 0.002, 0.0, h - 0.006]
+    poses, width = t[None], np.array([0.02])
+
+    def a_of(ps, idx):
+        mask = hand.points_between_fingers(ps, pts, width=width[idx])
+        return (mask * task_map[None]).sum(1) / np.maximum(mask.sum(1), 1)
+
+    cons = Constraints(pts, hand)
+    params = RefineParams(step=0.03, max_turn_deg=0.0)
+    before = a_of(poses, np.arange(1))[0]
+    assert before > 0.5
+    blind = refine(poses, np.array([0.9]), pts, task_map, cons, params)
+    checked = refine(poses, np.array([0.9]), pts, task_map, cons, params, affordance=a_of)
+    assert blind.refined[0]  # moved toward the middle of the opening: off the rim
+    assert a_of(blind.poses, np.arange(1))[0] < before
+    assert a_of(checked.poses, np.arange(1))[0] >= before - 1e-9
+    centre = np.array([0.0, 0.0, h - 0.005])
+    assert np.linalg.norm(checked.poses[0, :3, 3] - centre) <= np.linalg.norm(t[:3, 3] - centre) + 1e-9

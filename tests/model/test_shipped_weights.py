@@ -70,3 +70,15 @@ def test_same_input_same_output(planner, mug):
     a, b = planner.plan(pts, "pour"), planner.plan(pts, "pour")
     np.testing.assert_array_equal(a.poses, b.poses)
     np.testing.assert_array_equal(a.task_map, b.task_map)
+
+
+def test_feasible_grasps_further_down_the_ranking_are_still_found(planner, mug):
+    """Candidates are refined and checked best first, a chunk at a time: with a chunk of
+    one the planner keeps going down the list until it has the grasps asked for."""
+    _, pts, _ = mug
+    tiny = Planner(planner.net, ontology=planner.ontology, candidates_per_request=1,
+                   hand=planner.hand)
+    out = tiny.plan(pts, "lift", num_grasps=5)
+    assert len(out) == 5
+    assert (out.collision_free & out.inside).all()
+    assert (np.diff(out.scores) <= 1e-12).all()
