@@ -6,7 +6,11 @@ name is taken as the name of a hosted model, planned in mode ``igsf`` (so a user
 benchmark a variant the service hosts without editing this table).
 
 The ablation names assume the service hosts the variants under these model names
-(``IGSF_MODELS='{"task_agnostic": "...", "no_attention": "...", ...}'``).
+(``IGSF_MODELS='{"task_agnostic": "...", "no_attention": "...", ...}'``). The variants
+are trained with a shorter budget than the shipped default, so Table 6 compares the
+network ablations with ``igsf_ablation``: the full model trained with that same budget
+(hosted as ``ablation_full``). ``no_refine`` is the shipped default without refinement
+and compares with ``igsf``.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ METHODS: dict[str, Method] = {
         _M("task_agnostic", "task_agnostic", "igsf", True, "Task-agnostic", "main"),
         _M("igsf", None, "igsf", True, "IGSF (ours)", "main"),
         # Table 6 ablations.
+        _M("igsf_ablation", "ablation_full", "igsf", True, "IGSF, ablation budget"),
         _M("no_affordance", "task_agnostic", "igsf", True, "w/o affordance"),
         _M("no_refine", None, "igsf", False, "w/o refinement"),
         _M("no_attention", "no_attention", "igsf", True, "w/o attention"),
@@ -44,6 +49,10 @@ METHODS: dict[str, Method] = {
 }
 #: Table 3's rows, in the paper's order.
 MAIN_METHODS = ("random", "stability_only", "affordance_only", "task_agnostic", "igsf")
+#: The same-budget reference of the network ablations, and the ablations it is the
+#: reference of (their weights come from the same short recipe).
+ABLATION_REFERENCE = "igsf_ablation"
+NETWORK_ABLATIONS = ("no_affordance", "no_attention", "single_stream", "no_multitask")
 
 
 def resolve(

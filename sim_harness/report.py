@@ -19,7 +19,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from .methods import MAIN_METHODS, label
+from .methods import ABLATION_REFERENCE, MAIN_METHODS, NETWORK_ABLATIONS, label
 from .metrics import PRECISION_THRESHOLDS, metric_values, pair_table, summarize
 from .runner import RUNS_FILE, latest_rows, read_rows
 from .stats import format_p, paired_tests
@@ -156,9 +156,10 @@ def build_report(folders: Sequence[str | Path], out: str | Path, *, figures: boo
     ref = "igsf" if "igsf" in methods else methods[0]
     tests = {}
     if len(methods) > 1:
+        comparisons = _comparisons(methods, ref)
         for metric in ("gsr", "ta", "inside", "kinematic_validity", "pose_mse"):
             vals = {m: metric_values(tables[m], metric) for m in methods}
-            tests[metric] = paired_tests(vals, metric, reference=ref)
+            tests[metric] = paired_tests(vals, metric, comparisons=comparisons)
     md = _markdown(folders, methods, summaries, tables, tests, ref, by, runs, tasks)
     figs = {}
     if figures:
@@ -166,6 +167,22 @@ def build_report(folders: Sequence[str | Path], out: str | Path, *, figures: boo
         md += "\n## Figures\n\n" + "".join(f"![{k}]({v})\n\n" for k, v in figs.items())
     (out / "report.md").write_text(md)
     return summary
+
+
+def _comparisons(methods: Sequence[str], ref: str) -> list[tuple[str, str]]:
+    """Every method against ``ref``; the network ablations (short training budget)
+    against the full model of that same budget when it was run, not the longer-trained
+    default. One Holm correction covers them all."""
+    abl_ref = next((m for m in methods if _base(m) == ABLATION_REFERENCE), None)
+    out = []
+    for m in methods:
+        if m == ref:
+            continue
+        if abl_ref is not None and m != abl_ref and _base(m) in NETWORK_ABLATIONS:
+            out.append((abl_ref, m))
+        else:
+            out.append((ref, m))
+    return out
 
 
 def _run_info(method: str, rows: list[dict], runs: list[dict]) -> dict:
@@ -324,20 +341,30 @@ def _markdown(folders, methods, S, tables, tests, ref, by, runs, tasks) -> str:
         L.append("No ablation results in these folders.\n")
     else:
         pmap = {(r.b, r.metric): r for rs in tests.values() for r in rs} if tests else {}
+        if any(_base(m) == ABLATION_REFERENCE for m in abl):
+            L.append(
+                f"The network ablations ({', '.join(NETWORK_ABLATIONS)}) were trained with a "
+                f"shorter budget than the shipped default, so they are compared with "
+                f"{label(ABLATION_REFERENCE)} (the full model trained with that same budget); "
+                f"the refinement ablation uses the shipped weights and is compared with "
+                f"{label(ref)}.\n"
+            )
         L.append(
             "| method | trials | GSR (%) | TA (%) | INSIDE (%) | kin. validity (%) "
-            f"| pose MSE (m²) | p GSR vs {label(ref)} (Holm) | p TA vs {label(ref)} (Holm) |"
+            "| pose MSE (m²) | compared with | p GSR (Holm) | p TA (Holm) |"
         )
-        L.append("|---|---|---|---|---|---|---|---|---|")
+        L.append("|---|---|---|---|---|---|---|---|---|---|")
         for m in ([ref] if ref in methods else []) + abl:
             s = S[m]
             pg, pta = pmap.get((m, "gsr")), pmap.get((m, "ta"))
+            vs = label(pg.a) if pg else "—"
             L.append(
                 f"| {label(m)} | {s['trials']} | {_fmt(s['gsr'], s['gsr_std'])} "
                 f"| {_fmt(s['ta'], s['ta_std'])} | {_fmt(s['inside'], s['inside_std'])} "
                 f"| {_fmt(s['kinematic_validity'], s['kinematic_validity_std'])} "
                 f"| {_fmt(s['pose_mse'], s['pose_mse_std'], sci=True)} "
-                f"| {format_p(pg.p_holm) if pg else '—'} | {format_p(pta.p_holm) if pta else '—'} |"
+                f"| {vs} | {format_p(pg.p_holm) if pg else '—'} "
+                f"| {format_p(pta.p_holm) if pta else '—'} |"
             )
         L.append("")
 

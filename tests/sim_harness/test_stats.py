@@ -56,3 +56,16 @@ def test_missing_pairs_and_identical_methods():
     with pytest.raises(ValueError):
         paired_tests({"a": a}, "gsr")
     assert format_p(0.0001) == "< 0.001" and format_p(0.0421) == "0.042"
+
+
+def test_network_ablations_compare_with_the_same_budget_reference():
+    from sim_harness.report import _comparisons
+
+    methods = ["random", "igsf", "igsf_ablation", "no_attention", "no_affordance", "no_refine",
+               "single_stream"]
+    assert _comparisons(methods, "igsf") == [
+        ("igsf", "random"), ("igsf", "igsf_ablation"), ("igsf_ablation", "no_attention"),
+        ("igsf_ablation", "no_affordance"), ("igsf", "no_refine"),
+        ("igsf_ablation", "single_stream")]
+    # Without the same-budget reference every method compares with the default.
+    assert _comparisons(["igsf", "no_attention"], "igsf") == [("igsf", "no_attention")]
