@@ -371,7 +371,8 @@ class Planner:
                 def a_of(ps, idx, w_=w_):
                     return self._grasp_affordance(ps, w_[idx], pts, task_map)
 
-                r = refine(p_, st_, pts, task_map, cons, params, affordance=a_of)
+                r = refine(p_, st_, pts, task_map, cons, params, affordance=a_of,
+                           current_affordance=a_)
                 p_, ref_ = r.poses, r.refined
                 fl = {"collision_free": r.collision_free, "inside": r.inside,
                       "above_support": r.above_support}

@@ -174,8 +174,8 @@ class RefineResult:
 
 def refine(poses: np.ndarray, stability: np.ndarray, points: np.ndarray, task_map: np.ndarray,
            constraints: Constraints, params: RefineParams,
-           affordance: Optional[Callable[[np.ndarray, np.ndarray], np.ndarray]] = None
-           ) -> RefineResult:
+           affordance: Optional[Callable[[np.ndarray, np.ndarray], np.ndarray]] = None,
+           current_affordance: Optional[np.ndarray] = None) -> RefineResult:
     """Refine candidate grasps ``poses (K, 4, 4)`` toward the task region of the cloud.
 
     Parameters
@@ -187,6 +187,8 @@ def refine(poses: np.ndarray, stability: np.ndarray, points: np.ndarray, task_ma
     affordance : optional ``A(G)``: ``affordance(poses (J, 4, 4), index (J,)) -> (J,)``,
         ``index`` saying which input grasps they are (for their widths); a refined grasp
         is kept only when it does not lower it
+    current_affordance : optional ``(K,)`` ``A(G)`` of the input grasps, when the caller
+        already has it (otherwise ``affordance`` computes it)
     """
     poses = np.asarray(poses, dtype=np.float64)
     k = len(poses)
@@ -205,7 +207,10 @@ def refine(poses: np.ndarray, stability: np.ndarray, points: np.ndarray, task_ma
     n = np.linalg.norm(into)
     direction = into / n if n > 1e-9 else None
     todo = np.nonzero(stability >= params.min_stability)[0]
-    before = affordance(poses, np.arange(k)) if affordance is not None and len(todo) else None
+    before = None
+    if affordance is not None and len(todo):
+        before = (np.asarray(current_affordance, dtype=np.float64)
+                  if current_affordance is not None else affordance(poses, np.arange(k)))
     scale = 1.0
     for _ in range(params.max_halvings + 1):
         if len(todo) == 0:
@@ -217,8 +222,9 @@ def refine(poses: np.ndarray, stability: np.ndarray, points: np.ndarray, task_ma
                                             np.deg2rad(params.max_turn_deg) * scale)
         f = constraints.check(cand)
         ok = f["collision_free"] & f["inside"] & f["above_support"]
-        if before is not None:
-            ok &= affordance(cand, todo) >= before[todo] - 1e-6
+        if before is not None and ok.any():
+            sel = np.nonzero(ok)[0]
+            ok[sel] = affordance(cand[sel], todo[sel]) >= before[todo[sel]] - 1e-6
         for j in np.nonzero(ok)[0]:
             i = todo[j]
             result.poses[i] = cand[j]
