@@ -455,6 +455,10 @@ def failure_breakdown(rows: Sequence[dict]) -> dict:
             c["closed on air"] += 1
         elif min(ex["closing"]["n_points"]) == 0:
             c["one finger touched"] += 1
+        elif not f["success"] and ex.get("touching_both"):
+            # Still in both fingers after the hold but short of the rise: the object
+            # pivoted or slid down in the grasp (a bowl held by its rim tips over).
+            c["held, sagged below 0.1 m"] += 1
         elif not f["success"]:
             c["dropped / slipped"] += 1
         elif f["targets"] and not f["task_aligned"]:
@@ -468,6 +472,7 @@ def failure_breakdown(rows: Sequence[dict]) -> dict:
         "closed on air",
         "one finger touched",
         "dropped / slipped",
+        "held, sagged below 0.1 m",
         "held, wrong region",
         "held, task-aligned",
         "held",

@@ -69,3 +69,21 @@ def test_network_ablations_compare_with_the_same_budget_reference():
         ("igsf_ablation", "single_stream")]
     # Without the same-budget reference every method compares with the default.
     assert _comparisons(["igsf", "no_attention"], "igsf") == [("igsf", "no_attention")]
+
+
+def test_failure_breakdown_separates_sagging_from_dropping():
+    from sim_harness.report import failure_breakdown
+
+    def row(success, touching, aligned=True):
+        return {"status": "ok", "task": "lift", "top": {"valid": True},
+                "plan": {"n_grasps": 3},
+                "flags": {"success": success, "targets": ["body"], "task_aligned": aligned},
+                "execution": {"touching_both": touching,
+                              "closing": {"n_points": [2, 3], "touched": ["body", "rim"]}}}
+
+    out = failure_breakdown([row(False, False), row(False, True), row(False, True),
+                             row(True, True), row(True, True, aligned=False)])
+    assert out["n"] == 5
+    assert out["outcomes"] == {"dropped / slipped": 1, "held, sagged below 0.1 m": 2,
+                               "held, wrong region": 1, "held, task-aligned": 1}
+    assert out["wrong_regions"] == {"lift: body/rim": 1}
