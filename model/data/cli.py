@@ -235,6 +235,45 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_import_acronym(args) -> int:
+    """Real ACRONYM grasp files (+ their meshes) -> object folders (``importer.py``)."""
+    from .importer import (OVERLAY_WARN, ImportConfig, ImportFailure, find_grasp_files,
+                           run_import)
+
+    try:
+        cfg = ImportConfig(mesh_root=args.mesh_root, out=args.out, regions=args.regions,
+                           shape_id=args.shape_id, category=args.category, up=args.up)
+        files = find_grasp_files(args.grasps, classes=args.classes, limit=args.limit)
+        cfg.check_files(files)
+    except ImportFailure as exc:
+        print(f"igsf-data import-acronym: {exc}", file=sys.stderr)
+        return 2
+
+    def report(row: dict) -> None:
+        if row["status"] == "failed":
+            tqdm.write(f"igsf-data import-acronym: {row['error']}", file=sys.stderr)
+        elif row.get("overlay", 0) > OVERLAY_WARN:
+            tqdm.write(f"igsf-data import-acronym: {row['object']}: the AffordanceNet shape "
+                       f"overlays the mesh poorly (mean distance {row['overlay']} bounding-"
+                       "sphere radii); check that both are the same model", file=sys.stderr)
+
+    rows = run_import(files, cfg, on_row=report)
+    n = {s: sum(r["status"] == s for r in rows) for s in ("imported", "kept", "failed")}
+    files_word = "grasp file" if len(rows) == 1 else "grasp files"
+    print(f"{len(rows)} {files_word}: {n['imported']} imported, {n['kept']} kept (already in "
+          f"{args.out}), {n['failed']} failed; log: {args.out / 'import_log.jsonl'}")
+    done = [r for r in rows if r["status"] == "imported"]
+    for r in done[:10]:
+        regions = ", ".join(f"{k} {v}" for k, v in r["regions"].items())
+        overlay = f", overlay {r['overlay']} at yaw {r['yaw_deg']}" if "overlay" in r else ""
+        print(f"  {r['object']}: {r['category']}, {r['faces']} faces ({regions}), "
+              f"{r['n_grasps']} grasps ({r['n_stable']} stable), regions from "
+              f"{r['regions_from']}{overlay}")
+    if len(done) > 10:
+        print(f"  ... and {len(done) - 10} more")
+    return 1 if n["failed"] else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="igsf-data", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -290,6 +329,37 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--candidates", type=int, default=200)
     add_workers(sp)
     sp.set_defaults(fn=cmd_demo)
+
+    sp = sub.add_parser(
+        "import-acronym",
+        help="object folders from real ACRONYM grasp files and their ShapeNetSem meshes",
+        description="Turn real ACRONYM grasp files into object folders (see docs/real_data.md): "
+                    "the scaled mesh is stood up along +z on z = 0 (the same rigid transform "
+                    "moves the grasps), its faces get regions, and object.json, one OBJ per "
+                    "region and grasps.h5 are written. Existing folders are kept.")
+    sp.add_argument("--grasps", type=Path, required=True,
+                    help="an ACRONYM .h5 grasp file, or a folder of them")
+    sp.add_argument("--mesh-root", type=Path, required=True,
+                    help="folder the files' object/file paths are looked up under "
+                         "(as written, without a leading meshes/, or by file name)")
+    sp.add_argument("--out", type=Path, required=True, help="data folder to write")
+    sp.add_argument("--regions", type=Path, default=None,
+                    help="per-face regions: a .npy of region names or indices, a folder of "
+                         "<grasp file stem>.npy / <mesh stem>.npy, or a 3D AffordanceNet "
+                         "pickle (with --shape-id); default: every face is body")
+    sp.add_argument("--shape-id", default=None,
+                    help="the 3D AffordanceNet shape_id whose labels --regions transfers")
+    sp.add_argument("--category", default=None,
+                    help="category for object.json (default: the ShapeNetSem class, "
+                         "lower-cased: Mug -> mug)")
+    sp.add_argument("--classes", type=lambda s: [c for c in s.split(",") if c], default=None,
+                    help="only grasp files of these ACRONYM classes, comma-separated "
+                         "(the file-name prefix: Mug,Bottle)")
+    sp.add_argument("--up", default="z", choices=["x", "y", "z", "-x", "-y", "-z"],
+                    help="the models' up axis in their own frame (default z, as most "
+                         "ShapeNetSem models)")
+    sp.add_argument("--limit", type=int, default=None, help="only the first N grasp files")
+    sp.set_defaults(fn=cmd_import_acronym)
     return p
 
 
