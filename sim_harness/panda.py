@@ -317,8 +317,15 @@ class PandaArm(_Robot):
     def __init__(self, scene: Scene, cfg: ControlConfig | None = None, base=ROBOT_BASE):
         p, kw = scene.p, scene.kw
         self.scene, self.cfg = scene, cfg or ControlConfig()
+        # Collision shapes only: parsing the arm's visual meshes took most of a trial's
+        # setup (1.5 s of 1.7 s here), and the camera only has to see the object (it
+        # renders while the arm waits at home; the object mask ignores everything else).
         self.body = p.loadURDF(
-            "franka_panda/panda.urdf", basePosition=list(base), useFixedBase=True, **kw
+            "franka_panda/panda.urdf",
+            basePosition=list(base),
+            useFixedBase=True,
+            flags=p.URDF_IGNORE_VISUAL_SHAPES,
+            **kw,
         )
         self.fingers = ARM_FINGERS
         info = [p.getJointInfo(self.body, j, **kw) for j in ARM_JOINTS]
@@ -480,7 +487,13 @@ class PandaArm(_Robot):
         if self._ghost is None:
             from model.data.physics import hand_urdf_path
 
-            g = p.loadURDF(str(hand_urdf_path()), basePosition=[0, 0, -5], useFixedBase=True, **kw)
+            g = p.loadURDF(
+                str(hand_urdf_path()),
+                basePosition=[0, 0, -5],
+                useFixedBase=True,
+                flags=p.URDF_IGNORE_VISUAL_SHAPES,
+                **kw,
+            )
             for link in range(-1, p.getNumJoints(g, **kw)):
                 p.setCollisionFilterGroupMask(g, link, 0, 0, **kw)
             for j in range(p.getNumJoints(g, **kw)):
@@ -566,6 +579,7 @@ class FloatingHand(_Robot):
             basePosition=self._parked[0],
             baseOrientation=self._parked[1],
             useFixedBase=False,
+            flags=p.URDF_IGNORE_VISUAL_SHAPES,
             **kw,
         )
         names = {

@@ -17,7 +17,7 @@ pybullet is imported where a scene is made (STYLE §6).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -247,11 +247,20 @@ class Scene:
         return done / self.cfg.rate
 
     # ------------------------------------------------------------------ camera
-    def render(self, camera_T: np.ndarray):
+    def render(self, camera_T: np.ndarray, roi=None):
         """Depth buffer ``(H, W)`` and segmentation ``(H, W)`` from ``camera_T``, with the
-        view and projection matrices (row-major) it was rendered with."""
+        view and projection matrices (row-major) it was rendered with.
+
+        ``roi = (u0, v0, u1, v1)`` (inclusive pixel bounds) renders only that window of the
+        full image: the same focal length and pixel grid, the principal point shifted, so
+        every pixel inside it is the pixel the full image would have had there. The
+        matrices returned are the window's, so :func:`backproject` needs no offset."""
         cam = self.cfg.camera
         intr = cam.intrinsics
+        if roi is not None:
+            u0, v0, u1, v1 = (int(x) for x in roi)
+            intr = replace(intr, cx=intr.cx - u0, cy=intr.cy - v0,
+                           width=u1 - u0 + 1, height=v1 - v0 + 1)
         view = view_matrix(camera_T)
         proj = projection_matrix(intr, cam.near, cam.far)
         _, _, _, depth, seg = self.p.getCameraImage(
@@ -266,20 +275,50 @@ class Scene:
         seg = np.asarray(seg, dtype=np.int64).reshape(intr.height, intr.width)
         return depth, seg, view, proj
 
+    def object_roi(self, camera_T: np.ndarray, body: int, pad: int = 8):
+        """The pixel window ``(u0, v0, u1, v1)`` of the full image that holds ``body``'s
+        bounding box (plus ``pad`` pixels), or ``None`` when the box reaches behind the
+        camera's near plane (then the whole image is rendered)."""
+        cam = self.cfg.camera
+        intr = cam.intrinsics
+        lo, hi = (np.asarray(v, dtype=np.float64) for v in self.p.getAABB(body, **self.kw))
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                            for z in (lo[2], hi[2])])
+        inv = np.linalg.inv(np.asarray(camera_T, dtype=np.float64))
+        c = corners @ inv[:3, :3].T + inv[:3, 3]
+        if (c[:, 2] <= cam.near).any():
+            return None
+        u = intr.fx * c[:, 0] / c[:, 2] + intr.cx
+        v = intr.fy * c[:, 1] / c[:, 2] + intr.cy
+        u0 = max(int(np.floor(u.min())) - pad, 0)
+        v0 = max(int(np.floor(v.min())) - pad, 0)
+        u1 = min(int(np.ceil(u.max())) + pad, intr.width - 1)
+        v1 = min(int(np.ceil(v.max())) + pad, intr.height - 1)
+        if u0 > u1 or v0 > v1:  # entirely outside the image: nothing to see
+            return (0, 0, 7, 7)
+        return (u0, v0, u1, v1)
+
     def capture(
         self,
         camera_T: np.ndarray,
         rng: np.random.Generator,
         body: int | None = None,
+        crop: bool = True,
     ) -> Capture:
         """Render, keep the pixels of ``body`` (default: the object) in the segmentation
-        mask, back-project them to the world frame and add depth noise."""
+        mask, back-project them to the world frame and add depth noise. ``crop`` renders
+        only the window around the body (:meth:`object_roi`)."""
         import time
 
         t0 = time.perf_counter()
-        depth, seg, view, proj = self.render(camera_T)
         body = self.body if body is None else body
+        # Only the object's window is rendered (the renderer's cost grows with pixels,
+        # and the object covers a small part of the image); the pixels are the same.
+        roi = self.object_roi(camera_T, body) if crop else None
+        depth, seg, view, proj = self.render(camera_T, roi)
         pts, pix = backproject(depth, seg == body, view, proj)
+        if roi is not None:
+            pix = pix + np.array([roi[0], roi[1]], dtype=np.int64)
         pts = add_depth_noise(pts, camera_T, self.cfg.camera.depth_noise, rng)
         return Capture(
             points=pts.astype(np.float32),

@@ -78,3 +78,24 @@ def test_depth_noise_moves_points_along_their_rays():
     np.testing.assert_allclose(intr.project(to_cam(noisy)), intr.project(to_cam(pts)), atol=1e-6)
     dz = to_cam(noisy)[:, 2] - to_cam(pts)[:, 2]
     assert 0.0015 < dz.std() < 0.0025
+
+
+def test_the_object_window_gives_the_full_image_pixels():
+    """Rendering only the object's window (the default) sees the same pixels at the same
+    depths as rendering the whole image."""
+    sc, body, centre, half = _box_scene()
+    try:
+        for eye in ([0.2, -0.2, 0.9], [0.9, 0.4, 0.7], [0.55, 0.1, 1.0]):
+            cam = look_at(eye, centre)
+            roi = sc.object_roi(cam, body)
+            assert roi is not None and (roi[2] - roi[0] + 1) * (roi[3] - roi[1] + 1) < 640 * 480 / 4
+            full = sc.capture(cam, np.random.default_rng(0), body=body, crop=False)
+            crop = sc.capture(cam, np.random.default_rng(0), body=body)
+            a = {tuple(px): pt for px, pt in zip(full.pixels, full.points)}
+            b = {tuple(px): pt for px, pt in zip(crop.pixels, crop.points)}
+            common = set(a) & set(b)
+            assert len(common) >= 0.99 * max(len(a), len(b))
+            diff = np.array([np.abs(a[k] - b[k]).max() for k in common])
+            assert np.quantile(diff, 0.99) < 1e-4
+    finally:
+        sc.close()
