@@ -604,6 +604,11 @@ class FloatingHand(_Robot):
         )
         self.open_fingers()
 
+    def hand_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World pose of the hand's base: position (3,), quaternion xyzw (4,)."""
+        pos, orn = self.scene.p.getBasePositionAndOrientation(self.body, **self.scene.kw)
+        return np.asarray(pos), np.asarray(orn)
+
     def _place(self, pos, orn) -> None:
         p, kw = self.scene.p, self.scene.kw
         p.resetBasePositionAndOrientation(self.body, list(pos), list(orn), **kw)

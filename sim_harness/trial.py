@@ -371,6 +371,8 @@ class TrialRunner:
         closing["other_links"] = robot.other_contacts(body)
         closing["moved_mm"] = _r(1000 * abs(sc.object_com_height() - z0), 2)
 
+        hand0 = robot.hand_pose()[0]
+        orn0 = sc.p.getBasePositionAndOrientation(body, **sc.kw)[1]
         heights: list[list[float]] = []
         every = max(1, sc.steps(ctl.sample_every))
         early = False
@@ -406,10 +408,16 @@ class TrialRunner:
         rise = sc.object_com_height() - z0
         touching = robot.touching_both(body)
         success = bool(touching and rise >= ctl.lift_height - ctl.rise_tolerance)
+        # What the hand did and how far the object turned in it, from closing to the end:
+        # tells an object that pivoted in the grasp from one the hand never lifted.
+        orn1 = sc.p.getBasePositionAndOrientation(body, **sc.kw)[1]
+        dq = abs(float(np.dot(orn0, orn1)))
         return {
             "closing": closing,
             "heights": heights,
             "rise": _r(rise),
+            "hand_rise": _r(float(robot.hand_pose()[0][2] - hand0[2])),
+            "object_turn_deg": _r(float(np.degrees(2 * np.arccos(min(dq, 1.0)))), 2),
             "touching_both": touching,
             "success": success,
             "early_stop": early,

@@ -45,6 +45,9 @@ def test_good_grasp_lifts_and_holds(runner, cylinder_folder):
     assert reach.ok, reach.reason
     assert ex["success"] and ex["touching_both"]
     assert ex["rise"] >= 0.1 - 0.005
+    # The hand went up the full lift, and the object did not turn in it.
+    assert ex["hand_rise"] == pytest.approx(0.1, abs=0.005)
+    assert ex["object_turn_deg"] < 3.0
     assert ex["closing"]["touched"] == ["body", "body"]
     # The fingers closed on the 5 cm cylinder, not past it.
     assert 0.045 < ex["closing"]["width"] < 0.06
