@@ -54,6 +54,22 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/planner_latency.py --weights model/weights/igsf_compact.safetensors
 	$(BIN)/python benchmarks/load.py --clients 1,8 --seconds 30
 
+## Optional (not in test/CI): IGSF vs Contact-GraspNet latency, one process, own .venv-cgn (first build ~15 min: torch-cluster from source).
+CGN_VENV := .venv-cgn
+$(CGN_VENV)/.installed: pyproject.toml constraints.txt constraints-cgn.txt
+	test -x $(CGN_VENV)/bin/python || $(PY) -m venv $(CGN_VENV)
+	$(CGN_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(CGN_VENV)/bin/python -m pip install --quiet -c constraints.txt -c constraints-cgn.txt -e . \
+		setuptools wheel pyyaml torch-geometric meshcat importlib-resources
+	MAX_JOBS=1 FORCE_ONLY_CPU=1 nice -n 19 $(CGN_VENV)/bin/python -m pip install --quiet \
+		--no-build-isolation -c constraints.txt -c constraints-cgn.txt torch-cluster
+	$(CGN_VENV)/bin/python -m pip install --quiet --no-deps -c constraints-cgn.txt cgn-pytorch
+	touch $@
+
+.PHONY: bench-cgn
+bench-cgn: $(CGN_VENV)/.installed
+	nice -n 19 $(CGN_VENV)/bin/python benchmarks/cgn_compare.py
+
 ## Regenerate openapi.json from the app (a test fails when it is stale).
 openapi: $(STAMP)
 	$(BIN)/python -m service.openapi openapi.json
