@@ -60,7 +60,7 @@ $(CGN_VENV)/.installed: pyproject.toml constraints.txt constraints-cgn.txt
 	test -x $(CGN_VENV)/bin/python || $(PY) -m venv $(CGN_VENV)
 	$(CGN_VENV)/bin/python -m pip install --quiet --upgrade pip
 	$(CGN_VENV)/bin/python -m pip install --quiet -c constraints.txt -c constraints-cgn.txt -e . \
-		setuptools wheel pyyaml torch-geometric meshcat importlib-resources
+		setuptools wheel pyyaml pytest pybullet torch-geometric meshcat importlib-resources
 	MAX_JOBS=1 FORCE_ONLY_CPU=1 nice -n 19 $(CGN_VENV)/bin/python -m pip install --quiet \
 		--no-build-isolation -c constraints.txt -c constraints-cgn.txt torch-cluster
 	$(CGN_VENV)/bin/python -m pip install --quiet --no-deps -c constraints-cgn.txt cgn-pytorch
