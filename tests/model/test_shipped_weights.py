@@ -82,3 +82,18 @@ def test_feasible_grasps_further_down_the_ranking_are_still_found(planner, mug):
     assert len(out) == 5
     assert (out.collision_free & out.inside).all()
     assert (np.diff(out.scores) <= 1e-12).all()
+
+
+@pytest.mark.parametrize("path", sorted(DEFAULT_WEIGHTS.parent.glob("*.safetensors")),
+                         ids=lambda p: p.stem)
+def test_every_shipped_weights_file_loads_with_its_card(path):
+    """Each shipped file (the default and the ablation variants) has a card whose sha256
+    matches, the config it names, and the validation metrics it was shipped with."""
+    from model.weights import load_checked
+
+    net, card = load_checked(path)
+    assert card["file"] == path.name
+    assert net.cfg.variant == card["config_name"]
+    for key in ("stability_ap", "top1_precision", "top1_task_alignment_mean", "feasible_share"):
+        assert key in card["metrics"], key
+    assert card["train_command"] and card["data_command"] and card["notes"]
