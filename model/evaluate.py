@@ -85,6 +85,10 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
     - ``top1_task_alignment_visible[task]``: the same, with the targets chosen from the
       regions visible in the view (at least 2 % of its points) rather than on the whole
       object, so a handle hidden behind the mug does not count against the planner;
+    - ``top1_task_alignment_ceiling[task]``: the share of objects with at least one
+      ground-truth stable grasp whose two fingers both touch target regions: what a
+      perfect planner could reach (a bottle has no rim to drink from; a bowl's body is
+      wider than the open hand);
     - ``feasible_share``: returned grasps flagged collision-free and inside (the planner's
       own checks), and ``mesh_collision_free_share``: the same grasps checked against the
       object's true mesh with the real hand geometry.
@@ -100,11 +104,17 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
     prec, feas, mesh_ok = [], [], []
     align: dict[str, list[float]] = {t: [] for t in tasks}
     align_vis: dict[str, list[float]] = {t: [] for t in tasks}
+    ceiling: dict[str, list[float]] = {t: [] for t in tasks}
     for folder in tqdm(list(folders), desc="planner eval", disable=not progress):
         obj = LabelledObject.load(folder)
         gs = read_acronym_h5(folder / "grasps.h5")
         stable = gs.centres[gs.success]
         present = obj.regions
+        if gs.touched_regions is not None:
+            touched = gs.touched_regions[gs.success]
+            for task in tasks:
+                idx = [REGIONS.index(r) for r in onto.select_targets(task, present)]
+                ceiling[task].append(float(len(idx) > 0 and np.isin(touched, idx).all(1).any()))
         views = load_views(folder)
         for v in views[:views_per_object]:
             if len(v.points) < 64:
@@ -143,6 +153,8 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
         "top1_task_alignment_mean": float(np.nanmean(list(per_task.values()))),
         "top1_task_alignment_visible": per_task_vis,
         "top1_task_alignment_visible_mean": float(np.nanmean(list(per_task_vis.values()))),
+        "top1_task_alignment_ceiling": {t: (float(np.mean(v)) if v else float("nan"))
+                                        for t, v in ceiling.items()},
         "feasible_share": float(np.mean(feas)) if feas else float("nan"),
         "mesh_collision_free_share": float(np.mean(mesh_ok)) if mesh_ok else float("nan"),
         "plans": len(prec),
@@ -192,6 +204,9 @@ def main(argv=None) -> int:
                      for t, v in report["top1_task_alignment"].items()})
         flat.update({f"top1_task_alignment_visible_{t}": v
                      for t, v in report["top1_task_alignment_visible"].items()})
+        ceil = report["top1_task_alignment_ceiling"]
+        flat.update({f"top1_task_alignment_ceiling_{t}": v for t, v in ceil.items()})
+        flat["top1_task_alignment_ceiling_mean"] = float(np.nanmean(list(ceil.values())))
         card["metrics"] = {**card.get("metrics", {}), **flat}
         write_card(a.weights, card)
     return 0
