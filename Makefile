@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DATA ?= data
 WORKERS ?= 2
 
-.PHONY: setup serve demo test test-fast lint fuzz bench openapi proto data-test data-train train clean
+.PHONY: setup serve demo test test-fast lint fuzz bench protocol openapi proto data-test data-train train clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -53,6 +53,10 @@ fuzz: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/planner_latency.py --weights model/weights/igsf_compact.safetensors
 	$(BIN)/python benchmarks/load.py --clients 1,8 --seconds 30
+
+## The simulation protocol (igsf + task_agnostic x10 trials, the rest x2) and its report in reports/.
+protocol: $(STAMP)
+	BIN=$(BIN) benchmarks/protocol.sh
 
 ## Optional (not in test/CI): IGSF vs Contact-GraspNet latency, one process, own .venv-cgn (first build ~15 min: torch-cluster from source).
 CGN_VENV := .venv-cgn
