@@ -11,7 +11,10 @@
   on this object.
 - INSIDE: % of trials whose grasp centre lies inside the object's mesh boundary (its
   convex hull). Here ``inside``: the executed grasp (else the top returned one), in the
-  object frame at the start pose.
+  object frame at the start pose, inside the hull to within ``INSIDE_TOLERANCE`` (2 mm,
+  twice the camera's depth noise): a grasp on a rim or a lip has its centre on the hull's
+  boundary, and in a first full run 99 % of the centres counted outside with no
+  tolerance lay less than 2 mm out (median 0.4 mm).
 - Kinematic validity: % of returned top grasps that are collision-free and reachable by
   IK within 5 mm / 3°. Here ``kinematic_valid``: the rank-0 grasp or its 180° twin.
 - Pose MSE (m²), over successful trials: squared distance from the executed grasp
@@ -123,9 +126,14 @@ def task_aligned(touched: Sequence[str | None], targets: Sequence[str]) -> bool:
     return all(r is not None and r in targets for r in touched)
 
 
-def inside_hull(point: np.ndarray, hull: np.ndarray, tol: float = 1e-9) -> bool:
+#: How far outside the hull (m) a grasp centre still counts as inside (see INSIDE above).
+INSIDE_TOLERANCE = 0.002
+
+
+def inside_hull(point: np.ndarray, hull: np.ndarray, tol: float = INSIDE_TOLERANCE) -> bool:
     """Whether ``point (3,)`` lies in the convex hull given as half-spaces
-    ``hull (F, 4)``: ``n · p + d <= tol`` for every facet (scipy's ``equations``)."""
+    ``hull (F, 4)`` (unit normals, scipy's ``equations``) to within ``tol`` metres:
+    ``n · p + d <= tol`` for every facet."""
     p = np.asarray(point, dtype=np.float64).reshape(3)
     if not np.all(np.isfinite(p)):
         return False

@@ -46,7 +46,7 @@ DEFINITIONS = [
     (
         "INSIDE",
         "% of trials whose grasp centre (executed grasp, else the top returned one) "
-        "lies inside the object's convex hull",
+        "lies inside the object's convex hull (to within 2 mm, twice the depth noise)",
     ),
     (
         "Kin. validity",

@@ -54,7 +54,10 @@ def test_inside_hull_of_a_cube():
     hull = ConvexHull(cube).equations
     assert inside_hull([0.05, 0.05, 0.05], hull)
     assert inside_hull([0.0999, 0.001, 0.05], hull)
-    assert not inside_hull([0.05, 0.05, 0.1001], hull)
+    # On the boundary to within the 2 mm tolerance (a rim grasp) counts; beyond it not.
+    assert inside_hull([0.05, 0.05, 0.1015], hull)
+    assert not inside_hull([0.05, 0.05, 0.1025], hull)
+    assert not inside_hull([0.05, 0.05, 0.1001], hull, tol=0.0)
     assert not inside_hull([-0.01, 0.05, 0.05], hull)
     assert not inside_hull([np.nan, 0.05, 0.05], hull)
 
