@@ -342,22 +342,34 @@ class PandaHand:
                         slab
                         & (raw[0] >= (hull.lo[0] - margin + x0).astype(f32))
                         & (raw[0] <= (hull.hi[0] + margin + x0).astype(f32))
+                        & ~out[None, s:e]  # a pose that already collides needs no more tests
                     )
                     jp, ip = np.nonzero(box)  # point, pose (within the chunk)
                     if len(ip) == 0:
                         continue
-                    q = np.stack(
-                        [raw[0][jp, ip] - x0[ip], raw[1][jp, ip] - shift[1][ip],
-                         raw[2][jp, ip] - shift[2][ip]],
-                        axis=1,
-                    )
-                    sel = np.arange(len(ip))
-                    # Planes in blocks, largest facets first: most points leave early.
-                    for a, b in hull.blocks:
-                        sel = sel[np.all(q[sel] @ a.T + b <= margin, axis=1)]
-                        if len(sel) == 0:
-                            break
-                    out[s + ip[sel]] = True
+                    # A pose deep in the cloud has thousands of points in the box and one
+                    # inside the hull settles it: test a few per pose first, then the rest
+                    # only for the poses still undecided.
+                    order = np.argsort(ip, kind="stable")
+                    jp, ip = jp[order], ip[order]
+                    rank = np.arange(len(ip)) - np.searchsorted(ip, ip, side="left")
+                    for stage in (rank < 16, rank >= 16):
+                        idx = np.nonzero(stage & ~out[s + ip])[0]
+                        if len(idx) == 0:
+                            continue
+                        ji, ii = jp[idx], ip[idx]
+                        q = np.stack(
+                            [raw[0][ji, ii] - x0[ii], raw[1][ji, ii] - shift[1][ii],
+                             raw[2][ji, ii] - shift[2][ii]],
+                            axis=1,
+                        )
+                        sel = np.arange(len(ii))
+                        # Planes in blocks, largest facets first: most points leave early.
+                        for a, b in hull.blocks:
+                            sel = sel[np.all(q[sel] @ a.T + b <= margin, axis=1)]
+                            if len(sel) == 0:
+                                break
+                        out[s + ii[sel]] = True
         return out[:1] if single else out
 
     # ------------------------------------------------------------------- queries

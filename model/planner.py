@@ -363,6 +363,11 @@ class Planner:
         parts = []
         n_ok = 0
         params = self.ontology.refine_params(item.task) if do_refine else None
+        region = None
+        if do_refine:
+            from .refine import task_region
+
+            region = task_region(pts, task_map, params)
         step = max(1, self.candidates_per_request)
         for s0 in range(0, len(order), step):
             top = order[s0:s0 + step]
@@ -372,7 +377,7 @@ class Planner:
                     return self._grasp_affordance(ps, w_[idx], pts, task_map)
 
                 r = refine(p_, st_, pts, task_map, cons, params, affordance=a_of,
-                           current_affordance=a_)
+                           current_affordance=a_, region=region)
                 p_, ref_ = r.poses, r.refined
                 fl = {"collision_free": r.collision_free, "inside": r.inside,
                       "above_support": r.above_support}

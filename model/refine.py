@@ -103,11 +103,16 @@ def turn_approach(r: np.ndarray, direction: np.ndarray, max_angle: float) -> np.
     s = np.linalg.norm(axis, axis=1)
     c = np.clip(z @ direction, -1.0, 1.0)
     angle = np.minimum(np.arctan2(s, c), max_angle)
-    for k in np.nonzero(s > 1e-9)[0]:
-        a = axis[k] / s[k]
-        kx = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-        delta = np.eye(3) + np.sin(angle[k]) * kx + (1 - np.cos(angle[k])) * kx @ kx
-        out[k] = delta @ out[k]
+    live = s > 1e-9
+    if live.any():  # Rodrigues' formula for every grasp at once
+        a = axis[live] / s[live, None]
+        kx = np.zeros((len(a), 3, 3))
+        kx[:, 0, 1], kx[:, 0, 2] = -a[:, 2], a[:, 1]
+        kx[:, 1, 0], kx[:, 1, 2] = a[:, 2], -a[:, 0]
+        kx[:, 2, 0], kx[:, 2, 1] = -a[:, 1], a[:, 0]
+        th = angle[live][:, None, None]
+        delta = np.eye(3) + np.sin(th) * kx + (1.0 - np.cos(th)) * (kx @ kx)
+        out[live] = delta @ out[live]
     return project_to_so3(out)
 
 
@@ -175,7 +180,8 @@ class RefineResult:
 def refine(poses: np.ndarray, stability: np.ndarray, points: np.ndarray, task_map: np.ndarray,
            constraints: Constraints, params: RefineParams,
            affordance: Optional[Callable[[np.ndarray, np.ndarray], np.ndarray]] = None,
-           current_affordance: Optional[np.ndarray] = None) -> RefineResult:
+           current_affordance: Optional[np.ndarray] = None,
+           region: Optional[Region] = None) -> RefineResult:
     """Refine candidate grasps ``poses (K, 4, 4)`` toward the task region of the cloud.
 
     Parameters
@@ -189,6 +195,8 @@ def refine(poses: np.ndarray, stability: np.ndarray, points: np.ndarray, task_ma
         is kept only when it does not lower it
     current_affordance : optional ``(K,)`` ``A(G)`` of the input grasps, when the caller
         already has it (otherwise ``affordance`` computes it)
+    region : the task region (:func:`task_region`) when the caller already has it, so
+        that refining candidates in several chunks clusters the cloud once
     """
     poses = np.asarray(poses, dtype=np.float64)
     k = len(poses)
@@ -198,7 +206,8 @@ def refine(poses: np.ndarray, stability: np.ndarray, points: np.ndarray, task_ma
                           flags["inside"], flags["above_support"], None)
     if k == 0:
         return result
-    region = task_region(points, task_map, params)
+    if region is None:
+        region = task_region(points, task_map, params)
     result.region = region
     if region is None:
         result.reason = "no task-affordance region above the threshold; grasps left unrefined"

@@ -1,5 +1,7 @@
 """Dynamic micro-batching: requests that arrive within a few milliseconds share one
-forward pass. Inference runs on one worker thread, off the event loop."""
+forward pass. Inference runs on worker threads, off the event loop: ``workers`` batches
+may run at once (PyTorch and most of numpy release the GIL, so two workers keep two CPU
+cores busy where one batch at a time would leave one idle)."""
 from __future__ import annotations
 
 import asyncio
@@ -23,19 +25,22 @@ class _Job:
 
 class MicroBatcher:
     """Collects submitted items into batches of at most ``max_batch`` and runs
-    ``fn(items) -> results`` (same order) on a single worker thread."""
+    ``fn(items) -> results`` (same order) on ``workers`` worker threads."""
 
     def __init__(self, fn: Callable[[Sequence[Any]], list], *, max_batch: int = 8,
                  max_wait_s: float = 0.003, max_queue: int = 64,
-                 on_batch: Callable[[int], None] | None = None):
+                 on_batch: Callable[[int], None] | None = None, workers: int = 1):
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
         self.fn = fn
         self.max_batch = max_batch
         self.max_wait_s = max_wait_s
         self.max_queue = max_queue
         self.on_batch = on_batch
         self._queue: asyncio.Queue[_Job] | None = None
-        self._task: asyncio.Task | None = None
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="igsf-infer")
+        self.workers = workers
+        self._tasks: list[asyncio.Task] = []
+        self._executor = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="igsf-infer")
         self._in_flight = 0
         self._closing = False
 
@@ -46,7 +51,8 @@ class MicroBatcher:
 
     def start(self) -> None:
         self._queue = asyncio.Queue()
-        self._task = asyncio.get_running_loop().create_task(self._run())
+        loop = asyncio.get_running_loop()
+        self._tasks = [loop.create_task(self._run()) for _ in range(self.workers)]
 
     async def submit(self, item: Any) -> Any:
         if self._queue is None or self._closing:
@@ -81,7 +87,7 @@ class MicroBatcher:
             live = [j for j in batch if not j.future.cancelled()]
             if not live:
                 continue
-            self._in_flight = len(live)
+            self._in_flight += len(live)
             if self.on_batch:
                 self.on_batch(len(live))
             try:
@@ -98,12 +104,13 @@ class MicroBatcher:
                     if not j.future.done():
                         j.future.set_exception(exc)
             finally:
-                self._in_flight = 0
+                self._in_flight -= len(live)
 
     async def close(self) -> None:
         """Stop accepting, finish what is queued and in flight, then stop the worker."""
         self._closing = True
-        if self._queue is not None and self._task is not None:
-            self._queue.put_nowait(None)
-            await self._task
+        if self._queue is not None and self._tasks:
+            for _ in self._tasks:  # one shutdown sentinel per worker
+                self._queue.put_nowait(None)
+            await asyncio.gather(*self._tasks)
         self._executor.shutdown(wait=True)

@@ -95,3 +95,31 @@ def test_close_finishes_queued_work():
         return [f.result() for f in futs]
 
     assert run(go()) == [0, 1, 2, 3, 4]
+
+
+def test_two_workers_run_two_batches_at_once_and_close_cleanly():
+    """With workers=2 a second batch starts while the first is still computing; both
+    finish, results keep their order, and close() stops both workers."""
+    running, peak, lock = [0], [0], threading.Lock()
+    both = threading.Barrier(2, timeout=5)
+
+    def fn(items):
+        with lock:
+            running[0] += 1
+            peak[0] = max(peak[0], running[0])
+        both.wait()  # only returns when two batches are in flight together
+        with lock:
+            running[0] -= 1
+        return [x + 1 for x in items]
+
+    async def go():
+        b = MicroBatcher(fn, max_batch=1, max_wait_s=0.0, workers=2)
+        b.start()
+        out = await asyncio.gather(*(b.submit(i) for i in range(4)))
+        await b.close()
+        return out, b.depth
+
+    out, depth = run(go())
+    assert out == [1, 2, 3, 4] and peak[0] == 2 and depth == 0
+    with pytest.raises(ValueError):
+        MicroBatcher(lambda items: items, workers=0)
