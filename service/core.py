@@ -58,6 +58,7 @@ class PlanService:
         for name, planner in self.planners.items():
             b = MicroBatcher(planner.plan_batch, max_batch=self.settings.max_batch,
                              max_wait_s=self.settings.batch_wait_ms / 1000.0,
+                             workers=self.settings.workers,
                              max_queue=self.settings.max_queue,
                              on_batch=self.metrics.batch_size.observe)
             b.start()
