@@ -37,7 +37,7 @@ class Settings(BaseSettings):
     max_queue: int = Field(default=64, ge=1)
     max_batch: int = Field(default=8, ge=1)
     batch_wait_ms: float = Field(default=3.0, ge=0.0)
-    workers: int = Field(default=1, ge=1, le=64,
+    workers: int = Field(default=2, ge=1, le=64,
                          description="Inference threads per hosted model (batches run at once).")
     deadline_s: float = Field(default=30.0, gt=0.0)
     ontology: Path | None = Field(default=None, description="Task ontology JSON file.")
