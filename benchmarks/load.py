@@ -39,11 +39,19 @@ def rss_mb(pid: int) -> float:
     return float("nan")
 
 
-async def run_clients(url: str, bodies: list[dict], clients: int, seconds: float) -> dict:
+async def run_clients(url: str, bodies: list[dict], clients: int, seconds: float,
+                      pid: int | None = None, rss_every: float = 10.0) -> dict:
     import httpx
 
     lat, errors, codes = [], 0, {}
-    stop = time.perf_counter() + seconds
+    start = time.perf_counter()
+    stop = start + seconds
+    rss: list[list[float]] = []
+
+    async def sample_rss() -> None:  # the server's memory over the run (leak check)
+        while pid is not None and time.perf_counter() < stop:
+            rss.append([round(time.perf_counter() - start, 1), round(rss_mb(pid), 1)])
+            await asyncio.sleep(rss_every)
 
     async def worker(k: int) -> None:
         nonlocal errors
@@ -63,13 +71,18 @@ async def run_clients(url: str, bodies: list[dict], clients: int, seconds: float
                 i += clients
 
     t0 = time.perf_counter()
+    sampler = asyncio.ensure_future(sample_rss())
     await asyncio.gather(*(worker(k) for k in range(clients)))
     wall = time.perf_counter() - t0
+    sampler.cancel()
+    if pid is not None:
+        rss.append([round(time.perf_counter() - start, 1), round(rss_mb(pid), 1)])
     a = np.asarray(lat) * 1000.0 if lat else np.asarray([np.nan])
     return {"clients": clients, "seconds": round(wall, 1), "requests": len(lat) + errors,
             "ok": len(lat), "errors": errors, "status_codes": codes,
             "rps": len(lat) / wall, "p50_ms": float(np.percentile(a, 50)),
-            "p95_ms": float(np.percentile(a, 95)), "p99_ms": float(np.percentile(a, 99))}
+            "p95_ms": float(np.percentile(a, 95)), "p99_ms": float(np.percentile(a, 99)),
+            "rss_mb_samples": rss}
 
 
 def main() -> int:
@@ -101,7 +114,7 @@ def main() -> int:
         asyncio.run(run_clients(url, bodies, 1, 3.0))  # warm-up
         rss_before = rss_mb(server.pid)
         for n in [int(x) for x in a.clients.split(",")]:
-            r = asyncio.run(run_clients(url, bodies, n, a.seconds))
+            r = asyncio.run(run_clients(url, bodies, n, a.seconds, pid=server.pid))
             r["rss_mb_after"] = rss_mb(server.pid)
             runs.append(r)
             print(json.dumps(r))
@@ -122,6 +135,11 @@ def main() -> int:
         lines.append(f"| {r['clients']} | {r['seconds']} | {r['ok']} | {r['errors']} | "
                      f"{r['rps']:.1f} | {r['p50_ms']:.0f} | {r['p95_ms']:.0f} | {r['p99_ms']:.0f}"
                      f" | {r['rss_mb_after']:.0f} |")
+    for r in runs:
+        smp = r["rss_mb_samples"]
+        if len(smp) >= 3:
+            lines += ["", f"Server RSS over the {r['clients']}-client run (s: MB): "
+                      + ", ".join(f"{t:.0f}: {mb:.0f}" for t, mb in smp)]
     lines += ["", f"Targets: p50 < {TARGETS['p50_ms_1_client']:.0f} ms at 1 client, "
               f">= {TARGETS['rps_8_clients']:.0f} req/s at 8 clients, zero errors."]
     a.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
