@@ -263,7 +263,7 @@ def pip_installs(df: Dockerfile, stage: Stage) -> list[PipInstall]:
 def makefile_pip_install() -> PipInstall:
     """The pinned install line of the Makefile's .venv bootstrap, the one CI runs."""
     lines = [ln for ln in (ROOT / "Makefile").read_text().splitlines()
-             if "pip install" in ln and "constraints" in ln]
+             if "pip install" in ln and "-c constraints.txt" in ln and "$(BIN)/" in ln]
     assert len(lines) == 1, lines
     words = shlex.split(lines[0].strip())
     words[words.index("install") - 1] = "pip"  # `$(BIN)/python -m pip install`
