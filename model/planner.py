@@ -28,7 +28,7 @@ from .geometry import (
     quat_to_matrix, random_rotations,
 )
 from .gripper import PandaHand
-from .refine import Constraints, refine
+from .refine import NO_REGION_REASON, Constraints, refine, task_region
 
 MODES = ("igsf", "stability_only", "affordance_only", "random")
 
@@ -363,11 +363,11 @@ class Planner:
         parts = []
         n_ok = 0
         params = self.ontology.refine_params(item.task) if do_refine else None
-        region = None
-        if do_refine:
-            from .refine import task_region
-
+        if do_refine:  # one clustering for every chunk; no region means nothing to refine
             region = task_region(pts, task_map, params)
+            if region is None:
+                do_refine = False
+                reason = reason or NO_REGION_REASON
         step = max(1, self.candidates_per_request)
         for s0 in range(0, len(order), step):
             top = order[s0:s0 + step]
@@ -381,8 +381,9 @@ class Planner:
                 p_, ref_ = r.poses, r.refined
                 fl = {"collision_free": r.collision_free, "inside": r.inside,
                       "above_support": r.above_support}
-                reason = reason if s0 else r.reason
-                a_ = self._grasp_affordance(p_, w_, pts, task_map)
+                if ref_.any():  # only the moved grasps have a new A(G)
+                    a_ = a_.copy()
+                    a_[ref_] = self._grasp_affordance(p_[ref_], w_[ref_], pts, task_map)
                 sc_ = st_ + self.lam * a_
             else:
                 fl = cons.check(p_)
@@ -414,8 +415,6 @@ class Planner:
                            item: PlanItem):
         """One grasp per affordance cluster centroid: approach from outside the object
         onto the centroid, closing across the cluster's thinnest horizontal extent."""
-        from .refine import task_region
-
         if task_map is None:
             return np.zeros((0, 4, 4)), np.zeros(0)
         params = self.ontology.refine_params(item.task)

@@ -51,6 +51,10 @@ class RefineParams:
             raise ValueError("step, max_turn_deg must be >= 0; eps > 0; min_samples >= 1")
 
 
+#: Why a request's grasps were left unrefined when no region clears the threshold.
+NO_REGION_REASON = "no task-affordance region above the threshold; grasps left unrefined"
+
+
 @dataclass
 class Region:
     """The chosen affordance cluster: ``centroid (3,)``, ``members (P,)`` point indices."""
@@ -210,7 +214,7 @@ def refine(poses: np.ndarray, stability: np.ndarray, points: np.ndarray, task_ma
         region = task_region(points, task_map, params)
     result.region = region
     if region is None:
-        result.reason = "no task-affordance region above the threshold; grasps left unrefined"
+        result.reason = NO_REGION_REASON
         return result
     into = points.mean(0) - region.centroid
     n = np.linalg.norm(into)
