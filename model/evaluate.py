@@ -60,7 +60,7 @@ def evaluate_network(net, dataset, *, max_views: int = 200, device="cpu",
         ious = np.where(union > 0, inter / np.maximum(union, 1), np.nan)
         report["region_miou"] = float(np.nanmean(ious))
         report.update({f"iou_{name}": (None if np.isnan(v) else float(v))
-                       for name, v in zip(REGIONS, ious)})
+                       for name, v in zip(REGIONS, ious, strict=True)})
     report["stability_ap"] = average_precision(np.concatenate(scores), np.concatenate(labels))
     report["stability_positive_share"] = float(np.concatenate(labels).mean())
     report["grasp_coverage"] = float(np.mean(covs)) if covs else float("nan")
@@ -120,7 +120,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
             if len(v.points) < 64:
                 continue
             share = np.bincount(v.regions.astype(int), minlength=len(REGIONS)) / len(v.regions)
-            visible = tuple(r for r, s in zip(REGIONS, share) if s >= 0.02)
+            visible = tuple(r for r, s in zip(REGIONS, share, strict=True) if s >= 0.02)
             for task in tasks:
                 out = planner.plan(v.points, task, num_grasps=5)
                 if len(out) == 0:

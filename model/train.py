@@ -181,7 +181,8 @@ def train(tc: TrainConfig) -> dict:
             n_run += 1
             bar.update(1)
             if rank == 0 and step % tc.log_every == 0:
-                row = {"step": step, "epoch": epoch, "time_s": round(time.perf_counter() - t_start, 1),
+                row = {"step": step, "epoch": epoch,
+                       "time_s": round(time.perf_counter() - t_start, 1),
                        **{f"train_{k}": round(v / n_run, 5) for k, v in running.items()}}
                 log.write(json.dumps(row) + "\n")
                 log.flush()

@@ -162,7 +162,8 @@ def create_app(settings: Settings | None = None, planners: dict | None = None) -
     async def healthz() -> dict:
         return {"status": "ok"}
 
-    @app.get("/readyz", summary="Readiness: weights loaded", responses={503: {"model": ErrorResponse}})
+    @app.get("/readyz", summary="Readiness: weights loaded",
+             responses={503: {"model": ErrorResponse}})
     async def readyz(request: Request):
         svc = getattr(request.app.state, "service", None)
         if svc is None or not svc.ready:

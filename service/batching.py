@@ -93,7 +93,7 @@ class MicroBatcher:
             try:
                 results = await loop.run_in_executor(self._executor, self.fn,
                                                      [j.item for j in live])
-                for j, r in zip(live, results):
+                for j, r in zip(live, results, strict=False):
                     if not j.future.done():
                         if isinstance(r, BaseException):
                             j.future.set_exception(r)

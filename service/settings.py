@@ -12,7 +12,8 @@ from typing import Literal
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-DEFAULT_WEIGHTS = Path(__file__).resolve().parent.parent / "model" / "weights" / "igsf_compact.safetensors"
+DEFAULT_WEIGHTS = (Path(__file__).resolve().parent.parent / "model" / "weights"
+                   / "igsf_compact.safetensors")
 
 
 class Settings(BaseSettings):

@@ -34,7 +34,8 @@ def test_every_mode_returns_consistent_arrays(planner, cloud, mode):
         t = pose_to_matrix(out.poses)
         np.testing.assert_allclose(out.base_transforms[:, :3, 3],
                                    t[:, :3, 3] - 0.1034 * t[:, :3, 2], atol=1e-9)
-    assert out.points.shape == (planner.num_points, 3) and out.task_map.shape == (planner.num_points,)
+    assert out.points.shape == (planner.num_points, 3)
+    assert out.task_map.shape == (planner.num_points,)
     assert out.region_probs.shape == (planner.num_points, 5)
 
 

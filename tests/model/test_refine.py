@@ -162,4 +162,5 @@ def test_a_step_toward_a_ring_centroid_is_kept_only_if_it_stays_on_the_ring(hand
     assert a_of(blind.poses, np.arange(1))[0] < before
     assert a_of(checked.poses, np.arange(1))[0] >= before - 1e-9
     centre = np.array([0.0, 0.0, h - 0.005])
-    assert np.linalg.norm(checked.poses[0, :3, 3] - centre) <= np.linalg.norm(t[:3, 3] - centre) + 1e-9
+    d_after = np.linalg.norm(checked.poses[0, :3, 3] - centre)
+    assert d_after <= np.linalg.norm(t[:3, 3] - centre) + 1e-9

@@ -91,8 +91,8 @@ def test_the_object_window_gives_the_full_image_pixels():
             assert roi is not None and (roi[2] - roi[0] + 1) * (roi[3] - roi[1] + 1) < 640 * 480 / 4
             full = sc.capture(cam, np.random.default_rng(0), body=body, crop=False)
             crop = sc.capture(cam, np.random.default_rng(0), body=body)
-            a = {tuple(px): pt for px, pt in zip(full.pixels, full.points)}
-            b = {tuple(px): pt for px, pt in zip(crop.pixels, crop.points)}
+            a = {tuple(px): pt for px, pt in zip(full.pixels, full.points, strict=True)}
+            b = {tuple(px): pt for px, pt in zip(crop.pixels, crop.points, strict=True)}
             common = set(a) & set(b)
             assert len(common) >= 0.99 * max(len(a), len(b))
             diff = np.array([np.abs(a[k] - b[k]).max() for k in common])
