@@ -172,7 +172,7 @@ def build_report(folders: Sequence[str | Path], out: str | Path, *, figures: boo
 def _comparisons(methods: Sequence[str], ref: str) -> list[tuple[str, str]]:
     """Every method against ``ref``; the network ablations (short training budget)
     against the full model of that same budget when it was run, not the longer-trained
-    default. One Holm correction covers them all."""
+    default. The Holm correction of each metric covers all of them."""
     abl_ref = next((m for m in methods if _base(m) == ABLATION_REFERENCE), None)
     out = []
     for m in methods:
@@ -286,7 +286,8 @@ def _markdown(folders, methods, S, tables, tests, ref, by, runs, tasks) -> str:
     if tests:
         L.append(
             f"## Significance: paired t-tests over object-task pairs, {label(ref)} vs each "
-            "other method, Holm-Bonferroni per metric\n"
+            f"other method (the network ablations vs {label(ABLATION_REFERENCE)} when it ran), "
+            "Holm-Bonferroni per metric\n"
         )
         L.append("| metric | comparison | pairs | mean A | mean B | mean diff | t | p | p (Holm) |")
         L.append("|---|---|---|---|---|---|---|---|---|")
