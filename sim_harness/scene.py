@@ -288,8 +288,7 @@ class Scene:
         c = corners @ inv[:3, :3].T + inv[:3, 3]
         if (c[:, 2] <= cam.near).any():
             return None
-        u = intr.fx * c[:, 0] / c[:, 2] + intr.cx
-        v = intr.fy * c[:, 1] / c[:, 2] + intr.cy
+        u, v = intr.project(c).T
         u0 = max(int(np.floor(u.min())) - pad, 0)
         v0 = max(int(np.floor(v.min())) - pad, 0)
         u1 = min(int(np.ceil(u.max())) + pad, intr.width - 1)
