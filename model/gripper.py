@@ -384,13 +384,14 @@ class PandaHand:
         poses, single = _as_poses(pose)
         w = _widths(MAX_OPENING if width is None else width, len(poses))
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        local = (pts[None] - poses[:, None, :3, 3]) @ poses[:, :3, :3]
-        mask = (
-            (np.abs(local[..., 0]) <= w[:, None] / 2.0)
-            & (np.abs(local[..., 1]) <= PAD_HALF_DEPTH)
-            & (np.abs(local[..., 2]) <= PAD_HALF_LENGTH)
-        )
-        return mask[0] if single else mask
+        rot, t = poses[:, :3, :3], poses[:, :3, 3]
+        # local_k = (p - t) . R[:, k] = p . R[:, k] - t . R[:, k]: one (P, 3) x (3, M) GEMM
+        # per axis instead of M small (P, 3) x (3, 3) products; (P, M) planes.
+        shift = np.einsum("mik,mi->km", rot, t)  # (3, M)
+        mask = np.abs(pts @ rot[:, :, 2].T - shift[2]) <= PAD_HALF_LENGTH
+        mask &= np.abs(pts @ rot[:, :, 1].T - shift[1]) <= PAD_HALF_DEPTH
+        mask &= np.abs(pts @ rot[:, :, 0].T - shift[0]) <= w[None, :] / 2.0
+        return mask[:, 0] if single else mask.T
 
     def outline(self, pose: np.ndarray, width=MAX_OPENING) -> np.ndarray:
         """A schematic of the hand as line segments for drawing (ACRONYM's marker shape):

@@ -139,8 +139,9 @@ def _voxel_thin(p: np.ndarray, target: int, passes: int = 4) -> np.ndarray:
     """Sorted indices of one point per occupied voxel, about ``target`` of them."""
     lo = p.min(0)
     ext = np.maximum(p.max(0) - lo, 1e-9)
-    # object clouds are surfaces: start from "bounding-box surface area / target"
-    area = 2.0 * (ext[0] * ext[1] + ext[1] * ext[2] + ext[0] * ext[2])
+    # object clouds are surfaces, and a partial view sees about half of the bounding
+    # box's surface: start from "half that area / target" (one pass for most views)
+    area = ext[0] * ext[1] + ext[1] * ext[2] + ext[0] * ext[2]
     v = float(np.sqrt(area / target))
     first = np.arange(len(p))
     for _ in range(passes):
@@ -230,8 +231,10 @@ def neighbour_max(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
 def _smallest_k(d: torch.Tensor, k: int, sorted: bool) -> tuple[torch.Tensor, torch.Tensor]:
     """Values and indices of the ``k`` smallest entries along the last axis of ``d``
     (no gradient). On CPU NumPy's introselect (argpartition) is 2-3x faster than
-    ``torch.topk``."""
-    if d.device.type != "cpu":
+    ``torch.topk`` for the k-NN graphs (k = 20 of 1,024: 3.5 vs 9.5 ms), but for a
+    handful of neighbours in a large matrix (feature propagation's 3 of 256 for 1,024
+    points) ``topk`` is twice as fast (0.7 vs 1.3 ms)."""
+    if d.device.type != "cpu" or (k <= 4 and d.shape[-1] * d.shape[-2] >= 1 << 16):
         return d.topk(k, dim=-1, largest=False, sorted=sorted)
     a = d.detach().contiguous().numpy()
     if k < a.shape[-1]:

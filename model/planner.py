@@ -15,76 +15,23 @@ from __future__ import annotations
 
 import hashlib
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
 import torch
 
-from .data.regions import REGIONS
 from .geometry import (
     MAX_OPENING, canonical_quat, centre_to_base, grasp_frame, matrix_to_pose, normalize,
     quat_to_matrix, random_rotations,
 )
 from .gripper import PandaHand
+from .plan_types import PlanItem, PlanOutput, empty_output
 from .refine import NO_REGION_REASON, Constraints, refine, task_region
 
+__all__ = ["MODES", "PlanItem", "PlanOutput", "Planner"]
+
 MODES = ("igsf", "stability_only", "affordance_only", "random")
-
-
-@dataclass
-class PlanItem:
-    """One request. ``points (M, 3) float32`` in any frame; ``up (3,)`` the support
-    normal in that frame (default ``+z``)."""
-
-    points: np.ndarray
-    task: str
-    num_grasps: int = 10
-    refine: bool = True
-    mode: str = "igsf"
-    return_affordance: bool = True
-    up: Optional[np.ndarray] = None
-
-
-@dataclass
-class PlanOutput:
-    """Ranked grasps, best first, all in the frame of the input cloud.
-
-    poses : (K, 7) float64, [x, y, z, qw, qx, qy, qz], grasp centres
-    base_transforms : (K, 4, 4) hand-base (ACRONYM) transforms
-    widths, stability, affordance, scores : (K,) float64
-    refined, collision_free, inside : (K,) bool
-    points : (N, 3) float32, the downsampled cloud the maps refer to
-    task_map : (N,) float32; region_probs : (N, R) float32 or None
-    timings : milliseconds per stage
-    """
-
-    poses: np.ndarray
-    base_transforms: np.ndarray
-    widths: np.ndarray
-    stability: np.ndarray
-    affordance: np.ndarray
-    scores: np.ndarray
-    refined: np.ndarray
-    collision_free: np.ndarray
-    inside: np.ndarray
-    points: Optional[np.ndarray]
-    task_map: Optional[np.ndarray]
-    region_probs: Optional[np.ndarray]
-    region_names: tuple[str, ...] = REGIONS
-    timings: dict = field(default_factory=dict)
-    reason: Optional[str] = None
-
-    def __len__(self) -> int:
-        return len(self.poses)
-
-
-def _empty(reason: str, points=None, task_map=None, region_probs=None, timings=None):
-    z = np.zeros(0)
-    return PlanOutput(np.zeros((0, 7)), np.zeros((0, 4, 4)), z, z, z, z, z.astype(bool),
-                      z.astype(bool), z.astype(bool), points, task_map, region_probs,
-                      timings=timings or {}, reason=reason)
 
 
 def _cloud_seed(points: np.ndarray, task: str) -> int:
@@ -178,6 +125,10 @@ class Planner:
             return MODES
         return ("igsf", "stability_only", "random")
 
+    def task_targets(self) -> dict[str, list[str]]:
+        """Each task's target regions, in the ontology's order of preference."""
+        return {t: list(self.ontology.targets(t)) for t in self.tasks}
+
     def describe(self) -> dict:
         return {**self.info, "config": self.config.variant, "num_points": self.num_points,
                 "device": str(self.device), "modes": list(self.modes), "tasks": self.tasks}
@@ -218,10 +169,11 @@ class Planner:
                 results[i] = err
                 continue
             pts = np.asarray(item.points, dtype=np.float32)
-            pts = pts[np.isfinite(pts).all(axis=1)]
+            if not np.isfinite(pts.sum(axis=1)).all():  # a NaN/Inf row (or an overflow)
+                pts = pts[np.isfinite(pts).all(axis=1)]
             reason = self._degenerate(pts)
             if reason is not None:
-                results[i] = _empty(reason, timings={"preprocess": 0.0})
+                results[i] = empty_output(reason, timings={"preprocess": 0.0})
                 continue
             sub = self._downsample(pts)
             ordered = ordered and len(pts) >= self.num_points
@@ -259,8 +211,9 @@ class Planner:
         ext = pts.max(0) - pts.min(0)
         if ext.max() < 1e-3:
             return "the cloud has no extent (all points within 1 mm)"
-        sv = np.linalg.svd(pts - pts.mean(0), compute_uv=False)
-        if sv[1] < 1e-3 * sv[0] or sv[2] < 1e-4 * sv[0]:
+        x = (pts - pts.mean(0)).astype(np.float64)
+        ev = np.linalg.eigvalsh(x.T @ x)[::-1]  # squared singular values, largest first
+        if ev[1] < 1e-6 * ev[0] or ev[2] < 1e-8 * ev[0]:
             return "the cloud is a line or a flat sheet; no graspable volume"
         return None
 
@@ -386,7 +339,7 @@ class Planner:
                     a_[ref_] = self._grasp_affordance(p_[ref_], w_[ref_], pts, task_map)
                 sc_ = st_ + self.lam * a_
             else:
-                fl = cons.check(p_)
+                fl = cons.check(p_, lazy=True)
                 ref_ = np.zeros(len(p_), bool)
             parts.append((p_, w_, st_, a_, sc_, ref_, fl))
             n_ok += int((fl["collision_free"] & fl["inside"] & fl["above_support"]).sum())

@@ -162,15 +162,27 @@ class Constraints:
         base_above = base @ self.up >= self.floor
         return not_from_below & base_above
 
-    def check(self, poses: np.ndarray) -> dict[str, np.ndarray]:
-        return {"collision_free": self.collision_free(poses), "inside": self.inside(poses),
-                "above_support": self.above_support(poses)}
+    def check(self, poses: np.ndarray, lazy: bool = False) -> dict[str, np.ndarray]:
+        """The three flags of ``poses (K, 4, 4)``. With ``lazy`` the collision test (by far
+        the dearest) runs only for the poses inside the hull and above the support, and
+        ``collision_free`` is False for the rest: "tested and free". Either way a pose
+        passes all three exactly when it is feasible."""
+        inside, above = self.inside(poses), self.above_support(poses)
+        if not lazy:
+            return {"collision_free": self.collision_free(poses), "inside": inside,
+                    "above_support": above}
+        free = inside & above
+        if free.any():
+            free[free] = self.collision_free(poses[free])
+        return {"collision_free": free, "inside": inside, "above_support": above}
 
 
 @dataclass
 class RefineResult:
     """``poses (K, 4, 4)`` grasp-centre transforms; ``refined (K,)`` whether each moved;
-    the constraint flags of the returned poses; ``region`` the target cluster or None."""
+    the constraint flags of the returned poses (``collision_free`` is tested only for poses
+    inside and above the support, see ``Constraints.check(lazy=True)``); ``region`` the
+    target cluster or None."""
 
     poses: np.ndarray
     refined: np.ndarray
@@ -204,8 +216,8 @@ def refine(poses: np.ndarray, stability: np.ndarray, points: np.ndarray, task_ma
     """
     poses = np.asarray(poses, dtype=np.float64)
     k = len(poses)
-    flags = constraints.check(poses) if k else {n: np.zeros(0, bool) for n in
-                                                ("collision_free", "inside", "above_support")}
+    flags = constraints.check(poses, lazy=True) if k else {
+        n: np.zeros(0, bool) for n in ("collision_free", "inside", "above_support")}
     result = RefineResult(poses.copy(), np.zeros(k, bool), flags["collision_free"],
                           flags["inside"], flags["above_support"], None)
     if k == 0:
@@ -233,11 +245,13 @@ def refine(poses: np.ndarray, stability: np.ndarray, points: np.ndarray, task_ma
         if direction is not None and params.max_turn_deg > 0:
             cand[:, :3, :3] = turn_approach(poses[todo, :3, :3], direction,
                                             np.deg2rad(params.max_turn_deg) * scale)
-        f = constraints.check(cand)
-        ok = f["collision_free"] & f["inside"] & f["above_support"]
+        # cheapest test first; the collision test only for what is left
+        ok = constraints.inside(cand) & constraints.above_support(cand)
         if before is not None and ok.any():
             sel = np.nonzero(ok)[0]
             ok[sel] = affordance(cand[sel], todo[sel]) >= before[todo[sel]] - 1e-6
+        if ok.any():
+            ok[ok] = constraints.collision_free(cand[ok])
         for j in np.nonzero(ok)[0]:
             i = todo[j]
             result.poses[i] = cand[j]

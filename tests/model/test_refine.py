@@ -104,8 +104,15 @@ def test_refine_never_reports_a_constraint_it_breaks(seed):
     params = RefineParams(step=rng.uniform(0.0, 0.06), max_turn_deg=rng.uniform(0, 40))
     res = refine(poses, stab, pts, task, cons, params)
     truth = cons.check(res.poses)
-    for name in ("collision_free", "inside", "above_support"):
+    for name in ("inside", "above_support"):
         np.testing.assert_array_equal(getattr(res, name), truth[name])
+    # The collision test runs only where the cheaper two pass ("tested and free"):
+    # exact there, never a claim it did not test, and feasibility exactly the truth.
+    tested = truth["inside"] & truth["above_support"]
+    np.testing.assert_array_equal(res.collision_free[tested], truth["collision_free"][tested])
+    assert not res.collision_free[~tested].any()
+    np.testing.assert_array_equal(res.collision_free & tested,
+                                  truth["collision_free"] & tested)
     assert not (res.refined & ~truth["collision_free"]).any()
     # Same input, same output (also through a fresh Constraints object).
     again = refine(poses, stab, pts, task, Constraints(pts, hand), params)

@@ -1,0 +1,67 @@
+"""What goes into and comes out of the planner (``PlanItem``, ``PlanOutput``): NumPy only,
+so that a process that only passes them on (the service in front of its planner workers)
+never imports torch. ``model.planner`` re-exports both."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from .data.regions import REGIONS
+
+
+@dataclass
+class PlanItem:
+    """One request. ``points (M, 3) float32`` in any frame; ``up (3,)`` the support
+    normal in that frame (default ``+z``)."""
+
+    points: np.ndarray
+    task: str
+    num_grasps: int = 10
+    refine: bool = True
+    mode: str = "igsf"
+    return_affordance: bool = True
+    up: Optional[np.ndarray] = None
+
+
+@dataclass
+class PlanOutput:
+    """Ranked grasps, best first, all in the frame of the input cloud.
+
+    poses : (K, 7) float64, [x, y, z, qw, qx, qy, qz], grasp centres
+    base_transforms : (K, 4, 4) hand-base (ACRONYM) transforms
+    widths, stability, affordance, scores : (K,) float64
+    refined, collision_free, inside : (K,) bool
+    points : (N, 3) float32, the downsampled cloud the maps refer to
+    task_map : (N,) float32; region_probs : (N, R) float32 or None
+    timings : milliseconds per stage
+    """
+
+    poses: np.ndarray
+    base_transforms: np.ndarray
+    widths: np.ndarray
+    stability: np.ndarray
+    affordance: np.ndarray
+    scores: np.ndarray
+    refined: np.ndarray
+    collision_free: np.ndarray
+    inside: np.ndarray
+    points: Optional[np.ndarray]
+    task_map: Optional[np.ndarray]
+    region_probs: Optional[np.ndarray]
+    region_names: tuple[str, ...] = REGIONS
+    timings: dict = field(default_factory=dict)
+    reason: Optional[str] = None
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+
+def empty_output(reason: str, points=None, task_map=None, region_probs=None,
+                 timings=None) -> PlanOutput:
+    """No grasps, with the reason why."""
+    z = np.zeros(0)
+    return PlanOutput(np.zeros((0, 7)), np.zeros((0, 4, 4)), z, z, z, z, z.astype(bool),
+                      z.astype(bool), z.astype(bool), points, task_map, region_probs,
+                      timings=timings or {}, reason=reason)
