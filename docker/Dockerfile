@@ -74,14 +74,15 @@ RUN python -m compileall -q model service client \
     && for f in igsf_compact.safetensors igsf_compact.json; do \
          test -f "model/weights/$f" || { echo "model/weights/$f is missing" >&2; exit 1; }; \
        done
-# 0.0.0.0: reachable through the published ports. IGSF_TORCH_THREADS: PyTorch's own
-# default counts the host's cores, not the container's CPU limit; set it to the CPUs you
-# give the container (docker run --cpus N -e IGSF_TORCH_THREADS=N).
+# 0.0.0.0: reachable through the published ports. The planner runs in IGSF_WORKERS
+# processes of IGSF_TORCH_THREADS threads each; one thread per process and one process
+# per CPU you give the container is fastest (docker run --cpus N -e IGSF_WORKERS=N).
 ENV IGSF_HOST=0.0.0.0 \
     IGSF_PORT=8000 \
     IGSF_GRPC_PORT=50051 \
     IGSF_DEVICE=cpu \
-    IGSF_TORCH_THREADS=4
+    IGSF_WORKERS=2 \
+    IGSF_TORCH_THREADS=1
 EXPOSE 8000 50051
 USER igsf
 # Liveness: uvicorn answers only once the lifespan has loaded the weights.

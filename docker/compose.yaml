@@ -24,7 +24,8 @@ services:
       - "8000:8000"
       - "50051:50051"
     environment:
-      IGSF_TORCH_THREADS: ${IGSF_TORCH_THREADS:-4}
+      IGSF_WORKERS: ${IGSF_WORKERS:-2}
+      IGSF_TORCH_THREADS: ${IGSF_TORCH_THREADS:-1}
       IGSF_API_KEY: ${IGSF_API_KEY:-}
     # The image's HEALTHCHECK, repeated so that `depends_on: service_healthy` reads it here.
     healthcheck:

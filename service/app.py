@@ -81,17 +81,21 @@ def _readable_validation(exc: RequestValidationError) -> str:
 
 
 def create_app(settings: Settings | None = None, planners: dict | None = None) -> FastAPI:
-    """Build the app. ``planners`` (name → Planner) skips loading weights (tests)."""
+    """Build the app. ``planners`` (name → Planner) skips loading weights and plans in
+    this process (tests); otherwise ``settings.worker_mode`` says where the models live."""
     settings = settings or get_settings()
     metrics = Metrics()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        if settings.torch_threads:
-            import torch
+        if planners is None and settings.worker_mode == "process":
+            loaded = None  # the worker processes load the models
+        else:
+            if settings.torch_threads:
+                import torch
 
-            torch.set_num_threads(settings.torch_threads)
-        loaded = planners if planners is not None else load_planners(settings)
+                torch.set_num_threads(settings.torch_threads)
+            loaded = planners if planners is not None else load_planners(settings)
         svc = PlanService(settings, loaded, metrics)
         await svc.start()
         app.state.service = svc
@@ -179,8 +183,7 @@ def create_app(settings: Settings | None = None, planners: dict | None = None) -
 
     @app.get("/v1/tasks", summary="Tasks of the loaded ontology", responses=errors)
     async def tasks(svc: PlanService = Depends(authorised)) -> dict:
-        onto = svc.default.ontology
-        return {"tasks": {t: list(onto.targets(t)) for t in svc.default.tasks}}
+        return {"tasks": svc.default.task_targets()}
 
     @app.get("/metrics", summary="Prometheus metrics", response_class=PlainTextResponse)
     async def prometheus() -> Response:

@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import asyncio
+import functools
 import hmac
 import time
 from typing import Any
@@ -17,6 +18,7 @@ from client.schemas import AffordanceMap, Grasp, GraspRequest, GraspResponse, Mo
 from .batching import MicroBatcher, QueueFull
 from .metrics import Metrics
 from .settings import Settings
+from .workers import WorkerPool, WorkersRestarting
 
 
 class ApiError(Exception):
@@ -43,20 +45,30 @@ def load_planners(settings: Settings) -> dict[str, Any]:
 
 
 class PlanService:
-    def __init__(self, settings: Settings, planners: dict[str, Any], metrics: Metrics):
+    """``planners`` (name → Planner) plan in this process; with ``planners=None`` the
+    models are loaded in a :class:`WorkerPool` of ``settings.workers`` processes."""
+
+    def __init__(self, settings: Settings, planners: dict[str, Any] | None, metrics: Metrics):
         self.settings = settings
-        self.planners = planners
+        self.planners: dict[str, Any] = planners or {}
+        self.pool: WorkerPool | None = None if planners is not None else WorkerPool(
+            settings, settings.workers)
         self.metrics = metrics
         self.batchers: dict[str, MicroBatcher] = {}
         self.ready = False
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
-        for planner in self.planners.values():
-            if hasattr(planner, "warmup"):
-                await loop.run_in_executor(None, planner.warmup)
+        if self.pool is not None:  # load and warm in the worker processes
+            self.planners = await loop.run_in_executor(None, self.pool.start)
+        else:
+            for planner in self.planners.values():
+                if hasattr(planner, "warmup"):
+                    await loop.run_in_executor(None, planner.warmup)
         for name, planner in self.planners.items():
-            b = MicroBatcher(planner.plan_batch, max_batch=self.settings.max_batch,
+            fn = (planner.plan_batch if self.pool is None
+                  else functools.partial(self.pool.plan_batch, name))
+            b = MicroBatcher(fn, max_batch=self.settings.max_batch,
                              max_wait_s=self.settings.batch_wait_ms / 1000.0,
                              workers=self.settings.workers,
                              max_queue=self.settings.max_queue,
@@ -69,6 +81,8 @@ class PlanService:
         """Refuse new work, finish what is queued or in flight."""
         self.ready = False
         await asyncio.gather(*(b.close() for b in self.batchers.values()))
+        if self.pool is not None:
+            await asyncio.get_running_loop().run_in_executor(None, self.pool.shutdown)
 
     def check_key(self, given: str | None) -> None:
         key = self.settings.api_key
@@ -109,7 +123,7 @@ class PlanService:
         if mode not in planner.modes:
             raise ApiError(422, f"mode: unknown mode {mode!r}; modes of model {name!r}: "
                                 f"{', '.join(planner.modes)}")
-        from model.planner import PlanItem
+        from model.plan_types import PlanItem
 
         item = PlanItem(points=cloud, task=req.task, num_grasps=req.num_grasps,
                         refine=req.refine, mode=mode, return_affordance=req.return_affordance)
@@ -117,7 +131,7 @@ class PlanService:
         self.metrics.queue_depth.set(batcher.depth)
         try:
             out = await asyncio.wait_for(batcher.submit(item), timeout=self.settings.deadline_s)
-        except QueueFull as exc:
+        except (QueueFull, WorkersRestarting) as exc:
             raise ApiError(503, f"{exc}; retry shortly", {"Retry-After": "1"}) from None
         except asyncio.TimeoutError:
             raise ApiError(504, "planning took longer than the deadline of "

@@ -28,7 +28,10 @@ class Settings(BaseSettings):
     random_init: str | None = Field(
         default=None, description="Serve a randomly initialised config (tests/demos only).")
     device: Literal["cpu", "cuda", "auto"] = "auto"
-    torch_threads: int = Field(default=0, ge=0, description="0 = PyTorch's default.")
+    torch_threads: int = Field(
+        default=0, ge=0,
+        description="PyTorch threads per planner; 0 = 1 per worker process, or PyTorch's "
+                    "default in thread mode.")
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)
     grpc_port: int = Field(default=50051, ge=0, le=65535, description="0 disables gRPC.")
@@ -39,7 +42,13 @@ class Settings(BaseSettings):
     max_batch: int = Field(default=8, ge=1)
     batch_wait_ms: float = Field(default=3.0, ge=0.0)
     workers: int = Field(default=2, ge=1, le=64,
-                         description="Inference threads per hosted model (batches run at once).")
+                         description="Planner worker processes (or threads): batches that "
+                                     "run at once.")
+    worker_mode: Literal["process", "thread"] = Field(
+        default="process",
+        description="process: each worker is a process hosting every model (plans on all "
+                    "cores); thread: threads in the service process (less memory, but the "
+                    "GIL lets them plan on about one core).")
     deadline_s: float = Field(default=30.0, gt=0.0)
     ontology: Path | None = Field(default=None, description="Task ontology JSON file.")
 

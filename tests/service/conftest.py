@@ -14,7 +14,8 @@ def planner():
 @pytest.fixture
 def settings():
     return Settings(random_init="compact", grpc_port=0, max_queue=8, max_batch=4,
-                    batch_wait_ms=2.0, max_points=50_000, max_body_bytes=2_000_000)
+                    batch_wait_ms=2.0, max_points=50_000, max_body_bytes=2_000_000,
+                    worker_mode="thread")
 
 
 @pytest.fixture(scope="session")

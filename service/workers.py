@@ -1,0 +1,136 @@
+"""Planner worker processes: the hosted models run in ``IGSF_WORKERS`` processes of
+their own, so that two requests plan on two cores at once.
+
+Threads cannot do that here: the planner's Python loops (farthest point sampling,
+refinement) hold the GIL, and two planner threads on this 2-core machine plan no faster
+than one (10.2 vs 10.4 plans/s on 20k-point clouds), while two processes plan 24 a
+second. Each process loads every hosted model once, limits PyTorch and BLAS to one
+thread (more threads per process only fight each other) and warms up before the
+service reports ready. The service's own process does HTTP, gRPC, validation and
+batching and never imports torch.
+
+A worker that dies (killed, out of memory) breaks the pool; the next call answers with
+:class:`WorkersRestarting` (the service's 503) and a fresh pool is started.
+"""
+from __future__ import annotations
+
+import multiprocessing
+import threading
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any, Sequence
+
+_PLANNERS: dict[str, Any] = {}
+
+
+class WorkersRestarting(Exception):
+    """A worker process died; the pool is being restarted. Retry shortly."""
+
+
+def _init_worker(settings_json: str) -> None:
+    """Runs once in each worker process: thread limits, then load and warm every model."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1)
+    import torch
+
+    from .core import load_planners
+    from .settings import Settings
+
+    settings = Settings.model_validate_json(settings_json)
+    torch.set_num_threads(settings.torch_threads or 1)
+    _PLANNERS.update(load_planners(settings))
+    for planner in _PLANNERS.values():
+        planner.warmup()
+
+
+def _describe() -> dict[str, dict]:
+    return {name: {"info": p.info, "tasks": p.tasks, "modes": list(p.modes),
+                   "describe": p.describe(), "targets": p.task_targets()}
+            for name, p in _PLANNERS.items()}
+
+
+def _plan_batch(name: str, items: Sequence[Any]) -> list:
+    return _PLANNERS[name].plan_batch(items)
+
+
+class RemotePlanner:
+    """What the service process knows of a model hosted in the workers: its metadata.
+    Planning goes through :meth:`WorkerPool.plan_batch`."""
+
+    def __init__(self, name: str, meta: dict):
+        self.name = name
+        self.info = meta["info"]
+        self.tasks = list(meta["tasks"])
+        self.modes = tuple(meta["modes"])
+        self._describe = meta["describe"]
+        self._targets = meta["targets"]
+
+    def describe(self) -> dict:
+        return dict(self._describe)
+
+    def task_targets(self) -> dict[str, list[str]]:
+        return {t: list(r) for t, r in self._targets.items()}
+
+
+class WorkerPool:
+    """``processes`` planner processes, each hosting every model of ``settings``."""
+
+    def __init__(self, settings, processes: int):
+        if processes < 1:
+            raise ValueError(f"processes must be >= 1, got {processes}")
+        self.settings = settings
+        self.processes = processes
+        self._lock = threading.Lock()
+        self._pool: ProcessPoolExecutor | None = None
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        # spawn, not fork: the service process runs uvicorn's and gRPC's threads
+        return ProcessPoolExecutor(self.processes, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_init_worker,
+                                   initargs=(self.settings.model_dump_json(),))
+
+    def start(self) -> dict[str, RemotePlanner]:
+        """Start every process (blocking until each has loaded and warmed its models) and
+        return the hosted models' metadata. Raises the workers' error if loading fails."""
+        self._pool = self._new_pool()
+        # One call per process at once makes the pool start all of them; each answers
+        # only after its initializer has loaded and warmed the models.
+        metas = [f.result() for f in [self._pool.submit(_describe)
+                                      for _ in range(self.processes)]]
+        return {name: RemotePlanner(name, meta) for name, meta in metas[0].items()}
+
+    def plan_batch(self, name: str, items: Sequence[Any]) -> list:
+        """Plan ``items`` with model ``name`` in some worker; blocks until done."""
+        pool = self._pool
+        if pool is None:
+            raise WorkersRestarting("the planner workers are not running")
+        try:
+            fut: Future = pool.submit(_plan_batch, name, list(items))
+            return fut.result()
+        except BrokenProcessPool:
+            self._restart(pool)
+            raise WorkersRestarting("a planner worker process died; restarting the "
+                                    "workers") from None
+
+    def _restart(self, broken: ProcessPoolExecutor) -> None:
+        with self._lock:
+            if self._pool is not broken:  # another caller restarted it already
+                return
+            broken.shutdown(wait=False, cancel_futures=True)
+            self._pool = self._new_pool()
+            # start the processes now, in the background, not on the next request
+            threading.Thread(target=self._warm, args=(self._pool,), daemon=True).start()
+
+    def _warm(self, pool: ProcessPoolExecutor) -> None:
+        try:
+            for f in [pool.submit(_describe) for _ in range(self.processes)]:
+                f.result()
+        except Exception:  # noqa: BLE001 - a failed restart shows up on the next call
+            pass
+
+    def shutdown(self) -> None:
+        """Wait for the work in flight, then stop the processes."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
