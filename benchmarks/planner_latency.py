@@ -84,6 +84,9 @@ def main() -> int:
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/planner_latency"))
     a = p.parse_args()
     torch.set_num_threads(a.threads)
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=a.threads)  # BLAS threads too, as in the service's workers
     small = clouds(2048, a.clouds, seed=1)
     raw = clouds(20000, a.clouds, seed=2)
     runs = {}
@@ -102,7 +105,7 @@ def main() -> int:
         print(name, json.dumps(runs[name]["cloud_20000"]))
     result = {
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}, "
-                   f"{a.threads} torch thread(s)",
+                   f"{a.threads} torch and BLAS thread(s)",
         "load_average_1m": os.getloadavg()[0],
         "weights": str(a.weights) if a.weights else "random-init (timing does not depend "
                                                      "on the weights except in refinement)",

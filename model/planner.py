@@ -66,7 +66,7 @@ class Planner:
     """Wraps a trained ``IGSF`` network, the ontology and the hand model."""
 
     def __init__(self, net, *, ontology=None, device: str = "cpu", info: Optional[dict] = None,
-                 lam: float = 1.0, candidates_per_request: int = 64,
+                 lam: float = 1.0, candidates_per_request: int = 32,
                  hand: Optional[PandaHand] = None):
         from .ontology import Ontology
 

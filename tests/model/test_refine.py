@@ -160,7 +160,8 @@ def test_a_step_toward_a_ring_centroid_is_kept_only_if_it_stays_on_the_ring(hand
         return (mask * task_map[None]).sum(1) / np.maximum(mask.sum(1), 1)
 
     cons = Constraints(pts, hand)
-    params = RefineParams(step=0.03, max_turn_deg=0.0)
+    # settled > 1: even a grasp already on the rim is offered a step (the check under test)
+    params = RefineParams(step=0.03, max_turn_deg=0.0, settled=2.0)
     before = a_of(poses, np.arange(1))[0]
     assert before > 0.5
     blind = refine(poses, np.array([0.9]), pts, task_map, cons, params)
@@ -171,3 +172,28 @@ def test_a_step_toward_a_ring_centroid_is_kept_only_if_it_stays_on_the_ring(hand
     centre = np.array([0.0, 0.0, h - 0.005])
     d_after = np.linalg.norm(checked.poses[0, :3, 3] - centre)
     assert d_after <= np.linalg.norm(t[:3, 3] - centre) + 1e-9
+
+
+def test_a_grasp_already_on_the_region_stays_put(hand):
+    """A(G) >= settled (default: the threshold, 0.5): nothing to gain for the task, so the
+    grasp is not moved; a stable grasp off the region still is."""
+    pts = cylinder_cloud()
+    task = (pts[:, 2] > 0.08).astype(float)
+    poses = np.stack([side_grasp(0.04), side_grasp(0.115)])
+    width = np.full(2, 0.07)
+
+    def a_of(ps, idx):
+        mask = hand.points_between_fingers(ps, pts, width=width[idx])
+        return (mask * task[None]).sum(1) / np.maximum(mask.sum(1), 1)
+
+    before = a_of(poses, np.arange(2))
+    assert before[0] < 0.5 <= before[1]
+    cons = Constraints(pts, hand)
+    params = RefineParams(step=0.02, max_turn_deg=0.0)
+    res = refine(poses, np.full(2, 0.9), pts, task, cons, params, affordance=a_of)
+    assert res.refined[0] and not res.refined[1]
+    np.testing.assert_array_equal(res.poses[1], poses[1])
+    assert res.poses[0, 2, 3] > poses[0, 2, 3]  # moved up toward the region
+    moved = refine(poses, np.full(2, 0.9), pts, task, cons,
+                   RefineParams(step=0.02, max_turn_deg=0.0, settled=2.0), affordance=a_of)
+    assert moved.refined[1]  # without the gate the on-region grasp is moved too
