@@ -119,6 +119,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return exc.code
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # the reader went away (`igsf-client tasks | head -1`)
+        try:  # keep Python from reporting the pipe again while flushing at exit
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115
+        except OSError:
+            pass
+        return 0
 
 
 def _client(args: argparse.Namespace) -> GraspClient:

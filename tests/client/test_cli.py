@@ -235,3 +235,16 @@ def test_real_process_no_traceback_and_no_heavy_imports(tmp_path):
             "if m in sys.modules) or None)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
+
+
+def test_a_closed_pipe_is_a_quiet_exit(fake, monkeypatch):
+    """`igsf-client tasks | head -1`: the reader goes away; no traceback, exit 0."""
+    class ClosedPipe:
+        def write(self, text):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def flush(self):
+            pass
+
+    monkeypatch.setattr(sys, "stdout", ClosedPipe())
+    assert cli.main(["tasks"]) == 0
