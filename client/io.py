@@ -55,6 +55,14 @@ class CloudFile:
     total: int
     dropped: int
 
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        """``np.asarray(cloud)`` is ``cloud.points``: a ``CloudFile`` goes straight to
+        ``GraspClient.plan`` and the gRPC client."""
+        return np.asarray(self.points, dtype=dtype)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
 
 def read_cloud(path: PathLike) -> np.ndarray:
     """The finite points of a cloud file as ``(M, 3) float32``; see the module docstring."""

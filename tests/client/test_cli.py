@@ -248,3 +248,16 @@ def test_a_closed_pipe_is_a_quiet_exit(fake, monkeypatch):
 
     monkeypatch.setattr(sys, "stdout", ClosedPipe())
     assert cli.main(["tasks"]) == 0
+
+
+def test_a_loaded_cloud_file_goes_straight_to_the_client(fake, cloud_file):
+    """``GraspClient.plan(load_cloud(path), ...)``: the file's finite points are sent."""
+    from client.io import load_cloud
+
+    path, finite = cloud_file
+    cloud = load_cloud(path)
+    assert len(cloud) == len(finite) and np.asarray(cloud).dtype == np.float32
+    res = cli.GraspClient("http://svc").plan(cloud, "pour", num_grasps=2)
+    assert res.poses.shape == (2, 7)
+    sent = GraspRequest.model_validate(fake.last_body).cloud()
+    np.testing.assert_array_equal(sent, finite)
