@@ -105,7 +105,8 @@ class GrpcGraspClient:
                 # A message over the size limit is RESOURCE_EXHAUSTED too; retrying is futile.
                 futile = "larger than max" in detail
                 if name not in _RETRY or futile or attempt == self.retries:
-                    raise GraspServiceError(HTTP_STATUS.get(name, 500), detail) from None
+                    raise GraspServiceError(HTTP_STATUS.get(name, 500), detail,
+                                            grpc_code=name) from None
             time.sleep(self.backoff * 2**attempt)
         raise AssertionError("unreachable")
 

@@ -23,12 +23,16 @@ from .schemas import GraspRequest, GraspResponse
 
 
 class GraspServiceError(RuntimeError):
-    """The service answered with an error; ``status`` and ``detail`` say which."""
+    """The service answered with an error; ``status`` (the HTTP status, or the one a gRPC
+    code maps to) and ``detail`` say which; ``grpc_code`` names the gRPC status code when
+    the call went over gRPC."""
 
-    def __init__(self, status: int, detail: str):
-        super().__init__(f"HTTP {status}: {detail}")
+    def __init__(self, status: int, detail: str, grpc_code: str | None = None):
+        where = f"gRPC {grpc_code}" if grpc_code else f"HTTP {status}"
+        super().__init__(f"{where}: {detail}")
         self.status = status
         self.detail = detail
+        self.grpc_code = grpc_code
 
 
 @dataclass

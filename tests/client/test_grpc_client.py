@@ -137,7 +137,8 @@ def test_flags_reach_the_planner(target, cloud):
 def test_bad_task_is_422_listing_the_known_tasks(target, planner, cloud):
     with GrpcGraspClient(target) as c, pytest.raises(GraspServiceError) as err:
         c.plan(cloud, "fly")
-    assert err.value.status == 422
+    assert err.value.status == 422 and err.value.grpc_code == "INVALID_ARGUMENT"
+    assert str(err.value).startswith("gRPC INVALID_ARGUMENT: ")
     assert f"known tasks: {', '.join(planner.tasks)}" in err.value.detail
 
 
