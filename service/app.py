@@ -158,8 +158,10 @@ def create_app(settings: Settings | None = None, planners: dict | None = None) -
     async def plan(req: GraspRequest, svc: PlanService = Depends(authorised)) -> GraspResponse:
         return await svc.plan(req)
 
+    # 500 only for a planner failure (logged with its traceback), with a JSON detail too
+    plan_errors = {**errors, 500: {"model": ErrorResponse}}
     for path in GRASP_ROUTES:
-        app.post(path, response_model=GraspResponse, responses=errors,
+        app.post(path, response_model=GraspResponse, responses=plan_errors,
                  summary="Plan task-oriented grasps for one object cloud")(plan)
 
     @app.get("/healthz", summary="Liveness")

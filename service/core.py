@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 import functools
 import hmac
+import logging
 import time
 from typing import Any
 
@@ -19,6 +20,8 @@ from .batching import MicroBatcher, QueueFull
 from .metrics import Metrics
 from .settings import Settings
 from .workers import WorkerPool, WorkersRestarting
+
+log = logging.getLogger("igsf.service")
 
 
 class ApiError(Exception):
@@ -136,6 +139,12 @@ class PlanService:
         except asyncio.TimeoutError:
             raise ApiError(504, "planning took longer than the deadline of "
                                 f"{self.settings.deadline_s} s") from None
+        except ValueError as exc:  # the planner refused this input
+            raise ApiError(422, str(exc)) from None
+        except Exception as exc:  # a planner bug: logged here, one line for the client
+            log.exception("planning failed (model %s, task %s, %d points)", name, req.task,
+                          len(cloud))
+            raise ApiError(500, f"planning failed: {type(exc).__name__}: {exc}") from None
         finally:
             self.metrics.queue_depth.set(batcher.depth)
         resp = to_response(out, planner, req, (time.perf_counter() - t_start) * 1000.0)

@@ -191,3 +191,34 @@ def test_undecodable_body_is_422(client):
 def test_undeclared_method_is_405_with_allow(client):
     r = client.request("TRACE", "/v1/tasks")
     assert r.status_code == 405 and "GET" in r.headers["allow"]
+
+
+class _Broken:
+    """The planner's metadata, with a plan_batch that fails like a bug would (or refuses
+    the input like the planner's own checks do)."""
+
+    def __init__(self, planner, exc):
+        self.planner, self.exc = planner, exc
+
+    def __getattr__(self, name):
+        return getattr(self.planner, name)
+
+    def plan_batch(self, items):
+        return [self.exc for _ in items]
+
+
+@pytest.mark.parametrize("exc, status, fragment", [
+    (RuntimeError("boom"), 500, "planning failed: RuntimeError: boom"),
+    (ValueError("points must have shape (M, 3)"), 422, "points must have shape"),
+])
+def test_a_planner_failure_is_json_with_a_reason(settings, planner, mug_cloud, exc, status,
+                                                  fragment, caplog):
+    app = create_app(settings, planners={"igsf": _Broken(planner, exc)})
+    with TestClient(app) as c:
+        r = c.post("/v1/grasp", json=body(mug_cloud))
+        assert r.status_code == status
+        assert r.headers["content-type"].startswith("application/json")
+        assert fragment in r.json()["detail"]
+        assert c.get("/readyz").status_code == 200  # one failed request, service still up
+    if status == 500:
+        assert "planning failed" in caplog.text
