@@ -1,7 +1,8 @@
 """Dynamic micro-batching: requests that arrive within a few milliseconds share one
-forward pass. Inference runs on worker threads, off the event loop: ``workers`` batches
-may run at once (PyTorch and most of numpy release the GIL, so two workers keep two CPU
-cores busy where one batch at a time would leave one idle)."""
+forward pass. Batches run on ``workers`` threads, off the event loop, so that ``workers``
+batches may run at once. In the service's process mode those threads only wait on the
+planner processes (``service/workers.py``); in thread mode they plan themselves, and the
+planner's Python loops hold the GIL, so two of them plan on about one core."""
 from __future__ import annotations
 
 import asyncio
