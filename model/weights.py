@@ -65,11 +65,9 @@ def render_card_markdown(card: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def load_checked(weights: str | Path, map_location: str = "cpu"):
-    """Load an ``IGSF`` network from a safetensors file after checking its sha256
-    against the card. Returns ``(net, card)``."""
-    from .igsf import IGSF
-
+def check_weights(weights: str | Path) -> dict:
+    """The card of ``weights`` after checking that the file exists and has the sha256 the
+    card records (no torch needed). Raises :class:`WeightsError` saying what is wrong."""
     weights = Path(weights)
     if not weights.is_file():
         raise WeightsError(f"weights file {weights} not found")
@@ -80,5 +78,14 @@ def load_checked(weights: str | Path, map_location: str = "cpu"):
             f"sha256 mismatch for {weights.name}: the card records {card.get('sha256')}, the "
             f"file has {actual}. The file was changed or truncated; restore it (git checkout) "
             "or retrain and rewrite its card.")
-    net = IGSF.load_weights(weights, map_location=map_location)
+    return card
+
+
+def load_checked(weights: str | Path, map_location: str = "cpu"):
+    """Load an ``IGSF`` network from a safetensors file after checking its sha256
+    against the card. Returns ``(net, card)``."""
+    from .igsf import IGSF
+
+    card = check_weights(weights)
+    net = IGSF.load_weights(Path(weights), map_location=map_location)
     return net, card

@@ -47,6 +47,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"igsf serve: weights file {settings.weights} not found (set IGSF_WEIGHTS or "
               "--weights, or --random-init compact for a demo)", file=sys.stderr)
         return 2
+    from model.weights import WeightsError, check_weights
+
+    named = dict(settings.models)
+    if settings.random_init is None:
+        named[settings.default_model] = settings.weights
+    for name, path in named.items():  # card and sha256 before any worker starts
+        try:
+            check_weights(path)
+        except WeightsError as exc:
+            print(f"igsf serve: model {name!r}: {exc}", file=sys.stderr)
+            return 2
     app = create_app(settings)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,
                 timeout_graceful_shutdown=10)

@@ -21,30 +21,42 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Sequence
 
 _PLANNERS: dict[str, Any] = {}
+_INIT_ERROR: list[str] = []  # why this worker could not load its models, if it could not
 
 
 class WorkersRestarting(Exception):
     """A worker process died; the pool is being restarted. Retry shortly."""
 
 
+class WorkerStartError(RuntimeError):
+    """A worker process could not load or warm its models (the message says why)."""
+
+
 def _init_worker(settings_json: str) -> None:
-    """Runs once in each worker process: thread limits, then load and warm every model."""
-    from threadpoolctl import threadpool_limits
+    """Runs once in each worker process: thread limits, then load and warm every model.
+    A failure is kept and reported by the first call (an initializer that raises would
+    only break the pool, and the reason would be lost in the worker's stderr)."""
+    try:
+        from threadpoolctl import threadpool_limits
 
-    threadpool_limits(limits=1)
-    import torch
+        threadpool_limits(limits=1)
+        import torch
 
-    from .core import load_planners
-    from .settings import Settings
+        from .core import load_planners
+        from .settings import Settings
 
-    settings = Settings.model_validate_json(settings_json)
-    torch.set_num_threads(settings.torch_threads or 1)
-    _PLANNERS.update(load_planners(settings))
-    for planner in _PLANNERS.values():
-        planner.warmup()
+        settings = Settings.model_validate_json(settings_json)
+        torch.set_num_threads(settings.torch_threads or 1)
+        _PLANNERS.update(load_planners(settings))
+        for planner in _PLANNERS.values():
+            planner.warmup()
+    except Exception as exc:  # noqa: BLE001 - reported to the service by _describe
+        _INIT_ERROR.append(f"{type(exc).__name__}: {exc}")
 
 
 def _describe() -> dict[str, dict]:
+    if _INIT_ERROR:
+        raise WorkerStartError(f"a planner worker could not load its models: {_INIT_ERROR[0]}")
     return {name: {"info": p.info, "tasks": p.tasks, "modes": list(p.modes),
                    "describe": p.describe(), "targets": p.task_targets()}
             for name, p in _PLANNERS.items()}

@@ -97,3 +97,38 @@ def test_the_service_process_never_imports_torch():
                          text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split()[-2:] == ["200", "False"], out.stdout
+
+
+def test_a_worker_that_cannot_load_says_why(tmp_path):
+    from service.workers import WorkerPool, WorkerStartError
+
+    pool = WorkerPool(_settings(ontology=tmp_path / "missing_ontology.json"), 1)
+    try:
+        with pytest.raises(WorkerStartError, match="missing_ontology.json"):
+            pool.start()
+    finally:
+        pool.shutdown()
+
+
+def test_serve_refuses_bad_weights_in_one_line(tmp_path, capsys, monkeypatch):
+    """Card and sha256 are checked before any worker starts: exit 2, no traceback."""
+    import shutil
+
+    from service import cli
+
+    shipped = ROOT / "model" / "weights" / "igsf_compact.safetensors"
+    bad = tmp_path / "igsf_compact.safetensors"
+    shutil.copy(shipped, bad)
+    shutil.copy(shipped.with_suffix(".json"), bad.with_suffix(".json"))
+    with open(bad, "r+b") as fh:  # one flipped byte
+        fh.seek(1000)
+        b = fh.read(1)
+        fh.seek(1000)
+        fh.write(bytes([b[0] ^ 0xFF]))
+    monkeypatch.delenv("IGSF_MODELS", raising=False)
+    assert cli.main(["serve", "--weights", str(bad), "--grpc-port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "model 'igsf'" in err and "sha256 mismatch" in err and "Traceback" not in err
+    monkeypatch.setenv("IGSF_MODELS", '{"extra": "%s"}' % (tmp_path / "nope.safetensors"))
+    assert cli.main(["serve", "--grpc-port", "0"]) == 2
+    assert "model 'extra': weights file" in capsys.readouterr().err
