@@ -3,7 +3,9 @@ the lifespan and reach the handlers through ``app.state``.
 
 Every failure a client can cause gets a JSON ``{"detail": "..."}`` with a 4xx code:
 422 bad cloud / task / field, 413 body too large, 415 not JSON, 401 bad API key,
-503 + Retry-After queue full, 504 deadline passed.
+503 + Retry-After queue full (or a planner worker restarting), 504 deadline passed. A
+failure that is the service's own (a planner bug) is a JSON 500 with its reason, and its
+traceback goes to the server log.
 """
 from __future__ import annotations
 
