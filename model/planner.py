@@ -309,11 +309,12 @@ class Planner:
     def _refine_and_filter(self, item, order, poses, w, stab, aff, score, pts, task_map, cons,
                            do_refine, reason):
         """Refine and check the candidates best first, ``candidates_per_request`` at a time,
-        until the chunks seen hold ``num_grasps`` feasible grasps (or every candidate has
-        been seen): the usual request touches one chunk, and an object whose best-scored
-        grasps all collide (a bottle too wide for the hand at its body) still gets the
-        feasible ones further down the list."""
-        parts = []
+        until the chunks seen hold ``num_grasps`` feasible grasps that are distinct (they
+        survive ``_distinct``, as the answer must), or every candidate has been seen: the
+        usual request touches one or two chunks, and an object whose best-scored grasps
+        all collide (a bottle too wide for the hand at its body) still gets the feasible
+        ones further down the list."""
+        parts, ok_poses, ok_scores = [], [], []
         n_ok = 0
         params = self.ontology.refine_params(item.task) if do_refine else None
         if do_refine:  # one clustering for every chunk; no region means nothing to refine
@@ -342,9 +343,15 @@ class Planner:
                 fl = cons.check(p_, lazy=True)
                 ref_ = np.zeros(len(p_), bool)
             parts.append((p_, w_, st_, a_, sc_, ref_, fl))
-            n_ok += int((fl["collision_free"] & fl["inside"] & fl["above_support"]).sum())
-            if n_ok >= item.num_grasps:
-                break
+            ok = fl["collision_free"] & fl["inside"] & fl["above_support"]
+            ok_poses.append(p_[ok])
+            ok_scores.append(sc_[ok])
+            n_ok += int(ok.sum())
+            if n_ok >= item.num_grasps:  # enough once they survive the final suppression
+                cand, sc = np.concatenate(ok_poses), np.concatenate(ok_scores)
+                order_ok = np.argsort(-sc, kind="stable")
+                if len(_distinct(cand, order_ok, item.num_grasps)) >= item.num_grasps:
+                    break
         if not parts:
             z = np.zeros(0, bool)
             return (poses[:0], w[:0], stab[:0], aff[:0], score[:0], z,

@@ -82,6 +82,13 @@ def test_feasible_grasps_further_down_the_ranking_are_still_found(planner, mug):
     assert len(out) == 5
     assert (out.collision_free & out.inside).all()
     assert (np.diff(out.scores) <= 1e-12).all()
+    # It stops only once it has enough *distinct* feasible grasps (the non-maximum
+    # suppression removes near-duplicates): as many as seeing every candidate at once.
+    whole = Planner(planner.net, ontology=planner.ontology, candidates_per_request=10_000,
+                    hand=planner.hand)
+    for task in ("lift", "handover", "drink"):
+        assert len(tiny.plan(pts, task, num_grasps=10)) == len(whole.plan(pts, task,
+                                                                          num_grasps=10))
 
 
 @pytest.mark.parametrize("path", sorted(DEFAULT_WEIGHTS.parent.glob("*.safetensors")),
