@@ -35,7 +35,7 @@ test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m 'not slow'
 
 lint: $(STAMP)
-	$(BIN)/ruff check model service client sim_harness tests
+	$(BIN)/ruff check model service client sim_harness tests benchmarks
 
 ## The 50 fixed test objects, labelled and rendered.
 data-test: $(STAMP)

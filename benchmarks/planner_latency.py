@@ -114,20 +114,23 @@ def main() -> int:
     }
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
-    lines = ["# Planner latency", "", f"{result['machine']}; load average {result['load_average_1m']:.2f}",
+    lines = ["# Planner latency", "",
+             f"{result['machine']}; load average {result['load_average_1m']:.2f}",
              f"weights: {result['weights']}", "",
              "| config | cloud | p50 ms | p95 ms | preprocess | inference | refine |",
              "|---|---|---|---|---|---|---|"]
     for name, r in runs.items():
         for key in ("cloud_2048", "cloud_20000"):
             s = r[key]["stage_median_ms"]
-            lines.append(f"| {name} | {key[6:]} pts | {r[key]['p50_ms']:.1f} | {r[key]['p95_ms']:.1f}"
-                         f" | {s['preprocess']:.1f} | {s['inference']:.1f} | {s['refine']:.1f} |")
+            lines.append(f"| {name} | {key[6:]} pts | {r[key]['p50_ms']:.1f} "
+                         f"| {r[key]['p95_ms']:.1f} | {s['preprocess']:.1f} "
+                         f"| {s['inference']:.1f} | {s['refine']:.1f} |")
     lines += ["", "| config | batch | clouds/s |", "|---|---|---|"]
     for name, r in runs.items():
         for b in r["batched"]:
             lines.append(f"| {name} | {b['batch']} | {b['clouds_per_s']:.1f} |")
-    lines += ["", f"Target (issue B): compact p50 < {TARGET_P50_MS_20K:.0f} ms for a 20k-point raw cloud."]
+    lines += ["", f"Target (issue B): compact p50 < {TARGET_P50_MS_20K:.0f} ms for a 20k-point "
+              "raw cloud."]
     a.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print(f"wrote {a.out}.json and .md")
     return 0
