@@ -314,8 +314,7 @@ class Planner:
         usual request touches one or two chunks, and an object whose best-scored grasps
         all collide (a bottle too wide for the hand at its body) still gets the feasible
         ones further down the list."""
-        parts, ok_poses, ok_scores = [], [], []
-        n_ok = 0
+        parts, ok_poses, ok_scores = [], [], []  # every chunk; its feasible grasps
         params = self.ontology.refine_params(item.task) if do_refine else None
         if do_refine:  # one clustering for every chunk; no region means nothing to refine
             region = task_region(pts, task_map, params)
@@ -346,8 +345,8 @@ class Planner:
             ok = fl["collision_free"] & fl["inside"] & fl["above_support"]
             ok_poses.append(p_[ok])
             ok_scores.append(sc_[ok])
-            n_ok += int(ok.sum())
-            if n_ok >= item.num_grasps:  # enough once they survive the final suppression
+            # enough once num_grasps of them survive the final suppression
+            if sum(map(len, ok_poses)) >= item.num_grasps:
                 cand, sc = np.concatenate(ok_poses), np.concatenate(ok_scores)
                 order_ok = np.argsort(-sc, kind="stable")
                 if len(_distinct(cand, order_ok, item.num_grasps)) >= item.num_grasps:

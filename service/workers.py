@@ -57,8 +57,7 @@ def _init_worker(settings_json: str) -> None:
 def _describe() -> dict[str, dict]:
     if _INIT_ERROR:
         raise WorkerStartError(f"a planner worker could not load its models: {_INIT_ERROR[0]}")
-    return {name: {"info": p.info, "tasks": p.tasks, "modes": list(p.modes),
-                   "describe": p.describe(), "targets": p.task_targets()}
+    return {name: {"info": p.info, "describe": p.describe(), "targets": p.task_targets()}
             for name, p in _PLANNERS.items()}
 
 
@@ -73,9 +72,9 @@ class RemotePlanner:
     def __init__(self, name: str, meta: dict):
         self.name = name
         self.info = meta["info"]
-        self.tasks = list(meta["tasks"])
-        self.modes = tuple(meta["modes"])
         self._describe = meta["describe"]
+        self.tasks = list(self._describe["tasks"])
+        self.modes = tuple(self._describe["modes"])
         self._targets = meta["targets"]
 
     def describe(self) -> dict:
@@ -106,11 +105,13 @@ class WorkerPool:
         """Start every process (blocking until each has loaded and warmed its models) and
         return the hosted models' metadata. Raises the workers' error if loading fails."""
         self._pool = self._new_pool()
-        # One call per process at once makes the pool start all of them; each answers
-        # only after its initializer has loaded and warmed the models.
-        metas = [f.result() for f in [self._pool.submit(_describe)
-                                      for _ in range(self.processes)]]
+        metas = self._start_processes(self._pool)
         return {name: RemotePlanner(name, meta) for name, meta in metas[0].items()}
+
+    def _start_processes(self, pool: ProcessPoolExecutor) -> list[dict]:
+        """One call per process at once makes the pool start all of them; each answers
+        only after its initializer has loaded and warmed the models."""
+        return [f.result() for f in [pool.submit(_describe) for _ in range(self.processes)]]
 
     def plan_batch(self, name: str, items: Sequence[Any]) -> list:
         """Plan ``items`` with model ``name`` in some worker; blocks until done."""
@@ -136,8 +137,7 @@ class WorkerPool:
 
     def _warm(self, pool: ProcessPoolExecutor) -> None:
         try:
-            for f in [pool.submit(_describe) for _ in range(self.processes)]:
-                f.result()
+            self._start_processes(pool)
         except Exception:  # noqa: BLE001 - a failed restart shows up on the next call
             pass
 
