@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import time
@@ -39,6 +40,10 @@ class TrainConfig:
     steps: int = 4000
     batch_size: int = 32
     lr: float = 1e-4
+    #: With ``lr_final`` set, the rate falls from ``lr`` to ``lr_final`` along a cosine
+    #: between steps ``lr_decay_from`` and ``steps`` (a fine-tune phase of a resumed run).
+    lr_final: Optional[float] = None
+    lr_decay_from: int = 0
     weight_decay: float = 0.0
     queries: int = 256
     positive_share: float = 0.5
@@ -59,9 +64,22 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
+        if self.lr_final is not None and not 0 < self.lr_final <= self.lr:
+            raise ValueError(f"lr_final must lie in (0, lr], got {self.lr_final}")
+        if not 0 <= self.lr_decay_from < self.steps:
+            raise ValueError(f"lr_decay_from must lie in [0, steps), got {self.lr_decay_from}")
         if not 0.0 <= self.positive_share <= 1.0:
             raise ValueError(f"positive_share must lie in [0, 1], got {self.positive_share}")
         get_config(self.config)  # raises, listing the known names
+
+
+def learning_rate(tc: TrainConfig, step: int) -> float:
+    """The rate for optimiser step ``step`` (0-based); a pure function of the config, so a
+    resumed run follows the same schedule (and a new ``--lr`` wins over the checkpoint's)."""
+    if tc.lr_final is None or step < tc.lr_decay_from:
+        return tc.lr
+    t = (step - tc.lr_decay_from) / max(1, tc.steps - tc.lr_decay_from)
+    return tc.lr_final + 0.5 * (tc.lr - tc.lr_final) * (1.0 + math.cos(math.pi * min(t, 1.0)))
 
 
 def sample_queries(grasp_pos: torch.Tensor, q: int, share: float,
@@ -174,6 +192,8 @@ def train(tc: TrainConfig) -> dict:
             opt.zero_grad(set_to_none=True)
             losses["total"].backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+            for group in opt.param_groups:
+                group["lr"] = learning_rate(tc, step)
             opt.step()
             step += 1
             for k, v in losses.items():
@@ -181,7 +201,7 @@ def train(tc: TrainConfig) -> dict:
             n_run += 1
             bar.update(1)
             if rank == 0 and step % tc.log_every == 0:
-                row = {"step": step, "epoch": epoch,
+                row = {"step": step, "epoch": epoch, "lr": learning_rate(tc, step - 1),
                        "time_s": round(time.perf_counter() - t_start, 1),
                        **{f"train_{k}": round(v / n_run, 5) for k, v in running.items()}}
                 log.write(json.dumps(row) + "\n")
@@ -251,7 +271,9 @@ def _export(net, tc: TrainConfig, out: Path, step: int, seconds: float, report: 
 def _cli_args(tc: TrainConfig) -> list[str]:
     return ["--config", tc.config, "--data", *tc.data, "--val", str(tc.val), "--out", tc.out,
             "--name", tc.name, "--steps", str(tc.steps), "--batch-size", str(tc.batch_size),
-            "--lr", str(tc.lr), "--seed", str(tc.seed)]
+            "--lr", str(tc.lr), "--seed", str(tc.seed)] + (
+                ["--lr-final", str(tc.lr_final), "--lr-decay-from", str(tc.lr_decay_from)]
+                if tc.lr_final is not None else [])
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -265,7 +287,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--name", default=d.name, help="weights file name (without suffix)")
     p.add_argument("--steps", type=int, default=d.steps)
     p.add_argument("--batch-size", type=int, default=d.batch_size)
-    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--lr", type=float, default=d.lr,
+                   help="learning rate (applies to a resumed run too)")
+    p.add_argument("--lr-final", type=float, default=d.lr_final,
+                   help="cosine-decay the rate to this value by --steps")
+    p.add_argument("--lr-decay-from", type=int, default=d.lr_decay_from,
+                   help="step at which the cosine decay starts (default 0)")
     p.add_argument("--queries", type=int, default=d.queries)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--workers", type=int, default=d.workers, help="DataLoader workers")
@@ -275,7 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-every", type=int, default=d.eval_every)
     p.add_argument("--val-views", type=int, default=d.val_views)
     p.add_argument("--max-minutes", type=float, default=d.max_minutes,
-                   help="stop (and export) after this much wall time; resume later")
+                   help="stop (and export) once the run's training time, counted across "
+                        "resumes, passes this; resume later with a larger value")
     p.add_argument("--no-resume", dest="resume", action="store_false")
     return p
 
@@ -285,6 +313,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     try:
         tc = TrainConfig(config=a.config, data=a.data, val=a.val or None, out=a.out,
                          name=a.name, steps=a.steps, batch_size=a.batch_size, lr=a.lr,
+                         lr_final=a.lr_final, lr_decay_from=a.lr_decay_from,
                          queries=a.queries, seed=a.seed, workers=a.workers, threads=a.threads,
                          log_every=a.log_every, ckpt_every=a.ckpt_every,
                          eval_every=a.eval_every, val_views=a.val_views, resume=a.resume,

@@ -6,14 +6,27 @@ import pytest
 import torch
 
 from model.planner import Planner
-from model.train import TrainConfig, sample_queries, train
+from model.train import TrainConfig, learning_rate, sample_queries, train
 from model.weights import WeightsError, load_checked, read_card
 
 
-def config(tiny_data, out, steps):
+def config(tiny_data, out, steps, **kw):
     return TrainConfig(config="compact", data=[str(tiny_data)], val=str(tiny_data), out=str(out),
                        name="tiny", steps=steps, batch_size=2, queries=32, log_every=1,
-                       ckpt_every=1, eval_every=100, val_views=2, threads=1, workers=0)
+                       ckpt_every=1, eval_every=100, val_views=2, threads=1, workers=0, **kw)
+
+
+def test_cosine_decay_runs_from_lr_to_lr_final():
+    tc = TrainConfig(steps=100, lr=1e-4, lr_final=1e-5, lr_decay_from=60)
+    rates = [learning_rate(tc, s) for s in range(101)]
+    assert rates[:61] == [1e-4] * 61
+    assert all(a >= b for a, b in zip(rates[60:], rates[61:]))  # never rises
+    assert rates[80] == pytest.approx(5.5e-5) and rates[100] == pytest.approx(1e-5)
+    assert learning_rate(TrainConfig(steps=100, lr=3e-4), 99) == 3e-4  # constant without it
+    with pytest.raises(ValueError, match="lr_final"):
+        TrainConfig(lr=1e-4, lr_final=2e-4)
+    with pytest.raises(ValueError, match="lr_decay_from"):
+        TrainConfig(steps=10, lr_final=1e-5, lr_decay_from=10)
 
 
 def test_sample_queries_take_positives_first():
@@ -44,10 +57,17 @@ def test_train_resume_and_checked_weights(tiny_data, tmp_path):
     rows = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows if "train_total" in r] == [1, 2, 3, 4, 5]
     assert torch.load(out / "checkpoint.pt", weights_only=True)["step"] == 5
+    # A resumed run takes the new rate and schedule, not the rate saved with the optimiser.
+    train(config(tiny_data, out, steps=7, lr=5e-5, lr_final=1e-5, lr_decay_from=5))
+    rows = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    lrs = {r["step"]: r["lr"] for r in rows if "train_total" in r}
+    assert lrs[5] == 1e-4 and lrs[6] == pytest.approx(5e-5) and lrs[7] == pytest.approx(3e-5)
+    state = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert state["step"] == 7 and state["optim"]["param_groups"][0]["lr"] == pytest.approx(3e-5)
 
     weights = out / "tiny.safetensors"
     card = read_card(weights)
-    assert card["steps"] == 5 and card["config_name"] == "compact" and len(card["sha256"]) == 64
+    assert card["steps"] == 7 and "--lr-final 1e-05" in card["train_command"] and card["config_name"] == "compact" and len(card["sha256"]) == 64
     assert (out / "tiny.md").read_text().startswith("# Model card: tiny")
     planner = Planner.from_weights(weights)
     assert planner.info["sha256"] == card["sha256"]
