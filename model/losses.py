@@ -95,6 +95,34 @@ def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return torch.where(mask, x, torch.zeros_like(x)).sum() / mask.sum().clamp_min(1)
 
 
+def _nearest_member(out, targets, idx, pos, off_t, rot, width_t):
+    """Per positive query, the member of its grasp set whose rotation is nearest the
+    prediction: its offset (B, Q, 3), rotation loss (B, Q) and width (B, Q). Queries
+    without a valid member keep the single targets."""
+    dev = out.offsets.device
+    k = targets["grasp_set_quat"].shape[2]
+    b, q = idx.shape
+
+    def gather(t: torch.Tensor) -> torch.Tensor:  # (B, N, K, ...) -> (B, Q, K, ...)
+        t = t.to(dev).float()
+        tail = t.shape[3:]
+        ix = idx.reshape(b, q, 1, *([1] * len(tail))).expand(b, q, k, *tail)
+        return torch.gather(t, 1, ix)
+
+    valid = (gather(targets["grasp_set_valid"]) > 0.5) & pos.unsqueeze(-1)
+    quat = torch.where(valid.unsqueeze(-1), gather(targets["grasp_set_quat"]),
+                       out.quats.new_tensor([1.0, 0.0, 0.0, 0.0]))
+    r = rotation_loss(out.quats.unsqueeze(2), quat)
+    best = torch.where(valid, r, torch.full_like(r, float("inf"))).argmin(-1, keepdim=True)
+    has = valid.any(-1)
+    offs = torch.where(valid.unsqueeze(-1), gather(targets["grasp_set_offset"]), 0.0)
+    width = torch.where(valid, gather(targets["grasp_set_width"]), 0.0)
+    pick_off = torch.gather(offs, 2, best.unsqueeze(-1).expand(b, q, 1, 3))[:, :, 0]
+    return (torch.where(has.unsqueeze(-1), pick_off, off_t),
+            torch.where(has, torch.gather(r, 2, best)[..., 0], rot),
+            torch.where(has, torch.gather(width, 2, best)[..., 0], width_t))
+
+
 def igsf_loss(out: IGSFOutput, targets: Mapping[str, torch.Tensor],
               cfg: LossConfig | None = None) -> dict[str, torch.Tensor]:
     """Eq. 17.
@@ -107,7 +135,12 @@ def igsf_loss(out: IGSFOutput, targets: Mapping[str, torch.Tensor],
         ``grasp_neg (B, N)`` bool/0-1, a labelled negative (neither = unlabelled);
         ``grasp_offset (B, N, 3)`` grasp centre - point, metres;
         ``grasp_quat (B, N, 4)`` wxyz; ``grasp_width (B, N)`` metres;
-        ``regions (B, N)`` long region index or ``NO_REGION`` (-1)
+        ``regions (B, N)`` long region index or ``NO_REGION`` (-1);
+        optionally the set of stable grasps per point, ``grasp_set_valid (B, N, K)``,
+        ``grasp_set_offset (B, N, K, 3)``, ``grasp_set_quat (B, N, K, 4)``,
+        ``grasp_set_width (B, N, K)``: each positive query is then scored against the
+        member nearest its predicted rotation (translation and width follow that member),
+        so the rotation regresses one mode instead of the mean of several
     cfg : weights and scales (default :class:`LossConfig`)
 
     Returns
@@ -145,10 +178,13 @@ def igsf_loss(out: IGSFOutput, targets: Mapping[str, torch.Tensor],
                          off_t.new_tensor([1.0, 0.0, 0.0, 0.0]))
     width_t = torch.where(pos, at_queries(targets["grasp_width"].float()), 0.0)
 
+    rot = rotation_loss(out.quats, quat_t)
+    if "grasp_set_quat" in targets:
+        off_t, rot, width_t = _nearest_member(out, targets, idx, pos, off_t, rot, width_t)
     s = cfg.translation_scale
     trans = F.smooth_l1_loss(out.offsets / s, off_t / s, reduction="none", beta=1.0).sum(-1)
     l_trans = _masked_mean(trans, pos)
-    l_rot = _masked_mean(rotation_loss(out.quats, quat_t), pos)
+    l_rot = _masked_mean(rot, pos)
     w = cfg.width_scale
     l_width = _masked_mean(F.smooth_l1_loss(out.widths / w, width_t / w, reduction="none",
                                             beta=1.0), pos)

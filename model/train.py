@@ -44,6 +44,12 @@ class TrainConfig:
     #: between steps ``lr_decay_from`` and ``steps`` (a fine-tune phase of a resumed run).
     lr_final: Optional[float] = None
     lr_decay_from: int = 0
+    #: The rotation stream's rate is ``lr`` times this (a stream to re-learn while the
+    #: rest is fine-tuned); 1 keeps one parameter group.
+    rotation_lr_scale: float = 1.0
+    #: Start a new run from these weights (a checkpoint.pt or .safetensors file): fresh
+    #: optimiser, step 0. Ignored when OUT already holds a checkpoint to resume.
+    init_from: Optional[str] = None
     weight_decay: float = 0.0
     queries: int = 256
     positive_share: float = 0.5
@@ -66,6 +72,10 @@ class TrainConfig:
             raise ValueError(f"lr must be > 0, got {self.lr}")
         if self.lr_final is not None and not 0 < self.lr_final <= self.lr:
             raise ValueError(f"lr_final must lie in (0, lr], got {self.lr_final}")
+        if not self.rotation_lr_scale > 0:
+            raise ValueError(f"rotation_lr_scale must be > 0, got {self.rotation_lr_scale}")
+        if self.init_from is not None and not Path(self.init_from).is_file():
+            raise ValueError(f"init_from {self.init_from!r} is not a file")
         if not 0 <= self.lr_decay_from < self.steps:
             raise ValueError(f"lr_decay_from must lie in [0, steps), got {self.lr_decay_from}")
         if not 0.0 <= self.positive_share <= 1.0:
@@ -130,9 +140,13 @@ def train(tc: TrainConfig) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     cfg = get_config(tc.config)
     net = IGSF(cfg).to(device)
-    opt = torch.optim.Adam(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    opt = torch.optim.Adam(_param_groups(net, tc), lr=tc.lr, weight_decay=tc.weight_decay)
     step, elapsed = 0, 0.0
     ckpt = out / "checkpoint.pt"
+    if tc.init_from and not (tc.resume and ckpt.is_file()):
+        _init_weights(net, tc.init_from, device)
+        if rank == 0:
+            print(f"initialised from {tc.init_from}")
     if tc.resume and ckpt.is_file():
         state = torch.load(ckpt, map_location=device, weights_only=True)
         net.load_state_dict(state["model"])
@@ -193,7 +207,7 @@ def train(tc: TrainConfig) -> dict:
             losses["total"].backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
             for group in opt.param_groups:
-                group["lr"] = learning_rate(tc, step)
+                group["lr"] = learning_rate(tc, step) * group.get("lr_scale", 1.0)
             opt.step()
             step += 1
             for k, v in losses.items():
@@ -225,6 +239,25 @@ def train(tc: TrainConfig) -> dict:
     if world > 1:
         torch.distributed.destroy_process_group()
     return report
+
+
+def _param_groups(net, tc: TrainConfig) -> list[dict]:
+    rot = getattr(net.grasp_field, "rotation", None)  # absent in the single-stream head
+    if tc.rotation_lr_scale == 1.0 or rot is None:
+        return [{"params": list(net.parameters())}]
+    ids = {id(p) for p in rot.parameters()}
+    return [{"params": [p for p in net.parameters() if id(p) not in ids]},
+            {"params": list(rot.parameters()), "lr_scale": tc.rotation_lr_scale}]
+
+
+def _init_weights(net, path: str, device) -> None:
+    if str(path).endswith(".safetensors"):
+        from safetensors.torch import load_file
+
+        state = load_file(str(path), device=str(device))
+    else:
+        state = torch.load(path, map_location=device, weights_only=True)["model"]
+    net.load_state_dict(state)
 
 
 def _save_ckpt(path: Path, net, opt, step: int, elapsed: float) -> None:
@@ -273,7 +306,10 @@ def _cli_args(tc: TrainConfig) -> list[str]:
             "--name", tc.name, "--steps", str(tc.steps), "--batch-size", str(tc.batch_size),
             "--lr", str(tc.lr), "--seed", str(tc.seed)] + (
                 ["--lr-final", str(tc.lr_final), "--lr-decay-from", str(tc.lr_decay_from)]
-                if tc.lr_final is not None else [])
+                if tc.lr_final is not None else []) + (
+                ["--rotation-lr-scale", str(tc.rotation_lr_scale)]
+                if tc.rotation_lr_scale != 1.0 else []) + (
+                ["--init-from", tc.init_from] if tc.init_from else [])
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -293,6 +329,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="cosine-decay the rate to this value by --steps")
     p.add_argument("--lr-decay-from", type=int, default=d.lr_decay_from,
                    help="step at which the cosine decay starts (default 0)")
+    p.add_argument("--rotation-lr-scale", type=float, default=d.rotation_lr_scale,
+                   help="the rotation stream learns at --lr times this (default 1)")
+    p.add_argument("--init-from", default=d.init_from,
+                   help="start a new run from these weights (checkpoint.pt or .safetensors)")
     p.add_argument("--queries", type=int, default=d.queries)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--workers", type=int, default=d.workers, help="DataLoader workers")
@@ -314,6 +354,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         tc = TrainConfig(config=a.config, data=a.data, val=a.val or None, out=a.out,
                          name=a.name, steps=a.steps, batch_size=a.batch_size, lr=a.lr,
                          lr_final=a.lr_final, lr_decay_from=a.lr_decay_from,
+                         rotation_lr_scale=a.rotation_lr_scale, init_from=a.init_from,
                          queries=a.queries, seed=a.seed, workers=a.workers, threads=a.threads,
                          log_every=a.log_every, ckpt_every=a.ckpt_every,
                          eval_every=a.eval_every, val_views=a.val_views, resume=a.resume,

@@ -7,6 +7,13 @@ the nearest such contact (either finger: the frame is the same grasp, the 180° 
 is the loss's business). A point with only failed-grasp contacts within the radius is a
 verified negative. Points with neither carry no stability label (``grasp_mask = 0``).
 
+A point usually touches several stable grasps, and their rotations need not agree: a
+contact on a bottle's side is held by a hand coming from its left and by one coming from
+its right. Regressing the one nearest grasp per point averages such modes (the mean of
+"from the left" and "from the right" is "from above"), so every positive also carries the
+set of up to ``TARGET_SET`` stable grasps with a contact within the radius, nearest first
+(``grasp_set_*``); the loss takes the member nearest to the prediction.
+
 The assignment depends only on the data, so it is computed once per object and cached
 in ``<object folder>/targets.npz`` (rebuilt when ``views.npz`` or ``grasps.h5``
 change, or for another radius: one radius per folder at a time, so datasets with
@@ -48,9 +55,11 @@ from .views import VIEWS_FILE
 log = logging.getLogger(__name__)
 
 TARGETS_FILE = "targets.npz"
-_TARGETS_VERSION = 1
+_TARGETS_VERSION = 2
 #: Default neighbourhood (m) in which a finger contact labels a point.
 CONTACT_RADIUS = 0.005
+#: Stable grasps kept per positive point (``grasp_set_*``), nearest contact first.
+TARGET_SET = 8
 
 
 @dataclass
@@ -97,7 +106,8 @@ def assign_targets(
     contacts: np.ndarray,
     success: np.ndarray,
     radius: float = CONTACT_RADIUS,
-) -> tuple[np.ndarray, np.ndarray]:
+    set_size: int = TARGET_SET,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Contact-based assignment for one cloud.
 
     Shapes:
@@ -106,7 +116,9 @@ def assign_targets(
         success : (M,) bool
         returns : grasp (P,) int64, index into the M grasps of the stable grasp whose
                   contact is nearest within ``radius``, -1 for none;
-                  negative (P,) bool, no stable but some failed contact within radius
+                  negative (P,) bool, no stable but some failed contact within radius;
+                  grasp_set (P, set_size) int64, the distinct stable grasps with a contact
+                  within ``radius``, nearest first, -1 padded (column 0 is ``grasp``)
     """
     pts = np.asarray(points, dtype=np.float64)
     c = np.asarray(contacts, dtype=np.float64)
@@ -118,15 +130,25 @@ def assign_targets(
     failed = finite & ~np.repeat(ok, 2)
 
     grasp = np.full(len(pts), -1, dtype=np.int64)
-    if stable.any() and len(pts):
-        d, j = cKDTree(flat[stable]).query(pts, k=1, distance_upper_bound=radius)
+    grasp_set = np.full((len(pts), set_size), -1, dtype=np.int64)
+    n_stable = int(stable.sum())
+    if n_stable and len(pts):
+        k = min(2 * set_size, n_stable)  # a grasp's two contacts may both lie near
+        d, j = cKDTree(flat[stable]).query(pts, k=k, distance_upper_bound=radius)
+        d, j = d.reshape(len(pts), k), j.reshape(len(pts), k)
         hit = np.isfinite(d)
-        grasp[hit] = grasp_of[stable][j[hit]]
+        ids = np.where(hit, grasp_of[stable][np.minimum(j, n_stable - 1)], -1)
+        earlier = np.tril(np.ones((k, k), dtype=bool), -1)  # [a, b]: b comes before a
+        dup = ((ids[:, :, None] == ids[:, None, :]) & earlier).any(2)
+        ids[dup] = -1
+        ids = np.take_along_axis(ids, np.argsort(ids < 0, axis=1, kind="stable"), axis=1)
+        grasp_set[:, :min(set_size, k)] = ids[:, :set_size]
+        grasp = grasp_set[:, 0].copy()
     negative = np.zeros(len(pts), dtype=bool)
     if failed.any() and len(pts):
         d, _ = cKDTree(flat[failed]).query(pts, k=1, distance_upper_bound=radius)
         negative = np.isfinite(d) & (grasp < 0)
-    return grasp, negative
+    return grasp, negative, grasp_set
 
 
 def _fingerprint(folder: Path) -> str:
@@ -141,7 +163,8 @@ def build_targets(folder: str | Path, contact_radius: float = CONTACT_RADIUS) ->
     """Compute and cache ``<folder>/targets.npz`` for every view of one object.
 
     Cached arrays: ``offsets (V+1,)`` (as in views.npz), ``grasp (sum P,) int32`` (index
-    into the stable-grasp table, -1 for none), ``negative (sum P,) bool``, and the
+    into the stable-grasp table, -1 for none), ``grasp_set (sum P, TARGET_SET) int16``
+    (the same for every stable grasp touching the point), ``negative (sum P,) bool``, and the
     stable-grasp table ``centre (S, 3)``, ``quat (S, 4)`` wxyz canonical, ``width (S,)``,
     all in the object frame. Contacts come from ``grasps/igsf/contacts``, or are recovered
     from the object's mesh for files without them (real ACRONYM files).
@@ -156,12 +179,14 @@ def build_targets(folder: str | Path, contact_radius: float = CONTACT_RADIUS) ->
         gs.contacts = contacts_from_mesh(gs.centres, gs.widths, mesh)
     with np.load(folder / VIEWS_FILE) as z:
         points, offsets = z["points"], z["offsets"]
-    grasp, negative = assign_targets(points, gs.contacts, gs.success, contact_radius)
+    grasp, negative, grasp_set = assign_targets(points, gs.contacts, gs.success,
+                                                contact_radius)
 
     stable = np.nonzero(gs.success)[0]
     remap = np.full(len(gs) + 1, -1, dtype=np.int64)
     remap[stable] = np.arange(len(stable))
     grasp = remap[grasp]  # -1 stays -1 through the extra slot
+    grasp_set = remap[grasp_set]
     centres = gs.centres[stable]
     if gs.widths is not None:
         width = gs.widths[stable]
@@ -180,6 +205,7 @@ def build_targets(folder: str | Path, contact_radius: float = CONTACT_RADIUS) ->
             source=np.array(fingerprint),
             offsets=offsets.astype(np.int64),
             grasp=grasp.astype(np.int32),
+            grasp_set=grasp_set.astype(np.int16),
             negative=negative,
             centre=centres[:, :3, 3].astype(np.float64),
             quat=(matrix_to_quat(centres[:, :3, :3]) if len(stable) else np.zeros((0, 4))),
@@ -255,6 +281,9 @@ class GraspViewDataset(Dataset):
     ``grasp_offset (N, 3) float32`` grasp centre minus point (0 unless positive);
     ``grasp_quat (N, 4) float32`` wxyz, qw >= 0 (identity unless positive);
     ``grasp_width (N,) float32`` (0 unless positive);
+    ``grasp_set_valid (N, K)``, ``grasp_set_offset (N, K, 3)``, ``grasp_set_quat (N, K, 4)``,
+    ``grasp_set_width (N, K)`` float32: the same targets for every stable grasp touching
+    the point (``K = TARGET_SET``, nearest first; slot 0 is the grasp above);
     ``indices (N,) int64`` the view's points the item holds; ``object_index``,
     ``view_index`` () int64.
     """
@@ -333,8 +362,8 @@ class GraspViewDataset(Dataset):
             with np.load(folder / VIEWS_FILE) as z:
                 data = {"points": z["points"], "regions": z["regions"], "offsets": z["offsets"]}
             with np.load(folder / TARGETS_FILE) as z:
-                data.update({key: z[key] for key in ("grasp", "negative", "centre", "quat",
-                                                      "width")})
+                data.update({key: z[key] for key in ("grasp", "grasp_set", "negative",
+                                                      "centre", "quat", "width")})
             data["rot"] = quat_to_matrix(data["quat"]).reshape(-1, 3, 3)
             self._cache[k] = data
         return data
@@ -374,6 +403,19 @@ class GraspViewDataset(Dataset):
             quat[pos] = matrix_to_quat(rot @ d["rot"][g])
         width = np.zeros(n)
         width[pos] = d["width"][g]
+        # the set of stable grasps per point (slot 0 is the one above), same frames
+        gset = d["grasp_set"][s][idx].astype(np.int64)
+        gset[~pos] = -1
+        sv = gset >= 0
+        set_offset = np.zeros((n, gset.shape[1], 3))
+        set_quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, gset.shape[1], 1))
+        set_width = np.zeros(gset.shape)
+        if sv.any():
+            gs_ = gset[sv]
+            set_offset[sv] = (d["centre"][gs_] - np.broadcast_to(p[:, None], sv.shape + (3,))[sv]
+                              ) @ rot.T
+            set_quat[sv] = matrix_to_quat(rot @ d["rot"][gs_])
+            set_width[sv] = d["width"][gs_]
 
         centroid = p.mean(axis=0)
         points = (p - centroid) @ rot.T
@@ -391,6 +433,10 @@ class GraspViewDataset(Dataset):
             "grasp_offset": f32(offset),
             "grasp_quat": f32(quat),
             "grasp_width": f32(width),
+            "grasp_set_valid": f32(sv),
+            "grasp_set_offset": f32(set_offset),
+            "grasp_set_quat": f32(set_quat),
+            "grasp_set_width": f32(set_width),
             "indices": torch.from_numpy(idx.astype(np.int64)),
             "object_index": torch.tensor(k, dtype=torch.int64),
             "view_index": torch.tensor(v, dtype=torch.int64),

@@ -162,6 +162,43 @@ def test_loss_components_and_masks():
     assert torch.allclose(igsf_loss(out, unl, cfg.loss)["stability"], base)
 
 
+def test_grasp_set_scores_the_member_nearest_the_prediction():
+    # Two stable grasps touch every point: approach from the left and from the right.
+    # The single-target loss pulls the prediction to their mean (from above); the set
+    # loss is zero at either mode and follows that member's offset and width.
+    cfg = _tiny()
+    torch.manual_seed(0)
+    model = IGSF(cfg).eval()
+    pts, tg = _batch()
+    b, n = tg["grasp_pos"].shape
+    left = _axis_angle((0, 1, 0), math.pi / 2).float()
+    right = _axis_angle((0, 1, 0), -math.pi / 2).float()
+    with torch.no_grad():
+        out = model(pts)
+    q = out.query_idx.shape[1]
+    out.quats = right.expand(b, q, 4).clone()
+    out.offsets = torch.full((b, q, 3), 0.01)
+    out.widths = torch.full((b, q), 0.03)
+    single = dict(tg, grasp_quat=left.expand(b, n, 4).clone())
+    with_set = dict(single,
+                    grasp_set_valid=tg["grasp_pos"].float()[..., None].expand(b, n, 2).clone(),
+                    grasp_set_quat=torch.stack([left.expand(b, n, 4), right.expand(b, n, 4)], 2),
+                    grasp_set_offset=torch.stack([torch.zeros(b, n, 3),
+                                                  torch.full((b, n, 3), 0.01)], 2),
+                    grasp_set_width=torch.stack([torch.full((b, n), 0.05),
+                                                 torch.full((b, n), 0.03)], 2))
+    c1, c2 = igsf_loss(out, single, cfg.loss), igsf_loss(out, with_set, cfg.loss)
+    assert c1["rotation"] > 0.25  # the left grasp is 180° from the right one
+    assert c2["rotation"] < 1e-6 and c2["translation"] < 1e-6 and c2["width"] < 1e-6
+    # a member that is not valid is never picked
+    masked = dict(with_set, grasp_set_valid=with_set["grasp_set_valid"] * torch.tensor([1., 0.]))
+    c3 = igsf_loss(out, masked, cfg.loss)
+    assert torch.allclose(c3["rotation"], c1["rotation"])
+    # a point with no valid member keeps its single target
+    none = dict(with_set, grasp_set_valid=torch.zeros(b, n, 2))
+    assert torch.allclose(igsf_loss(out, none, cfg.loss)["rotation"], c1["rotation"])
+
+
 def test_loss_input_errors():
     cfg = _tiny()
     model = IGSF(cfg).eval()

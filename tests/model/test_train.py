@@ -67,12 +67,28 @@ def test_train_resume_and_checked_weights(tiny_data, tmp_path):
 
     weights = out / "tiny.safetensors"
     card = read_card(weights)
-    assert card["steps"] == 7 and "--lr-final 1e-05" in card["train_command"] and card["config_name"] == "compact" and len(card["sha256"]) == 64
+    assert card["steps"] == 7 and "--lr-final 1e-05" in card["train_command"]
+    assert card["config_name"] == "compact" and len(card["sha256"]) == 64
     assert (out / "tiny.md").read_text().startswith("# Model card: tiny")
     planner = Planner.from_weights(weights)
     assert planner.info["sha256"] == card["sha256"]
     cloud = np.random.default_rng(0).normal(size=(500, 3)).astype(np.float32) * 0.03
     assert planner.plan(cloud, "lift", mode="random").poses.shape == (10, 7)
+
+    # A new run initialised from those weights starts at step 0 from them, with the
+    # rotation stream in its own, faster parameter group.
+    ft = tmp_path / "ft"
+    start = {k: v.detach().clone() for k, v in planner.net.named_parameters()}  # no BN stats
+    train(config(tiny_data, ft, steps=1, init_from=str(weights), rotation_lr_scale=10.0,
+                 lr=1e-9))
+    state = torch.load(ft / "checkpoint.pt", weights_only=True)
+    assert state["step"] == 1
+    assert all(torch.allclose(state["model"][k], v, atol=1e-6) for k, v in start.items())
+    groups = state["optim"]["param_groups"]
+    assert [g.get("lr_scale", 1.0) for g in groups] == [1.0, 10.0]
+    assert groups[1]["lr"] == pytest.approx(1e-8)
+    with pytest.raises(ValueError, match="init_from"):
+        TrainConfig(init_from=str(tmp_path / "missing.pt"))
 
     data = bytearray(weights.read_bytes())
     data[-1] ^= 0xFF

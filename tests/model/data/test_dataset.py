@@ -7,6 +7,7 @@ import trimesh
 
 from model.data.acronym import write_acronym_h5
 from model.data.dataset import (
+    TARGET_SET,
     TARGETS_FILE,
     Augmentation,
     GraspViewDataset,
@@ -20,6 +21,7 @@ from model.geometry import centre_to_base, grasp_frame, quat_to_matrix
 
 R, H = 0.035, 0.1
 N = 512
+K = TARGET_SET
 
 
 def mug() -> LabelledObject:
@@ -91,6 +93,10 @@ def test_items_have_the_documented_shapes(plain):
         "grasp_pos": ((N,), torch.float32), "grasp_neg": ((N,), torch.float32),
         "grasp_mask": ((N,), torch.float32), "grasp_offset": ((N, 3), torch.float32),
         "grasp_quat": ((N, 4), torch.float32), "grasp_width": ((N,), torch.float32),
+        "grasp_set_valid": ((N, K), torch.float32),
+        "grasp_set_offset": ((N, K, 3), torch.float32),
+        "grasp_set_quat": ((N, K, 4), torch.float32),
+        "grasp_set_width": ((N, K), torch.float32),
         "indices": ((N,), torch.int64), "object_index": ((), torch.int64),
         "view_index": ((), torch.int64),
     }
@@ -127,6 +133,19 @@ def test_points_are_centred_and_targets_point_at_grasp_centres(plain, data_root)
         # mug_0001's contacts come from its 48-gon mesh: chords slightly under 2R
         np.testing.assert_allclose(item["grasp_width"].numpy()[pos], 2 * R, atol=3e-4)
         np.testing.assert_array_equal(item["grasp_offset"].numpy()[~pos], 0.0)
+        # the grasp set: slot 0 is the single target; every member is a stable grasp
+        sv = item["grasp_set_valid"].numpy() > 0
+        np.testing.assert_array_equal(sv[:, 0], pos)
+        assert not sv[~pos].any()
+        np.testing.assert_allclose(item["grasp_set_quat"].numpy()[pos, 0],
+                                   item["grasp_quat"].numpy()[pos], atol=1e-6)
+        members = (p[:, None] + item["grasp_set_offset"].double().numpy()
+                   + item["centroid"].numpy())[sv]
+        dm = np.linalg.norm(members[:, None] - centres[None, :, :3, 3], axis=2)
+        assert dm.min(axis=1).max() < 1e-5
+        jm = dm.argmin(axis=1)
+        np.testing.assert_allclose(quat_to_matrix(item["grasp_set_quat"].double().numpy()[sv]),
+                                   centres[jm, :3, :3], atol=1e-5)
 
 
 def test_positives_sit_on_contacts_of_stable_grasps(plain):
@@ -148,9 +167,21 @@ def test_assign_targets_takes_the_nearest_stable_contact():
         [[0.001, 0, 0], [0.101, 0, 0]],    # stable, nearer point 0 and near point 1
         [[0.2, 0.002, 0], [np.nan] * 3],   # failed, near point 2
     ])
-    grasp, neg = assign_targets(points, contacts, np.array([True, True, False]), 0.005)
+    grasp, neg, gset = assign_targets(points, contacts, np.array([True, True, False]), 0.005,
+                                      set_size=3)
     np.testing.assert_array_equal(grasp, [1, 1, -1, -1])
     np.testing.assert_array_equal(neg, [False, False, True, False])
+    # the set: every stable grasp touching the point, nearest first, once, -1 padded
+    np.testing.assert_array_equal(gset, [[1, 0, -1], [1, -1, -1], [-1] * 3, [-1] * 3])
+
+
+def test_assign_targets_set_lists_each_grasp_once_and_caps_its_size():
+    # five stable grasps touch the origin, each with both contacts within the radius
+    contacts = np.array([[[0.0005 * i, 0, 0], [0, 0.0005 * i + 0.001, 0]] for i in range(1, 6)])
+    grasp, _, gset = assign_targets(np.zeros((1, 3)), contacts, np.ones(5, bool), 0.005,
+                                    set_size=4)
+    np.testing.assert_array_equal(gset, [[0, 1, 2, 3]])
+    assert grasp[0] == 0
 
 
 def test_targets_are_cached_and_rebuilt_when_stale(data_root, tmp_path):
