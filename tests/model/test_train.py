@@ -20,7 +20,7 @@ def test_cosine_decay_runs_from_lr_to_lr_final():
     tc = TrainConfig(steps=100, lr=1e-4, lr_final=1e-5, lr_decay_from=60)
     rates = [learning_rate(tc, s) for s in range(101)]
     assert rates[:61] == [1e-4] * 61
-    assert all(a >= b for a, b in zip(rates[60:], rates[61:]))  # never rises
+    assert all(a >= b for a, b in zip(rates[60:-1], rates[61:], strict=True))  # never rises
     assert rates[80] == pytest.approx(5.5e-5) and rates[100] == pytest.approx(1e-5)
     assert learning_rate(TrainConfig(steps=100, lr=3e-4), 99) == 3e-4  # constant without it
     with pytest.raises(ValueError, match="lr_final"):
