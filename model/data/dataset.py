@@ -11,8 +11,10 @@ A point usually touches several stable grasps, and their rotations need not agre
 contact on a bottle's side is held by a hand coming from its left and by one coming from
 its right. Regressing the one nearest grasp per point averages such modes (the mean of
 "from the left" and "from the right" is "from above"), so every positive also carries the
-set of up to ``TARGET_SET`` stable grasps with a contact within the radius, nearest first
-(``grasp_set_*``); the loss takes the member nearest to the prediction.
+set of up to ``TARGET_SET`` stable grasps with a contact within ``SET_RADIUS`` (wider than
+the contact radius: 600 labelled grasps rarely put both hands on one 5 mm patch, and at
+1.5 cm 96 % of a test bottle's positives see both), nearest first (``grasp_set_*``); the
+loss takes the member nearest to the prediction.
 
 The assignment depends only on the data, so it is computed once per object and cached
 in ``<object folder>/targets.npz`` (rebuilt when ``views.npz`` or ``grasps.h5``
@@ -55,11 +57,13 @@ from .views import VIEWS_FILE
 log = logging.getLogger(__name__)
 
 TARGETS_FILE = "targets.npz"
-_TARGETS_VERSION = 2
+_TARGETS_VERSION = 3
 #: Default neighbourhood (m) in which a finger contact labels a point.
 CONTACT_RADIUS = 0.005
-#: Stable grasps kept per positive point (``grasp_set_*``), nearest contact first.
-TARGET_SET = 8
+#: Stable grasps kept per positive point (``grasp_set_*``), nearest contact first, and
+#: the neighbourhood (m) their contacts come from.
+TARGET_SET = 24
+SET_RADIUS = 0.015
 
 
 @dataclass
@@ -107,6 +111,7 @@ def assign_targets(
     success: np.ndarray,
     radius: float = CONTACT_RADIUS,
     set_size: int = TARGET_SET,
+    set_radius: float = SET_RADIUS,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Contact-based assignment for one cloud.
 
@@ -117,8 +122,9 @@ def assign_targets(
         returns : grasp (P,) int64, index into the M grasps of the stable grasp whose
                   contact is nearest within ``radius``, -1 for none;
                   negative (P,) bool, no stable but some failed contact within radius;
-                  grasp_set (P, set_size) int64, the distinct stable grasps with a contact
-                  within ``radius``, nearest first, -1 padded (column 0 is ``grasp``)
+                  grasp_set (P, set_size) int64, for the positives the distinct stable
+                  grasps with a contact within ``max(radius, set_radius)``, nearest
+                  first, -1 padded (column 0 is ``grasp``); -1 rows elsewhere
     """
     pts = np.asarray(points, dtype=np.float64)
     c = np.asarray(contacts, dtype=np.float64)
@@ -134,7 +140,8 @@ def assign_targets(
     n_stable = int(stable.sum())
     if n_stable and len(pts):
         k = min(2 * set_size, n_stable)  # a grasp's two contacts may both lie near
-        d, j = cKDTree(flat[stable]).query(pts, k=k, distance_upper_bound=radius)
+        d, j = cKDTree(flat[stable]).query(pts, k=k,
+                                           distance_upper_bound=max(radius, set_radius))
         d, j = d.reshape(len(pts), k), j.reshape(len(pts), k)
         hit = np.isfinite(d)
         ids = np.where(hit, grasp_of[stable][np.minimum(j, n_stable - 1)], -1)
@@ -143,6 +150,7 @@ def assign_targets(
         ids[dup] = -1
         ids = np.take_along_axis(ids, np.argsort(ids < 0, axis=1, kind="stable"), axis=1)
         grasp_set[:, :min(set_size, k)] = ids[:, :set_size]
+        grasp_set[d[:, 0] > radius] = -1  # no stable contact within radius: not positive
         grasp = grasp_set[:, 0].copy()
     negative = np.zeros(len(pts), dtype=bool)
     if failed.any() and len(pts):

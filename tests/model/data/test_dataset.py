@@ -175,6 +175,21 @@ def test_assign_targets_takes_the_nearest_stable_contact():
     np.testing.assert_array_equal(gset, [[1, 0, -1], [1, -1, -1], [-1] * 3, [-1] * 3])
 
 
+def test_assign_targets_set_reaches_further_than_the_positives():
+    # a stable contact 1 cm away joins a positive's set but makes no point positive
+    points = np.array([[0, 0, 0], [0.3, 0, 0]])
+    contacts = np.array([[[0.001, 0, 0], [0.05, 0, 0]],     # at point 0
+                         [[0.0, 0.01, 0], [0.0, 0.06, 0]],   # 1 cm from point 0
+                         [[0.3, 0.01, 0], [0.3, 0.06, 0]]])  # 1 cm from point 1 only
+    grasp, _, gset = assign_targets(points, contacts, np.ones(3, bool), 0.005, set_size=3,
+                                    set_radius=0.015)
+    np.testing.assert_array_equal(grasp, [0, -1])
+    np.testing.assert_array_equal(gset, [[0, 1, -1], [-1, -1, -1]])
+    _, _, narrow = assign_targets(points, contacts, np.ones(3, bool), 0.005, set_size=3,
+                                  set_radius=0.005)
+    np.testing.assert_array_equal(narrow, [[0, -1, -1], [-1, -1, -1]])
+
+
 def test_assign_targets_set_lists_each_grasp_once_and_caps_its_size():
     # five stable grasps touch the origin, each with both contacts within the radius
     contacts = np.array([[[0.0005 * i, 0, 0], [0, 0.0005 * i + 0.001, 0]] for i in range(1, 6)])
