@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DATA ?= data
 WORKERS ?= 2
 
-.PHONY: setup serve demo test test-fast lint fuzz bench protocol openapi proto data-test data-train train clean
+.PHONY: setup serve demo test test-fast lint fuzz bench protocol openapi proto data-test data-train train finetune clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -82,10 +82,17 @@ openapi: $(STAMP)
 proto: $(STAMP)
 	$(BIN)/python -m grpc_tools.protoc -I . --python_out=. --grpc_python_out=. --pyi_out=. service/proto/igsf.proto
 
-## Train the shipped compact model (resumable; see model/weights/igsf_compact.md).
+## Train the shipped compact model in two stages (both resumable; see
+## model/weights/igsf_compact.md): the base run, then the grasp-set fine-tune from its
+## checkpoint (the shipped file is runs/compact_set/igsf_compact.safetensors).
 train: $(STAMP)
 	$(BIN)/igsf-train --config compact --data $(DATA)/train --val $(DATA)/test --out runs/compact \
-		--name igsf_compact --batch-size 16 --threads 1
+		--name igsf_compact --batch-size 16 --threads 1 --steps 3718
+
+finetune: $(STAMP)
+	$(BIN)/igsf-train --config compact --data $(DATA)/train --val $(DATA)/test --out runs/compact_set \
+		--name igsf_compact --init-from runs/compact/checkpoint.pt --steps 2000 --batch-size 16 \
+		--lr 1e-4 --lr-final 1e-5 --rotation-lr-scale 10 --threads 2
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -1,5 +1,6 @@
-"""The shipped default model: it loads with its card, and on a generated test mug the top
-handover grasp lies on the handle and the top drink grasp on the rim."""
+"""The shipped default model: it loads with its card, on a generated test mug the top
+handover grasp lies on the handle and the top drink grasp on the rim, and on generated
+test bottles the top lift grasp holds the body from the side."""
 import numpy as np
 import pytest
 
@@ -54,6 +55,21 @@ def test_top_drink_grasp_on_the_rim(planner, mug):
     out = planner.plan(pts, "drink", num_grasps=5)
     assert len(out) > 0, out.reason
     assert majority_region(planner, out, pts, regions) == REGION_INDEX["rim"]
+
+
+@pytest.mark.parametrize("index", [1, 21])  # bottle_1000000, bottle_1000002
+def test_top_lift_grasp_holds_a_bottle_body_from_the_side(planner, index):
+    # A bottle's body is taller than the fingers are long: a hand from above reaches only
+    # the neck. The first shipped network approached every point from above.
+    from model.data.views import render_views
+
+    obj = build(split_specs("test")[index])
+    view = render_views(obj, 1, seed=7)[0]
+    out = planner.plan(view.points, "lift", num_grasps=5)
+    assert len(out) > 0, out.reason
+    assert majority_region(planner, out, view.points, view.regions) == REGION_INDEX["body"]
+    approach = pose_to_matrix(out.poses[0])[:3, 2]
+    assert abs(approach[2]) < 0.5, f"approach {approach} is not from the side"
 
 
 def test_returned_grasps_are_feasible_and_unit(planner, mug):
