@@ -57,7 +57,7 @@ from .views import VIEWS_FILE
 log = logging.getLogger(__name__)
 
 TARGETS_FILE = "targets.npz"
-_TARGETS_VERSION = 3
+_TARGETS_VERSION = 4
 #: Default neighbourhood (m) in which a finger contact labels a point.
 CONTACT_RADIUS = 0.005
 #: Stable grasps kept per positive point (``grasp_set_*``), nearest contact first, and
@@ -112,7 +112,7 @@ def assign_targets(
     radius: float = CONTACT_RADIUS,
     set_size: int = TARGET_SET,
     set_radius: float = SET_RADIUS,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Contact-based assignment for one cloud.
 
     Shapes:
@@ -124,12 +124,15 @@ def assign_targets(
                   negative (P,) bool, no stable but some failed contact within radius;
                   grasp_set (P, set_size) int64, for the positives the distinct stable
                   grasps with a contact within ``max(radius, set_radius)``, nearest
-                  first, -1 padded (column 0 is ``grasp``); -1 rows elsewhere
+                  first, -1 padded (column 0 is ``grasp``); -1 rows elsewhere;
+                  set_finger (P, set_size) int64, which finger's contact (0/1) of each
+                  member is the one nearest the point
     """
     pts = np.asarray(points, dtype=np.float64)
     c = np.asarray(contacts, dtype=np.float64)
     ok = np.asarray(success, dtype=bool)
     grasp_of = np.repeat(np.arange(len(c)), 2)
+    finger_of = np.tile([0, 1], len(c))
     flat = c.reshape(-1, 3)
     finite = np.all(np.isfinite(flat), axis=1)
     stable = finite & np.repeat(ok, 2)
@@ -137,6 +140,7 @@ def assign_targets(
 
     grasp = np.full(len(pts), -1, dtype=np.int64)
     grasp_set = np.full((len(pts), set_size), -1, dtype=np.int64)
+    set_finger = np.zeros((len(pts), set_size), dtype=np.int64)
     n_stable = int(stable.sum())
     if n_stable and len(pts):
         k = min(2 * set_size, n_stable)  # a grasp's two contacts may both lie near
@@ -144,19 +148,24 @@ def assign_targets(
                                            distance_upper_bound=max(radius, set_radius))
         d, j = d.reshape(len(pts), k), j.reshape(len(pts), k)
         hit = np.isfinite(d)
-        ids = np.where(hit, grasp_of[stable][np.minimum(j, n_stable - 1)], -1)
+        jj = np.minimum(j, n_stable - 1)
+        ids = np.where(hit, grasp_of[stable][jj], -1)
+        fing = finger_of[stable][jj]
         earlier = np.tril(np.ones((k, k), dtype=bool), -1)  # [a, b]: b comes before a
         dup = ((ids[:, :, None] == ids[:, None, :]) & earlier).any(2)
         ids[dup] = -1
-        ids = np.take_along_axis(ids, np.argsort(ids < 0, axis=1, kind="stable"), axis=1)
+        order = np.argsort(ids < 0, axis=1, kind="stable")
+        ids = np.take_along_axis(ids, order, axis=1)
+        fing = np.take_along_axis(fing, order, axis=1)
         grasp_set[:, :min(set_size, k)] = ids[:, :set_size]
+        set_finger[:, :min(set_size, k)] = fing[:, :set_size]
         grasp_set[d[:, 0] > radius] = -1  # no stable contact within radius: not positive
         grasp = grasp_set[:, 0].copy()
     negative = np.zeros(len(pts), dtype=bool)
     if failed.any() and len(pts):
         d, _ = cKDTree(flat[failed]).query(pts, k=1, distance_upper_bound=radius)
         negative = np.isfinite(d) & (grasp < 0)
-    return grasp, negative, grasp_set
+    return grasp, negative, grasp_set, np.where(grasp_set >= 0, set_finger, 0)
 
 
 def _fingerprint(folder: Path) -> str:
@@ -172,7 +181,9 @@ def build_targets(folder: str | Path, contact_radius: float = CONTACT_RADIUS) ->
 
     Cached arrays: ``offsets (V+1,)`` (as in views.npz), ``grasp (sum P,) int32`` (index
     into the stable-grasp table, -1 for none), ``grasp_set (sum P, TARGET_SET) int16``
-    (the same for every stable grasp touching the point), ``negative (sum P,) bool``, and the
+    (the same for every stable grasp touching the point), ``grasp_set_finger`` int8 (which
+    of each member's contacts is the nearest), ``negative (sum P,) bool``, the stable
+    grasps' ``contact (S, 2, 3)``, and the
     stable-grasp table ``centre (S, 3)``, ``quat (S, 4)`` wxyz canonical, ``width (S,)``,
     all in the object frame. Contacts come from ``grasps/igsf/contacts``, or are recovered
     from the object's mesh for files without them (real ACRONYM files).
@@ -187,8 +198,8 @@ def build_targets(folder: str | Path, contact_radius: float = CONTACT_RADIUS) ->
         gs.contacts = contacts_from_mesh(gs.centres, gs.widths, mesh)
     with np.load(folder / VIEWS_FILE) as z:
         points, offsets = z["points"], z["offsets"]
-    grasp, negative, grasp_set = assign_targets(points, gs.contacts, gs.success,
-                                                contact_radius)
+    grasp, negative, grasp_set, set_finger = assign_targets(points, gs.contacts, gs.success,
+                                                            contact_radius)
 
     stable = np.nonzero(gs.success)[0]
     remap = np.full(len(gs) + 1, -1, dtype=np.int64)
@@ -214,6 +225,8 @@ def build_targets(folder: str | Path, contact_radius: float = CONTACT_RADIUS) ->
             offsets=offsets.astype(np.int64),
             grasp=grasp.astype(np.int32),
             grasp_set=grasp_set.astype(np.int16),
+            grasp_set_finger=set_finger.astype(np.int8),
+            contact=gs.contacts[stable].astype(np.float64),
             negative=negative,
             centre=centres[:, :3, 3].astype(np.float64),
             quat=(matrix_to_quat(centres[:, :3, :3]) if len(stable) else np.zeros((0, 4))),
@@ -290,8 +303,9 @@ class GraspViewDataset(Dataset):
     ``grasp_quat (N, 4) float32`` wxyz, qw >= 0 (identity unless positive);
     ``grasp_width (N,) float32`` (0 unless positive);
     ``grasp_set_valid (N, K)``, ``grasp_set_offset (N, K, 3)``, ``grasp_set_quat (N, K, 4)``,
-    ``grasp_set_width (N, K)`` float32: the same targets for every stable grasp touching
-    the point (``K = TARGET_SET``, nearest first; slot 0 is the grasp above);
+    ``grasp_set_width (N, K)`` float32: the same targets for every stable grasp with a
+    contact within ``SET_RADIUS`` (``K = TARGET_SET``, nearest first; slot 0 is the grasp
+    above), each offset taken from that member's contact (the member moved to the point);
     ``indices (N,) int64`` the view's points the item holds; ``object_index``,
     ``view_index`` () int64.
     """
@@ -370,8 +384,9 @@ class GraspViewDataset(Dataset):
             with np.load(folder / VIEWS_FILE) as z:
                 data = {"points": z["points"], "regions": z["regions"], "offsets": z["offsets"]}
             with np.load(folder / TARGETS_FILE) as z:
-                data.update({key: z[key] for key in ("grasp", "grasp_set", "negative",
-                                                      "centre", "quat", "width")})
+                data.update({key: z[key] for key in ("grasp", "grasp_set", "grasp_set_finger",
+                                                      "negative", "centre", "quat", "width",
+                                                      "contact")})
             data["rot"] = quat_to_matrix(data["quat"]).reshape(-1, 3, 3)
             self._cache[k] = data
         return data
@@ -420,8 +435,10 @@ class GraspViewDataset(Dataset):
         set_width = np.zeros(gset.shape)
         if sv.any():
             gs_ = gset[sv]
-            set_offset[sv] = (d["centre"][gs_] - np.broadcast_to(p[:, None], sv.shape + (3,))[sv]
-                              ) @ rot.T
+            # each member moved so that its contact nearest the point lands on the point: a
+            # member whose contact lies 1 cm down the wall must not teach a deeper grasp
+            fing = d["grasp_set_finger"][s][idx].astype(np.int64)[sv]
+            set_offset[sv] = (d["centre"][gs_] - d["contact"][gs_, fing]) @ rot.T
             set_quat[sv] = matrix_to_quat(rot @ d["rot"][gs_])
             set_width[sv] = d["width"][gs_]
 

@@ -7,6 +7,8 @@ import trimesh
 
 from model.data.acronym import write_acronym_h5
 from model.data.dataset import (
+    CONTACT_RADIUS,
+    SET_RADIUS,
     TARGET_SET,
     TARGETS_FILE,
     Augmentation,
@@ -133,19 +135,23 @@ def test_points_are_centred_and_targets_point_at_grasp_centres(plain, data_root)
         # mug_0001's contacts come from its 48-gon mesh: chords slightly under 2R
         np.testing.assert_allclose(item["grasp_width"].numpy()[pos], 2 * R, atol=3e-4)
         np.testing.assert_array_equal(item["grasp_offset"].numpy()[~pos], 0.0)
-        # the grasp set: slot 0 is the single target; every member is a stable grasp
+        # the grasp set: slot 0 is the single grasp; every member is a stable grasp moved so
+        # that its contact nearest the point lands on the point
         sv = item["grasp_set_valid"].numpy() > 0
         np.testing.assert_array_equal(sv[:, 0], pos)
         assert not sv[~pos].any()
         np.testing.assert_allclose(item["grasp_set_quat"].numpy()[pos, 0],
                                    item["grasp_quat"].numpy()[pos], atol=1e-6)
-        members = (p[:, None] + item["grasp_set_offset"].double().numpy()
-                   + item["centroid"].numpy())[sv]
-        dm = np.linalg.norm(members[:, None] - centres[None, :, :3, 3], axis=2)
-        assert dm.min(axis=1).max() < 1e-5
-        jm = dm.argmin(axis=1)
-        np.testing.assert_allclose(quat_to_matrix(item["grasp_set_quat"].double().numpy()[sv]),
-                                   centres[jm, :3, :3], atol=1e-5)
+        moved = (p[:, None] + item["grasp_set_offset"].double().numpy()
+                 + item["centroid"].numpy())[sv]
+        dm = np.linalg.norm(moved[:, None] - centres[None, :, :3, 3], axis=2)
+        assert dm.min(axis=1).max() <= SET_RADIUS + 1e-3
+        slot0 = (p + item["grasp_set_offset"].double().numpy()[:, 0] + item["centroid"].numpy())
+        d0 = np.linalg.norm(slot0[pos][:, None] - centres[None, :, :3, 3], axis=2)
+        assert d0.min(axis=1).max() <= CONTACT_RADIUS + 1e-3
+        rq = quat_to_matrix(item["grasp_set_quat"].double().numpy()[sv])
+        err = np.abs(rq[:, None] - centres[None, :, :3, :3]).reshape(len(rq), len(centres), -1)
+        assert err.max(axis=2).min(axis=1).max() < 1e-5  # each member is one of the grasps
 
 
 def test_positives_sit_on_contacts_of_stable_grasps(plain):
@@ -167,7 +173,7 @@ def test_assign_targets_takes_the_nearest_stable_contact():
         [[0.001, 0, 0], [0.101, 0, 0]],    # stable, nearer point 0 and near point 1
         [[0.2, 0.002, 0], [np.nan] * 3],   # failed, near point 2
     ])
-    grasp, neg, gset = assign_targets(points, contacts, np.array([True, True, False]), 0.005,
+    grasp, neg, gset, _ = assign_targets(points, contacts, np.array([True, True, False]), 0.005,
                                       set_size=3)
     np.testing.assert_array_equal(grasp, [1, 1, -1, -1])
     np.testing.assert_array_equal(neg, [False, False, True, False])
@@ -181,11 +187,12 @@ def test_assign_targets_set_reaches_further_than_the_positives():
     contacts = np.array([[[0.001, 0, 0], [0.05, 0, 0]],     # at point 0
                          [[0.0, 0.01, 0], [0.0, 0.06, 0]],   # 1 cm from point 0
                          [[0.3, 0.01, 0], [0.3, 0.06, 0]]])  # 1 cm from point 1 only
-    grasp, _, gset = assign_targets(points, contacts, np.ones(3, bool), 0.005, set_size=3,
+    grasp, _, gset, finger = assign_targets(points, contacts, np.ones(3, bool), 0.005, set_size=3,
                                     set_radius=0.015)
     np.testing.assert_array_equal(grasp, [0, -1])
     np.testing.assert_array_equal(gset, [[0, 1, -1], [-1, -1, -1]])
-    _, _, narrow = assign_targets(points, contacts, np.ones(3, bool), 0.005, set_size=3,
+    np.testing.assert_array_equal(finger[0, :2], [0, 0])  # the nearer contact of each
+    _, _, narrow, _ = assign_targets(points, contacts, np.ones(3, bool), 0.005, set_size=3,
                                   set_radius=0.005)
     np.testing.assert_array_equal(narrow, [[0, -1, -1], [-1, -1, -1]])
 
@@ -193,7 +200,7 @@ def test_assign_targets_set_reaches_further_than_the_positives():
 def test_assign_targets_set_lists_each_grasp_once_and_caps_its_size():
     # five stable grasps touch the origin, each with both contacts within the radius
     contacts = np.array([[[0.0005 * i, 0, 0], [0, 0.0005 * i + 0.001, 0]] for i in range(1, 6)])
-    grasp, _, gset = assign_targets(np.zeros((1, 3)), contacts, np.ones(5, bool), 0.005,
+    grasp, _, gset, finger = assign_targets(np.zeros((1, 3)), contacts, np.ones(5, bool), 0.005,
                                     set_size=4)
     np.testing.assert_array_equal(gset, [[0, 1, 2, 3]])
     assert grasp[0] == 0
