@@ -82,9 +82,10 @@ openapi: $(STAMP)
 proto: $(STAMP)
 	$(BIN)/python -m grpc_tools.protoc -I . --python_out=. --grpc_python_out=. --pyi_out=. service/proto/igsf.proto
 
-## Train the shipped compact model in two stages (both resumable; see
-## model/weights/igsf_compact.md): the base run, then the grasp-set fine-tune from its
-## checkpoint (the shipped file is runs/compact_set/igsf_compact.safetensors).
+## Train the shipped compact model in three stages (each resumable; see
+## model/weights/igsf_compact.md): the base run, the grasp-set fine-tune from its
+## checkpoint, and a short one after the set offsets were anchored at each member's
+## contact (the shipped file is runs/compact_set3/igsf_compact.safetensors).
 train: $(STAMP)
 	$(BIN)/igsf-train --config compact --data $(DATA)/train --val $(DATA)/test --out runs/compact \
 		--name igsf_compact --batch-size 16 --threads 1 --steps 3718
@@ -93,6 +94,9 @@ finetune: $(STAMP)
 	$(BIN)/igsf-train --config compact --data $(DATA)/train --val $(DATA)/test --out runs/compact_set \
 		--name igsf_compact --init-from runs/compact/checkpoint.pt --steps 2000 --batch-size 16 \
 		--lr 1e-4 --lr-final 1e-5 --rotation-lr-scale 10 --threads 2
+	$(BIN)/igsf-train --config compact --data $(DATA)/train --val $(DATA)/test --out runs/compact_set3 \
+		--name igsf_compact --init-from runs/compact_set/checkpoint.pt --steps 800 --batch-size 16 \
+		--lr 1e-4 --lr-final 1e-5 --threads 2
 
 clean:
 	rm -rf $(VENV) .pytest_cache
