@@ -15,7 +15,9 @@ A worker that dies (killed, out of memory) breaks the pool; the next call answer
 from __future__ import annotations
 
 import multiprocessing
+import os
 import threading
+import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Sequence
@@ -32,10 +34,28 @@ class WorkerStartError(RuntimeError):
     """A worker process could not load or warm its models (the message says why)."""
 
 
-def _init_worker(settings_json: str) -> None:
+#: How often (s) a worker checks that the service process that started it still lives.
+PARENT_POLL_S = 1.0
+
+
+def _exit_with_parent(parent: int, poll_s: float = PARENT_POLL_S) -> None:
+    """Exit this worker once its parent is gone. A service that is killed (SIGKILL, the
+    OOM killer) never shuts its pool down, and its workers would otherwise live on as
+    orphans holding their models (about 350 MB each)."""
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="igsf-parent-watch", daemon=True).start()
+
+
+def _init_worker(settings_json: str, parent: int | None = None) -> None:
     """Runs once in each worker process: thread limits, then load and warm every model.
     A failure is kept and reported by the first call (an initializer that raises would
     only break the pool, and the reason would be lost in the worker's stderr)."""
+    if parent is not None:
+        _exit_with_parent(parent)
     try:
         from threadpoolctl import threadpool_limits
 
@@ -99,7 +119,7 @@ class WorkerPool:
         # spawn, not fork: the service process runs uvicorn's and gRPC's threads
         return ProcessPoolExecutor(self.processes, mp_context=multiprocessing.get_context("spawn"),
                                    initializer=_init_worker,
-                                   initargs=(self.settings.model_dump_json(),))
+                                   initargs=(self.settings.model_dump_json(), os.getpid()))
 
     def start(self) -> dict[str, RemotePlanner]:
         """Start every process (blocking until each has loaded and warmed its models) and

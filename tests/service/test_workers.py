@@ -99,6 +99,48 @@ def test_the_service_process_never_imports_torch():
     assert out.stdout.split()[-2:] == ["200", "False"], out.stdout
 
 
+def test_workers_exit_when_the_service_process_is_killed():
+    """A SIGKILLed service never shuts its pool down; its workers must not live on."""
+    script = textwrap.dedent("""
+        import os, time
+        from service.settings import Settings
+        from service.workers import WorkerPool
+        pool = WorkerPool(Settings(random_init="compact", grpc_port=0, worker_mode="process",
+                                   workers=2), 2)
+        pool.start()
+        print(" ".join(str(p) for p in pool._pool._processes), flush=True)
+        time.sleep(600)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+    try:
+        workers = [int(x) for x in proc.stdout.readline().split()]
+        assert len(workers) == 2
+        proc.kill()
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 15
+        alive = workers
+        while alive and time.monotonic() < deadline:
+            time.sleep(0.2)
+            alive = [w for w in alive if _alive(w)]
+        assert not alive, f"worker processes {alive} outlived the killed service"
+    finally:
+        proc.kill()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.waitpid(pid, os.WNOHANG)  # reap it if it is ours (it is not: init adopts it)
+    except ChildProcessError:
+        pass
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as f:  # a zombie has exited
+        return f.read().split(") ")[-1][0] != "Z"
+
+
 def test_a_worker_that_cannot_load_says_why(tmp_path):
     from service.workers import WorkerPool, WorkerStartError
 
