@@ -252,12 +252,9 @@ def _param_groups(net, tc: TrainConfig) -> list[dict]:
 
 def _init_weights(net, path: str, device) -> None:
     if str(path).endswith(".safetensors"):
-        from safetensors.torch import load_file
-
-        state = load_file(str(path), device=str(device))
+        net.load_weights(path)  # refuses a file of another config
     else:
-        state = torch.load(path, map_location=device, weights_only=True)["model"]
-    net.load_state_dict(state)
+        net.load_state_dict(torch.load(path, map_location=device, weights_only=True)["model"])
 
 
 def _save_ckpt(path: Path, net, opt, step: int, elapsed: float) -> None:

@@ -50,12 +50,11 @@ def _exit_with_parent(parent: int, poll_s: float = PARENT_POLL_S) -> None:
     threading.Thread(target=watch, name="igsf-parent-watch", daemon=True).start()
 
 
-def _init_worker(settings_json: str, parent: int | None = None) -> None:
+def _init_worker(settings_json: str, parent: int) -> None:
     """Runs once in each worker process: thread limits, then load and warm every model.
     A failure is kept and reported by the first call (an initializer that raises would
     only break the pool, and the reason would be lost in the worker's stderr)."""
-    if parent is not None:
-        _exit_with_parent(parent)
+    _exit_with_parent(parent)
     try:
         from threadpoolctl import threadpool_limits
 

@@ -13,8 +13,10 @@ its right. Regressing the one nearest grasp per point averages such modes (the m
 "from the left" and "from the right" is "from above"), so every positive also carries the
 set of up to ``TARGET_SET`` stable grasps with a contact within ``SET_RADIUS`` (wider than
 the contact radius: 600 labelled grasps rarely put both hands on one 5 mm patch, and at
-1.5 cm 96 % of a test bottle's positives see both), nearest first (``grasp_set_*``); the
-loss takes the member nearest to the prediction.
+1.5 cm 96 % of a test bottle's positives see both), nearest first (``grasp_set_*``), each
+moved so that its own contact nearest the point lands on the point (a member whose contact
+lies 1 cm down a wall must not teach a deeper grasp); the loss takes the member nearest to
+the prediction.
 
 The assignment depends only on the data, so it is computed once per object and cached
 in ``<object folder>/targets.npz`` (rebuilt when ``views.npz`` or ``grasps.h5``
@@ -181,7 +183,8 @@ def build_targets(folder: str | Path, contact_radius: float = CONTACT_RADIUS) ->
 
     Cached arrays: ``offsets (V+1,)`` (as in views.npz), ``grasp (sum P,) int32`` (index
     into the stable-grasp table, -1 for none), ``grasp_set (sum P, TARGET_SET) int16``
-    (the same for every stable grasp touching the point), ``grasp_set_finger`` int8 (which
+    (every stable grasp with a contact within ``SET_RADIUS``, nearest first, for the
+    positives; -1 elsewhere), ``grasp_set_finger`` int8 (which
     of each member's contacts is the nearest), ``negative (sum P,) bool``, the stable
     grasps' ``contact (S, 2, 3)``, and the
     stable-grasp table ``centre (S, 3)``, ``quat (S, 4)`` wxyz canonical, ``width (S,)``,
