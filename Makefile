@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DATA ?= data
 WORKERS ?= 2
 
-.PHONY: setup serve demo test test-fast lint fuzz bench protocol openapi proto data-test data-train train finetune clean
+.PHONY: setup serve demo test test-fast lint fuzz bench protocol openapi proto data-test data-val data-train train finetune clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -37,13 +37,18 @@ test-fast: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check model service client sim_harness tests benchmarks
 
-## The 50 fixed test objects, labelled and rendered.
+## The data of the shipped weights' cards (16 views and 600 label candidates per object).
+## The 50 fixed test objects, labelled and rendered (about 30 min with 2 workers).
 data-test: $(STAMP)
-	$(BIN)/igsf-data all --split test --out $(DATA)/test --workers $(WORKERS)
+	$(BIN)/igsf-data all --split test --out $(DATA)/test --workers $(WORKERS) --views 16 --candidates 600
 
-## The training set (see README for sizes and timings).
+## 30 validation objects (3 per category; the planner's settings are chosen on these).
+data-val: $(STAMP)
+	$(BIN)/igsf-data all --split val --count 30 --out $(DATA)/val --workers $(WORKERS) --views 16 --candidates 600
+
+## The training set: 400 objects (its first 300 are stage 1's; about 4 h with 2 workers).
 data-train: $(STAMP)
-	$(BIN)/igsf-data all --split train --count 300 --out $(DATA)/train --workers $(WORKERS)
+	$(BIN)/igsf-data all --split train --count 400 --out $(DATA)/train --workers $(WORKERS) --views 16 --candidates 600
 
 ## The long contract fuzz (schemathesis, about 1,200 requests) against a live server.
 fuzz: $(STAMP)

@@ -74,7 +74,7 @@ def _as_poses(centres: np.ndarray) -> np.ndarray:
 
 
 def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
-                     progress: bool = True) -> dict:
+                     progress: bool = True, verify: bool = False) -> dict:
     """Top-1 metrics of the planner on held-out object folders (views in the object
     frame, z up, as the harness sends them):
 
@@ -91,7 +91,12 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
       wider than the open hand);
     - ``feasible_share``: returned grasps flagged collision-free and inside (the planner's
       own checks), and ``mesh_collision_free_share``: the same grasps checked against the
-      object's true mesh with the real hand geometry.
+      object's true mesh with the real hand geometry;
+    - with ``verify``, ``top1_held`` (and per task, ``top1_held_per_task``): the share of
+      top grasps that hold the object in the very PyBullet check that made the labels
+      (a floating Panda hand closes, lifts and shakes; ``model.data.physics``). It judges
+      the grasp itself rather than its distance to a sampled label, so it does not
+      depend on how densely the labels cover the object's stable grasps.
     """
     from tqdm import tqdm
 
@@ -102,6 +107,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
     tasks = list(tasks or planner.tasks)
     onto = planner.ontology
     prec, feas, mesh_ok = [], [], []
+    held: dict[str, list[float]] = {t: [] for t in tasks}
     align: dict[str, list[float]] = {t: [] for t in tasks}
     align_vis: dict[str, list[float]] = {t: [] for t in tasks}
     ceiling: dict[str, list[float]] = {t: [] for t in tasks}
@@ -115,6 +121,11 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
             for task in tasks:
                 idx = [REGIONS.index(r) for r in onto.select_targets(task, present)]
                 ceiling[task].append(float(len(idx) > 0 and np.isin(touched, idx).all(1).any()))
+        pieces = None
+        if verify:
+            from .data.physics import convex_pieces
+
+            pieces = convex_pieces(obj, folder)
         views = load_views(folder)
         for v in views[:views_per_object]:
             if len(v.points) < 64:
@@ -127,12 +138,19 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
                     prec.append(0.0)
                     align[task].append(0.0)
                     align_vis[task].append(0.0)
+                    if verify:
+                        held[task].append(0.0)
                     continue
                 from .geometry import pose_to_matrix
 
                 poses = pose_to_matrix(out.poses)
                 top = poses[0]
                 prec.append(float(pose_match(top[None], stable, 0.02, 20.0).any()))
+                if verify:
+                    from .data.physics import verify_grasps
+
+                    res = verify_grasps(obj, pieces, top[None], seed=0)
+                    held[task].append(float(res.object_in_gripper[0]))
                 between = planner.hand.points_between_fingers(top, v.points,
                                                               width=max(out.widths[0], 0.01))
                 ok = ok_vis = 0.0
@@ -147,6 +165,12 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
                 mesh_ok.extend((~planner.hand.collides_with_mesh(poses, obj.mesh)).tolist())
     per_task = {t: (float(np.mean(v)) if v else float("nan")) for t, v in align.items()}
     per_task_vis = {t: (float(np.mean(v)) if v else float("nan")) for t, v in align_vis.items()}
+    extra: dict = {}
+    if verify:
+        flat = [x for v in held.values() for x in v]
+        extra = {"top1_held": float(np.mean(flat)) if flat else float("nan"),
+                 "top1_held_per_task": {t: (float(np.mean(v)) if v else float("nan"))
+                                        for t, v in held.items()}}
     return {
         "top1_precision": float(np.mean(prec)) if prec else float("nan"),
         "top1_task_alignment": per_task,
@@ -158,6 +182,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
         "feasible_share": float(np.mean(feas)) if feas else float("nan"),
         "mesh_collision_free_share": float(np.mean(mesh_ok)) if mesh_ok else float("nan"),
         "plans": len(prec),
+        **extra,
     }
 
 
@@ -180,6 +205,8 @@ def main(argv=None) -> int:
     p.add_argument("--update-card", action="store_true",
                    help="write the metrics into the weights' model card")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--verify", action="store_true",
+                   help="also check each top grasp in the PyBullet label test (top1_held)")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     try:
@@ -191,7 +218,7 @@ def main(argv=None) -> int:
     report = evaluate_network(net, ds, max_views=a.views)
     planner = Planner.from_weights(a.weights)
     report.update(evaluate_planner(planner, object_folders(a.data),
-                                   views_per_object=a.views_per_object))
+                                   views_per_object=a.views_per_object, verify=a.verify))
     text = json.dumps(report, indent=2)
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
@@ -202,6 +229,7 @@ def main(argv=None) -> int:
         flat = {k: v for k, v in report.items() if isinstance(v, (int, float))}
         flat.update({f"top1_task_alignment_{t}": v
                      for t, v in report["top1_task_alignment"].items()})
+        flat.update({f"top1_held_{t}": v for t, v in report.get("top1_held_per_task", {}).items()})
         flat.update({f"top1_task_alignment_visible_{t}": v
                      for t, v in report["top1_task_alignment_visible"].items()})
         ceil = report["top1_task_alignment_ceiling"]

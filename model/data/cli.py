@@ -25,6 +25,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from .mesh import is_object_folder
+from .objects import SPLITS
 
 
 @dataclass(frozen=True)
@@ -283,7 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
 
     def add_split(sp):
-        sp.add_argument("--split", choices=["train", "test"], required=True)
+        sp.add_argument("--split", choices=list(SPLITS), required=True)
         sp.add_argument("--count", type=int, default=None,
                         help="number of training objects (required for --split train)")
         sp.add_argument("--out", type=Path, required=True, help="data folder to write")

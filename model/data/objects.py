@@ -46,10 +46,13 @@ MAX_MASS = 1.5
 MIN_MASS = 0.01
 FRICTION_RANGE = (0.4, 1.0)
 
-#: Train seeds are ``0 .. TRAIN_SEEDS - 1`` per category; test seeds start above them.
+#: Train seeds are ``0 .. TRAIN_SEEDS - 1`` per category; test seeds start above them,
+#: validation seeds (for tuning the planner's settings, never for training) above those.
 TRAIN_SEEDS = 1_000_000
 TEST_SEED_START = 1_000_000
 TEST_PER_CATEGORY = 5
+VAL_SEED_START = 2_000_000
+VAL_PER_CATEGORY = 5
 
 #: The regions each category's objects carry, in vocabulary order.
 EXPECTED_REGIONS: dict[str, tuple[str, ...]] = {
@@ -105,27 +108,37 @@ TEST_SET: tuple[ObjectSpec, ...] = tuple(
     _spec(c, TEST_SEED_START + i) for i in range(TEST_PER_CATEGORY) for c in CATEGORIES
 )
 
+#: 50 validation objects, disjoint from both: the planner's inference settings are chosen
+#: on these so that the test objects stay a clean measurement. Round-robin like TEST_SET.
+VAL_SET: tuple[ObjectSpec, ...] = tuple(
+    _spec(c, VAL_SEED_START + i) for i in range(VAL_PER_CATEGORY) for c in CATEGORIES
+)
+
+SPLITS = ("train", "val", "test")
+
 
 def split_specs(split: str, count: int | None = None) -> list[ObjectSpec]:
     """Object specs of a split.
 
     ``"test"``: the fixed ``TEST_SET`` (or its first ``count``, ``count <= 50``).
+    ``"val"``: the fixed ``VAL_SET``, the same way.
     ``"train"``: ``count`` specs cycling through the categories, seeds ``0, 1, 2, ...``
-    per category (never overlapping the test seeds).
+    per category (never overlapping the test or validation seeds).
     """
-    if split == "test":
-        if count is not None and not 0 <= count <= len(TEST_SET):
+    if split in ("test", "val"):
+        fixed = TEST_SET if split == "test" else VAL_SET
+        if count is not None and not 0 <= count <= len(fixed):
             raise ValueError(
-                f"count for the test split must be None or in [0, {len(TEST_SET)}], got {count}"
+                f"count for the {split} split must be None or in [0, {len(fixed)}], got {count}"
             )
-        return list(TEST_SET if count is None else TEST_SET[:count])
+        return list(fixed if count is None else fixed[:count])
     if split == "train":
         limit = TRAIN_SEEDS * len(CATEGORIES)
         if count is None or not 0 <= count <= limit:
             raise ValueError(f"the train split needs a count in [0, {limit}], got {count}")
         n = len(CATEGORIES)
         return [_spec(CATEGORIES[k % n], k // n) for k in range(count)]
-    raise ValueError(f"unknown split {split!r}; known splits: train, test")
+    raise ValueError(f"unknown split {split!r}; known splits: {', '.join(SPLITS)}")
 
 
 def build(spec: ObjectSpec) -> LabelledObject:

@@ -41,3 +41,46 @@ def test_network_metrics(planner, tiny_data):
     assert r["views"] == 4
     assert 0.0 <= r["region_miou"] <= 1.0 and 0.0 <= r["grasp_coverage"] <= 1.0
     assert 0.0 < r["stability_positive_share"] < 1.0
+
+
+class _FixedPlanner:
+    """Answers every view with one given grasp per object (object frame), through the
+    real planner's ontology and hand."""
+
+    def __init__(self, base, grasp_of):
+        self.tasks, self.ontology, self.hand = ["lift"], base.ontology, base.hand
+        self._grasp_of, self._calls = grasp_of, 0
+
+    def plan(self, points, task, num_grasps=5):
+        from model.geometry import matrix_to_pose
+        from model.plan_types import empty_output
+
+        t = self._grasp_of[self._calls]
+        self._calls += 1
+        out = empty_output("fixed")
+        out.poses = matrix_to_pose(t[None]).reshape(1, 7)
+        out.widths = np.array([0.08])
+        out.collision_free = out.inside = np.array([True])
+        return out
+
+
+def test_top1_held_judges_the_grasp_itself_in_the_label_physics(planner, tiny_data):
+    folders = object_folders(tiny_data)
+    stable, air = [], []
+    for f in folders:
+        gs = read_acronym_h5(f / "grasps.h5")
+        good = gs.centres[gs.success]
+        assert len(good), f"{f.name} has no stable label to replay"
+        stable.append(good[0])
+        lifted = good[0].copy()
+        lifted[2, 3] += 0.3  # the same grasp 30 cm above the object: it closes on nothing
+        air.append(lifted)
+    r_ok = evaluate_planner(_FixedPlanner(planner, stable), folders, views_per_object=1,
+                            progress=False, verify=True)
+    r_air = evaluate_planner(_FixedPlanner(planner, air), folders, views_per_object=1,
+                             progress=False, verify=True)
+    assert r_ok["top1_precision"] == 1.0 and r_air["top1_precision"] == 0.0
+    assert r_ok["top1_held"] >= 0.5
+    assert r_air["top1_held"] == 0.0 and r_air["top1_held_per_task"] == {"lift": 0.0}
+    assert "top1_held" not in evaluate_planner(_FixedPlanner(planner, stable), folders,
+                                               views_per_object=1, progress=False)

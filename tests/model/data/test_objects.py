@@ -11,6 +11,7 @@ from model.data.objects import (
     MAX_MASS,
     TEST_SEED_START,
     TEST_SET,
+    TRAIN_SEEDS,
     ObjectSpec,
     build,
     make_object,
@@ -101,13 +102,26 @@ def test_splits_are_disjoint_and_the_test_set_is_fixed():
     assert build(train[3]).name == "bowl_000000"
 
 
+def test_validation_split_is_fixed_balanced_and_disjoint_from_train_and_test():
+    val = split_specs("val")
+    assert len({s.name for s in val}) == 50
+    assert [s.category for s in split_specs("val", 10)] == list(CATEGORIES)
+    assert val[0] == ObjectSpec("mug_2000000", "mug", 2_000_000)
+    test = {s.name for s in split_specs("test")}
+    assert not {s.name for s in val} & test
+    assert min(s.seed for s in val) > max(TRAIN_SEEDS - 1, max(s.seed for s in TEST_SET))
+    assert build(val[1]).name == "bottle_2000000"
+
+
 def test_bad_arguments_say_what_is_known():
     with pytest.raises(ValueError, match="known categories: mug, bottle"):
         make_object("spoon", 0)
     with pytest.raises(ValueError, match="non-negative"):
         make_object("mug", -1)
     with pytest.raises(ValueError, match="known splits"):
-        split_specs("val", 3)
+        split_specs("validation", 3)
+    with pytest.raises(ValueError, match="count"):
+        split_specs("val", 51)
     with pytest.raises(ValueError, match="count"):
         split_specs("train")
     with pytest.raises(ValueError, match="count"):
