@@ -81,6 +81,8 @@ def main() -> int:
     p.add_argument("--clouds", type=int, default=8)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--compare-queries", default="",
+                   help="with --weights: also time these grasp-field query counts, e.g. 256")
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/planner_latency"))
     a = p.parse_args()
     torch.set_num_threads(a.threads)
@@ -92,6 +94,9 @@ def main() -> int:
     runs = {}
     if a.weights:
         planners = {a.weights.stem: Planner.from_weights(a.weights)}
+        for q in (int(x) for x in a.compare_queries.split(",") if x):
+            base = planners[a.weights.stem]  # the same network, another query count
+            planners[f"{a.weights.stem} ({q} queries)"] = Planner(base.net, num_queries=q)
     else:
         planners = {c: Planner.random_init(c) for c in a.configs.split(",")}
     for name, planner in planners.items():
@@ -102,6 +107,7 @@ def main() -> int:
             "cloud_20000": bench(planner, raw, reps),
             "batched": [bench_batch(planner, raw, b, 2) for b in (1, 4, 8)],
         }
+        runs[name]["num_queries"] = planner.num_queries
         print(name, json.dumps(runs[name]["cloud_20000"]))
     result = {
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}, "
@@ -117,12 +123,12 @@ def main() -> int:
     lines = ["# Planner latency", "",
              f"{result['machine']}; load average {result['load_average_1m']:.2f}",
              f"weights: {result['weights']}", "",
-             "| config | cloud | p50 ms | p95 ms | preprocess | inference | refine |",
-             "|---|---|---|---|---|---|---|"]
+             "| config | queries | cloud | p50 ms | p95 ms | preprocess | inference | refine |",
+             "|---|---|---|---|---|---|---|---|"]
     for name, r in runs.items():
         for key in ("cloud_2048", "cloud_20000"):
             s = r[key]["stage_median_ms"]
-            lines.append(f"| {name} | {key[6:]} pts | {r[key]['p50_ms']:.1f} "
+            lines.append(f"| {name} | {r['num_queries']} | {key[6:]} pts | {r[key]['p50_ms']:.1f} "
                          f"| {r[key]['p95_ms']:.1f} | {s['preprocess']:.1f} "
                          f"| {s['inference']:.1f} | {s['refine']:.1f} |")
     lines += ["", "| config | batch | clouds/s |", "|---|---|---|"]

@@ -383,14 +383,16 @@ class PandaHand:
         """
         poses, single = _as_poses(pose)
         w = _widths(MAX_OPENING if width is None else width, len(poses))
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        rot, t = poses[:, :3, :3], poses[:, :3, 3]
+        # float32 (sub-micrometre at these sizes): the (P, M) planes are the cost of
+        # ranking a thousand candidates, and half the bytes is twice the speed.
+        pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+        rot, t = poses[:, :3, :3].astype(np.float32), poses[:, :3, 3].astype(np.float32)
         # local_k = (p - t) . R[:, k] = p . R[:, k] - t . R[:, k]: one (P, 3) x (3, M) GEMM
         # per axis instead of M small (P, 3) x (3, 3) products; (P, M) planes.
         shift = np.einsum("mik,mi->km", rot, t)  # (3, M)
         mask = np.abs(pts @ rot[:, :, 2].T - shift[2]) <= PAD_HALF_LENGTH
         mask &= np.abs(pts @ rot[:, :, 1].T - shift[1]) <= PAD_HALF_DEPTH
-        mask &= np.abs(pts @ rot[:, :, 0].T - shift[0]) <= w[None, :] / 2.0
+        mask &= np.abs(pts @ rot[:, :, 0].T - shift[0]) <= (w / 2.0).astype(np.float32)[None, :]
         return mask[:, 0] if single else mask.T
 
     def outline(self, pose: np.ndarray, width=MAX_OPENING) -> np.ndarray:

@@ -67,7 +67,7 @@ class Planner:
 
     def __init__(self, net, *, ontology=None, device: str = "cpu", info: Optional[dict] = None,
                  lam: float = 1.0, candidates_per_request: int = 32,
-                 hand: Optional[PandaHand] = None):
+                 hand: Optional[PandaHand] = None, num_queries: Optional[int] = None):
         from .ontology import Ontology
 
         if device == "auto":
@@ -84,6 +84,13 @@ class Planner:
         self.hand = hand or PandaHand()
         self.num_points = int(net.cfg.encoder.num_points)
         self.has_affordance = bool(net.cfg.use_affordance)
+        # Grasp-field queries per cloud (an FPS prefix of its points): the config's
+        # training value unless the weights' card (``planner.num_queries``) or the caller
+        # says otherwise. The field is implicit, so any count up to N works.
+        self.num_queries = int(num_queries or net.cfg.grasp_field.num_queries)
+        if not 1 <= self.num_queries <= self.num_points:
+            raise ValueError(f"num_queries must lie in 1..{self.num_points} (the points the "
+                             f"network sees), got {self.num_queries}")
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -94,6 +101,7 @@ class Planner:
         net, card = load_checked(path, map_location="cpu")
         info = {"name": card.get("name", Path(path).stem), "version": card.get("version", "1"),
                 "sha256": card["sha256"]}
+        kw.setdefault("num_queries", card.get("planner", {}).get("num_queries"))
         return cls(net, ontology=ontology, device=device, info=info, **kw)
 
     @classmethod
@@ -131,6 +139,7 @@ class Planner:
 
     def describe(self) -> dict:
         return {**self.info, "config": self.config.variant, "num_points": self.num_points,
+                "num_queries": self.num_queries,
                 "device": str(self.device), "modes": list(self.modes), "tasks": self.tasks}
 
     # ------------------------------------------------------------------ planning
@@ -186,7 +195,7 @@ class Planner:
             return results
         t0 = time.perf_counter()
         batch = torch.from_numpy(np.stack(clouds)).to(self.device)
-        out = self.net(batch, fps_ordered=ordered)
+        out = self.net(batch, fps_ordered=ordered, num_queries=self.num_queries)
         t_inf = (time.perf_counter() - t0) * 1000.0 / len(live)
         centres = out.grasp_centres.float().cpu().numpy()
         quats = out.quats.float().cpu().numpy()
@@ -243,7 +252,8 @@ class Planner:
             return np.zeros(len(poses))
         mask = self.hand.points_between_fingers(poses, pts, width=np.maximum(widths, 0.01))
         cnt = mask.sum(1)
-        return np.where(cnt > 0, (mask * task_map[None]).sum(1) / np.maximum(cnt, 1), 0.0)
+        held = mask.astype(np.float32) @ np.asarray(task_map, dtype=np.float32)  # one GEMV
+        return np.where(cnt > 0, held / np.maximum(cnt, 1), 0.0)
 
     def _finish(self, item: PlanItem, pts, centroid, centres, quats, stab, widths, probs):
         task_map = self._task_map(probs, item.task)

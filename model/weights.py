@@ -53,7 +53,8 @@ def write_card(weights: str | Path, card: dict) -> dict:
 def render_card_markdown(card: dict) -> str:
     lines = [f"# Model card: {card.get('name', '?')}", ""]
     for key in ("description", "version", "file", "sha256", "bytes", "config_name",
-                "data_command", "train_command", "hardware", "training_time_s", "steps"):
+                "data_command", "train_command", "hardware", "training_time_s", "steps",
+                "planner"):
         if key in card:
             lines.append(f"- **{key}**: `{card[key]}`")
     if "metrics" in card:

@@ -54,9 +54,14 @@ def main(argv: list[str] | None = None) -> int:
         named[settings.default_model] = settings.weights
     for name, path in named.items():  # card and sha256 before any worker starts
         try:
-            check_weights(path)
+            card = check_weights(path)
         except WeightsError as exc:
             print(f"igsf serve: model {name!r}: {exc}", file=sys.stderr)
+            return 2
+        n = card.get("config", {}).get("encoder", {}).get("num_points")
+        if settings.num_queries is not None and n is not None and settings.num_queries > n:
+            print(f"igsf serve: num_queries {settings.num_queries} is more than model "
+                  f"{name!r} sees ({n} points per cloud)", file=sys.stderr)
             return 2
     app = create_app(settings)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,

@@ -37,6 +37,8 @@ def load_planners(settings: Settings) -> dict[str, Any]:
     from model.planner import Planner
 
     kw = dict(device=settings.device, ontology=settings.ontology)
+    if settings.num_queries is not None:
+        kw["num_queries"] = settings.num_queries
     if settings.random_init:
         default = Planner.random_init(settings.random_init, **kw)
     else:

@@ -28,6 +28,12 @@ class Settings(BaseSettings):
     random_init: str | None = Field(
         default=None, description="Serve a randomly initialised config (tests/demos only).")
     device: Literal["cpu", "cuda", "auto"] = "auto"
+    num_queries: int | None = Field(
+        default=None, ge=1,
+        description="Grasp-field queries per cloud for every hosted model (at most its "
+                    "points); default: the weights' card, else the training count. More "
+                    "queries rank more candidates: slower, slightly more precise "
+                    "(benchmarks/results/planner_queries.md).")
     torch_threads: int = Field(
         default=0, ge=0,
         description="PyTorch threads per planner; 0 = 1 per worker process, or PyTorch's "

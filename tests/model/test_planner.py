@@ -95,3 +95,51 @@ def test_degenerate_clouds_give_no_grasps_and_a_reason(planner, pts, reason):
     out = planner.plan(pts, "lift")
     assert len(out) == 0 and reason in out.reason
 
+
+
+def test_more_queries_give_more_candidates_and_every_grasp_stays_feasible(cloud):
+    import torch
+
+    from model.planner import Planner
+
+    seen = {}
+    for q in (256, 1024):
+        pl = Planner.random_init("compact", seed=0, num_queries=q)
+        with torch.no_grad():
+            sub = pl._downsample(cloud)
+            seen[q] = pl.net(torch.from_numpy(sub - sub.mean(0))[None], fps_ordered=True,
+                             num_queries=pl.num_queries).grasp_centres.shape[1]
+        out = pl.plan(cloud, "grasp", mode="stability_only", refine=False, num_grasps=5)
+        assert np.all(out.collision_free & out.inside)
+        assert pl.describe()["num_queries"] == q
+    assert seen == {256: 256, 1024: 1024}
+    # 256 is an FPS prefix of 1024: the first 256 candidates are the same grasps.
+    a, b = (Planner.random_init("compact", seed=0, num_queries=q) for q in (256, 1024))
+    with torch.no_grad():
+        sub = torch.from_numpy(a._downsample(cloud) - a._downsample(cloud).mean(0))[None]
+        ca = a.net(sub, fps_ordered=True, num_queries=256).grasp_centres
+        cb = b.net(sub, fps_ordered=True, num_queries=1024).grasp_centres[:, :256]
+    assert torch.allclose(ca, cb, atol=1e-5)
+    with pytest.raises(ValueError, match="num_queries must lie in 1..1024"):
+        Planner.random_init("compact", num_queries=2048)
+
+
+def test_from_weights_takes_the_query_count_from_the_card(tmp_path):
+    import json
+
+    import torch
+
+    from model.config import get_config
+    from model.igsf import IGSF
+    from model.weights import read_card, write_card
+
+    torch.manual_seed(0)
+    path = tmp_path / "tiny.safetensors"
+    IGSF(get_config("compact")).save_weights(path)
+    write_card(path, {"name": "tiny", "version": "1", "config_name": "compact"})
+    assert Planner.from_weights(path).num_queries == 256  # the config's training count
+    write_card(path, {**read_card(path), "planner": {"num_queries": 768}})
+    assert json.loads(path.with_suffix(".json").read_text())["planner"]["num_queries"] == 768
+    assert "planner" in path.with_suffix(".md").read_text()
+    assert Planner.from_weights(path).num_queries == 768
+    assert Planner.from_weights(path, num_queries=512).num_queries == 512  # caller wins
