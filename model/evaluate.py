@@ -102,6 +102,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
 
     from .data.acronym import read_acronym_h5
     from .data.mesh import LabelledObject
+    from .data.physics import convex_pieces, verify_grasps
     from .data.views import load_views
 
     tasks = list(tasks or planner.tasks)
@@ -121,11 +122,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
             for task in tasks:
                 idx = [REGIONS.index(r) for r in onto.select_targets(task, present)]
                 ceiling[task].append(float(len(idx) > 0 and np.isin(touched, idx).all(1).any()))
-        pieces = None
-        if verify:
-            from .data.physics import convex_pieces
-
-            pieces = convex_pieces(obj, folder)
+        pieces = convex_pieces(obj, folder) if verify else None
         views = load_views(folder)
         for v in views[:views_per_object]:
             if len(v.points) < 64:
@@ -147,8 +144,6 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
                 top = poses[0]
                 prec.append(float(pose_match(top[None], stable, 0.02, 20.0).any()))
                 if verify:
-                    from .data.physics import verify_grasps
-
                     res = verify_grasps(obj, pieces, top[None], seed=0)
                     held[task].append(float(res.object_in_gripper[0]))
                 between = planner.hand.points_between_fingers(top, v.points,
