@@ -122,7 +122,7 @@ def _run_pool(fn, items, workers: int, desc: str, on_result=None) -> list:
 def cmd_objects(args) -> int:
     from .objects import split_specs
 
-    specs = split_specs(args.split, args.count)
+    specs = split_specs(args.split, args.count, args.categories)
     args.out.mkdir(parents=True, exist_ok=True)
     rows = _run_pool(_build_one, [(s, args.out) for s in specs], args.workers, "objects")
     built = sum(1 for _, t in rows if t > 0)
@@ -178,7 +178,7 @@ def cmd_all(args) -> int:
     stages = StageConfig(candidates=args.candidates, views=args.views)
     from .objects import split_specs
 
-    folders = [args.out / s.name for s in split_specs(args.split, args.count)]
+    folders = [args.out / s.name for s in split_specs(args.split, args.count, args.categories)]
     return _process_folders(folders, stages, args.workers, args.out / "data_log.jsonl",
                             "label+views")
 
@@ -288,6 +288,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--count", type=int, default=None,
                         help="number of training objects (required for --split train)")
         sp.add_argument("--out", type=Path, required=True, help="data folder to write")
+        sp.add_argument("--categories", type=lambda s: [c for c in s.split(",") if c],
+                        default=None, help="comma-separated: only these categories' objects "
+                        "of the split (the same objects, under the same names)")
 
     sp = sub.add_parser("objects", help="write object folders for a split")
     add_split(sp)
@@ -369,6 +372,14 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "split", None) == "train" and not args.count:
         print("igsf-data: --split train needs --count N", file=sys.stderr)
         return 2
+    if getattr(args, "split", None) is not None:
+        from .objects import split_specs
+
+        try:
+            split_specs(args.split, args.count, args.categories)
+        except ValueError as e:
+            print(f"igsf-data: {e}", file=sys.stderr)
+            return 2
     return args.fn(args)
 
 

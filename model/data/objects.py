@@ -25,6 +25,7 @@ Train and test seeds are disjoint ranges; the test set is 50 fixed objects.
 from __future__ import annotations
 
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,14 +118,30 @@ VAL_SET: tuple[ObjectSpec, ...] = tuple(
 SPLITS = ("train", "val", "test")
 
 
-def split_specs(split: str, count: int | None = None) -> list[ObjectSpec]:
+def split_specs(split: str, count: int | None = None,
+                categories: Sequence[str] | None = None) -> list[ObjectSpec]:
     """Object specs of a split.
 
     ``"test"``: the fixed ``TEST_SET`` (or its first ``count``, ``count <= 50``).
     ``"val"``: the fixed ``VAL_SET``, the same way.
     ``"train"``: ``count`` specs cycling through the categories, seeds ``0, 1, 2, ...``
     per category (never overlapping the test or validation seeds).
+
+    ``categories`` keeps only those categories' specs of that list, so a folder made
+    with it (denser labels for the hard categories, say) holds the very objects of the
+    full split, under the same names.
     """
+    specs = _split_specs(split, count)
+    if categories is None:
+        return specs
+    unknown = sorted(set(categories) - set(CATEGORIES))
+    if unknown or not categories:
+        raise ValueError(f"unknown categories {unknown or list(categories)}; known "
+                         f"categories: {', '.join(CATEGORIES)}")
+    return [s for s in specs if s.category in set(categories)]
+
+
+def _split_specs(split: str, count: int | None) -> list[ObjectSpec]:
     if split in ("test", "val"):
         fixed = TEST_SET if split == "test" else VAL_SET
         if count is not None and not 0 <= count <= len(fixed):

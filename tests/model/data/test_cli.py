@@ -29,6 +29,16 @@ def test_objects_split_writes_folders_and_resumes(tmp_path, capsys):
     assert (out / "mug_1000000" / "body.obj").stat().st_mtime_ns == first
 
 
+def test_a_category_filter_writes_only_those_objects(tmp_path, capsys):
+    out = tmp_path / "mugs"
+    assert main(["objects", "--split", "test", "--categories", "mug", "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == [f"mug_100000{i}" for i in range(5)]
+    assert main(["objects", "--split", "test", "--categories", "mug,spoon",
+                 "--out", str(tmp_path / "never")]) == 2
+    assert "unknown categories ['spoon']" in capsys.readouterr().err
+    assert not (tmp_path / "never").exists()
+
+
 def test_train_split_needs_a_count(capsys):
     assert main(["objects", "--split", "train", "--out", "/tmp/never"]) == 2
     assert "--count" in capsys.readouterr().err

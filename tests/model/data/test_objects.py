@@ -113,6 +113,20 @@ def test_validation_split_is_fixed_balanced_and_disjoint_from_train_and_test():
     assert build(val[1]).name == "bottle_2000000"
 
 
+def test_a_category_filter_keeps_the_same_objects_of_those_categories():
+    full = split_specs("train", 60)
+    hard = split_specs("train", 60, ["teapot", "vase"])
+    assert hard == [s for s in full if s.category in ("teapot", "vase")]
+    assert [s.name for s in hard[:4]] == ["teapot_000000", "vase_000000", "teapot_000001",
+                                          "vase_000001"]
+    assert len(hard) == 12
+    assert split_specs("test", None, ["mug"]) == [s for s in TEST_SET if s.category == "mug"]
+    with pytest.raises(ValueError, match=r"unknown categories \['spoon'\]; known categories"):
+        split_specs("train", 10, ["mug", "spoon"])
+    with pytest.raises(ValueError, match="unknown categories"):
+        split_specs("val", None, [])
+
+
 def test_bad_arguments_say_what_is_known():
     with pytest.raises(ValueError, match="known categories: mug, bottle"):
         make_object("spoon", 0)
