@@ -89,6 +89,8 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
       ground-truth stable grasp whose two fingers both touch target regions: what a
       perfect planner could reach (a bottle has no rim to drink from; a bowl's body is
       wider than the open hand);
+    - ``top1_precision_per_category``: the same precision per object category (where a
+      planner misses: the categories with few labelled stable grasps);
     - ``feasible_share``: returned grasps flagged collision-free and inside (the planner's
       own checks), and ``mesh_collision_free_share``: the same grasps checked against the
       object's true mesh with the real hand geometry;
@@ -108,12 +110,14 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
     tasks = list(tasks or planner.tasks)
     onto = planner.ontology
     prec, feas, mesh_ok = [], [], []
+    prec_cat: dict[str, list[float]] = {}
     held: dict[str, list[float]] = {t: [] for t in tasks}
     align: dict[str, list[float]] = {t: [] for t in tasks}
     align_vis: dict[str, list[float]] = {t: [] for t in tasks}
     ceiling: dict[str, list[float]] = {t: [] for t in tasks}
     for folder in tqdm(list(folders), desc="planner eval", disable=not progress):
         obj = LabelledObject.load(folder)
+        cat_prec = prec_cat.setdefault(obj.category, [])
         gs = read_acronym_h5(folder / "grasps.h5")
         stable = gs.centres[gs.success]
         present = obj.regions
@@ -133,6 +137,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
                 out = planner.plan(v.points, task, num_grasps=5)
                 if len(out) == 0:
                     prec.append(0.0)
+                    cat_prec.append(0.0)
                     align[task].append(0.0)
                     align_vis[task].append(0.0)
                     if verify:
@@ -143,6 +148,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
                 poses = pose_to_matrix(out.poses)
                 top = poses[0]
                 prec.append(float(pose_match(top[None], stable, 0.02, 20.0).any()))
+                cat_prec.append(prec[-1])
                 if verify:
                     res = verify_grasps(obj, pieces, top[None], seed=0)
                     held[task].append(float(res.object_in_gripper[0]))
@@ -168,6 +174,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
                                         for t, v in held.items()}}
     return {
         "top1_precision": float(np.mean(prec)) if prec else float("nan"),
+        "top1_precision_per_category": {c: float(np.mean(v)) for c, v in prec_cat.items() if v},
         "top1_task_alignment": per_task,
         "top1_task_alignment_mean": float(np.nanmean(list(per_task.values()))),
         "top1_task_alignment_visible": per_task_vis,
@@ -225,6 +232,8 @@ def main(argv=None) -> int:
         flat.update({f"top1_task_alignment_{t}": v
                      for t, v in report["top1_task_alignment"].items()})
         flat.update({f"top1_held_{t}": v for t, v in report.get("top1_held_per_task", {}).items()})
+        flat.update({f"top1_precision_{c}": v
+                     for c, v in report["top1_precision_per_category"].items()})
         flat.update({f"top1_task_alignment_visible_{t}": v
                      for t, v in report["top1_task_alignment_visible"].items()})
         ceil = report["top1_task_alignment_ceiling"]

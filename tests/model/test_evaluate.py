@@ -84,3 +84,21 @@ def test_top1_held_judges_the_grasp_itself_in_the_label_physics(planner, tiny_da
     assert r_air["top1_held"] == 0.0 and r_air["top1_held_per_task"] == {"lift": 0.0}
     assert "top1_held" not in evaluate_planner(_FixedPlanner(planner, stable), folders,
                                                views_per_object=1, progress=False)
+
+
+def test_precision_per_category_splits_the_hits_by_object_category(planner, tiny_data):
+    folders = object_folders(tiny_data)
+    grasps, want = [], {}
+    for i, f in enumerate(folders):
+        good = read_acronym_h5(f / "grasps.h5")
+        good = good.centres[good.success][0].copy()
+        if i > 0:  # only the first object gets a labelled grasp; the rest miss by 30 cm
+            good[2, 3] += 0.3
+        grasps.append(good)
+        want.setdefault(LabelledObject.load(f).category, []).append(float(i == 0))
+    r = evaluate_planner(_FixedPlanner(planner, grasps), folders, views_per_object=1,
+                         progress=False)
+    assert len(want) > 1
+    assert r["top1_precision_per_category"] == {c: pytest.approx(np.mean(v))
+                                                for c, v in want.items()}
+    assert r["top1_precision"] == pytest.approx(1 / len(folders))
