@@ -10,13 +10,16 @@ all methods see the same object poses and camera views (paired comparisons).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import shlex
+import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -34,6 +37,54 @@ DEFAULT_TASKS = ("pour", "handover", "drink", "lift", "grasp")
 DEFAULT_SERVER_CMD = (
     "{python} -m uvicorn --factory service.app:create_app --host {host} --port {port}"
 )
+
+
+def _prctl():
+    """libc's ``prctl`` (Linux), resolved once, or None elsewhere."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+_PRCTL = _prctl()
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(parent: Optional[int] = None, sig: int = signal.SIGTERM) -> None:
+    """Ask the kernel to send this process ``sig`` when its parent dies (Linux), even a
+    parent killed with SIGKILL: a harness that is killed must not leave its PyBullet
+    workers or its spawned service running. ``parent`` closes the race of a parent that
+    died before the call. Elsewhere a no-op."""
+    if _PRCTL is None:
+        return
+    _PRCTL(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+    if parent is not None and os.getppid() != parent:
+        os._exit(1)
+
+
+@contextlib.contextmanager
+def _sigterm_exits():
+    """SIGTERM and SIGHUP end the run like Ctrl-C does (queued trials cancelled, the
+    workers and a spawned service stopped) instead of killing the harness on the spot,
+    which would orphan them. Only the main thread can set handlers; elsewhere as is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum, _frame):
+        raise SystemExit(128 + signum)
+
+    old = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def trial_seed(obj: str, task: str, index: int, base: int = 0) -> int:
@@ -146,10 +197,13 @@ def _init_worker(
     api_key: Optional[str],
     out: str,
     planner_factory=None,
+    parent: Optional[int] = None,
 ) -> None:
     global _RUNNER
     from .trial import ServicePlanner
 
+    if parent is not None:  # a pool worker (not the harness itself, with one worker)
+        die_with_parent(parent)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     planner = (
         planner_factory() if planner_factory is not None else ServicePlanner(url, api_key=api_key)
@@ -213,7 +267,7 @@ def run(cfg: RunConfig) -> dict:
         )
     out_path = cfg.out / TRIALS_FILE
     try:
-        with open(out_path, "a") as f:
+        with _sigterm_exits(), open(out_path, "a") as f:
 
             def record(row: dict) -> None:
                 f.write(json.dumps(row, separators=(",", ":")) + "\n")
@@ -249,13 +303,14 @@ def run(cfg: RunConfig) -> dict:
                         cfg.api_key,
                         str(cfg.out),
                         cfg.planner_factory,
+                        os.getpid(),
                     ),
                 ) as pool:
                     futures = [pool.submit(_work, s) for s in todo]
                     try:
                         for fut in as_completed(futures):
                             record(fut.result())
-                    except KeyboardInterrupt:
+                    except BaseException:  # Ctrl-C, SIGTERM: the queued trials never run
                         for fut in futures:
                             fut.cancel()
                         raise
@@ -392,6 +447,9 @@ class SpawnedServer:
         out = open(self.log, "ab") if self.log else subprocess.DEVNULL
         self.proc = subprocess.Popen(
             self.cmd,
+            # the service (and its planner workers) go when this process does, however it
+            # ends (Linux: when the thread that called start() ends; the CLI's main thread)
+            preexec_fn=die_with_parent if _PRCTL is not None else None,
             env=self.env,
             stdout=out,
             stderr=subprocess.STDOUT,
