@@ -11,6 +11,7 @@ metres, z up, the object resting on ``z = 0``.
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -223,7 +224,10 @@ def prepare(folders: Sequence[Path], workers: int = 1, progress: bool = True) ->
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        from .lifetime import die_with_parent
+
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+                                 initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
             futures = [pool.submit(_decompose, f) for f in todo]
             if progress:
                 from tqdm import tqdm

@@ -10,22 +10,20 @@ all methods see the same object poses and camera views (paired comparisons).
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import os
 import shlex
-import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional, Sequence
 
+from .lifetime import PDEATHSIG_WORKS, die_with_parent, sigterm_exits
 from .methods import Method
 from .trial import TrialConfig, TrialRunner, TrialSpec, trial_config_dict
 
@@ -37,54 +35,6 @@ DEFAULT_TASKS = ("pour", "handover", "drink", "lift", "grasp")
 DEFAULT_SERVER_CMD = (
     "{python} -m uvicorn --factory service.app:create_app --host {host} --port {port}"
 )
-
-
-def _prctl():
-    """libc's ``prctl`` (Linux), resolved once, or None elsewhere."""
-    if not sys.platform.startswith("linux"):
-        return None
-    import ctypes
-
-    try:
-        return ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        return None
-
-
-_PRCTL = _prctl()
-_PR_SET_PDEATHSIG = 1
-
-
-def die_with_parent(parent: Optional[int] = None, sig: int = signal.SIGTERM) -> None:
-    """Ask the kernel to send this process ``sig`` when its parent dies (Linux), even a
-    parent killed with SIGKILL: a harness that is killed must not leave its PyBullet
-    workers or its spawned service running. ``parent`` closes the race of a parent that
-    died before the call. Elsewhere a no-op."""
-    if _PRCTL is None:
-        return
-    _PRCTL(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
-    if parent is not None and os.getppid() != parent:
-        os._exit(1)
-
-
-@contextlib.contextmanager
-def _sigterm_exits():
-    """SIGTERM and SIGHUP end the run like Ctrl-C does (queued trials cancelled, the
-    workers and a spawned service stopped) instead of killing the harness on the spot,
-    which would orphan them. Only the main thread can set handlers; elsewhere as is."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def stop(signum, _frame):
-        raise SystemExit(128 + signum)
-
-    old = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGHUP)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
 
 
 def trial_seed(obj: str, task: str, index: int, base: int = 0) -> int:
@@ -267,7 +217,7 @@ def run(cfg: RunConfig) -> dict:
         )
     out_path = cfg.out / TRIALS_FILE
     try:
-        with _sigterm_exits(), open(out_path, "a") as f:
+        with sigterm_exits(), open(out_path, "a") as f:
 
             def record(row: dict) -> None:
                 f.write(json.dumps(row, separators=(",", ":")) + "\n")
@@ -449,7 +399,7 @@ class SpawnedServer:
             self.cmd,
             # the service (and its planner workers) go when this process does, however it
             # ends (Linux: when the thread that called start() ends; the CLI's main thread)
-            preexec_fn=die_with_parent if _PRCTL is not None else None,
+            preexec_fn=die_with_parent if PDEATHSIG_WORKS else None,
             env=self.env,
             stdout=out,
             stderr=subprocess.STDOUT,

@@ -40,7 +40,7 @@ def _wait_gone(pids, timeout: float) -> list[int]:
 def _middle(guard: bool):
     """A process that starts a sleeping grandchild (with or without the guard) and
     prints its pid."""
-    child = ("from sim_harness.runner import die_with_parent; import os, time; "
+    child = ("from sim_harness.lifetime import die_with_parent; import os, time; "
              + ("die_with_parent(os.getppid()); " if guard else "")
              + "print('ready', flush=True); time.sleep(120)")
     code = textwrap.dedent(f"""
