@@ -106,11 +106,12 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
     from .data.mesh import LabelledObject
     from .data.physics import convex_pieces, verify_grasps
     from .data.views import load_views
+    from .geometry import pose_to_matrix
 
     tasks = list(tasks or planner.tasks)
     onto = planner.ontology
-    prec, feas, mesh_ok = [], [], []
-    prec_cat: dict[str, list[float]] = {}
+    feas, mesh_ok = [], []
+    prec_cat: dict[str, list[float]] = {}  # top-1 hits per object category
     held: dict[str, list[float]] = {t: [] for t in tasks}
     align: dict[str, list[float]] = {t: [] for t in tasks}
     align_vis: dict[str, list[float]] = {t: [] for t in tasks}
@@ -136,19 +137,15 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
             for task in tasks:
                 out = planner.plan(v.points, task, num_grasps=5)
                 if len(out) == 0:
-                    prec.append(0.0)
                     cat_prec.append(0.0)
                     align[task].append(0.0)
                     align_vis[task].append(0.0)
                     if verify:
                         held[task].append(0.0)
                     continue
-                from .geometry import pose_to_matrix
-
                 poses = pose_to_matrix(out.poses)
                 top = poses[0]
-                prec.append(float(pose_match(top[None], stable, 0.02, 20.0).any()))
-                cat_prec.append(prec[-1])
+                cat_prec.append(float(pose_match(top[None], stable, 0.02, 20.0).any()))
                 if verify:
                     res = verify_grasps(obj, pieces, top[None], seed=0)
                     held[task].append(float(res.object_in_gripper[0]))
@@ -164,6 +161,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
                 align_vis[task].append(ok_vis)
                 feas.extend((out.collision_free & out.inside).tolist())
                 mesh_ok.extend((~planner.hand.collides_with_mesh(poses, obj.mesh)).tolist())
+    prec = [x for v in prec_cat.values() for x in v]
     per_task = {t: (float(np.mean(v)) if v else float("nan")) for t, v in align.items()}
     per_task_vis = {t: (float(np.mean(v)) if v else float("nan")) for t, v in align_vis.items()}
     extra: dict = {}
