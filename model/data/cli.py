@@ -120,9 +120,7 @@ def _run_pool(fn, items, workers: int, desc: str, on_result=None) -> list:
 
 
 def cmd_objects(args) -> int:
-    from .objects import split_specs
-
-    specs = split_specs(args.split, args.count, args.categories)
+    specs = args.specs
     args.out.mkdir(parents=True, exist_ok=True)
     rows = _run_pool(_build_one, [(s, args.out) for s in specs], args.workers, "objects")
     built = sum(1 for _, t in rows if t > 0)
@@ -176,9 +174,7 @@ def cmd_views(args) -> int:
 def cmd_all(args) -> int:
     cmd_objects(args)
     stages = StageConfig(candidates=args.candidates, views=args.views)
-    from .objects import split_specs
-
-    folders = [args.out / s.name for s in split_specs(args.split, args.count, args.categories)]
+    folders = [args.out / s.name for s in args.specs]
     return _process_folders(folders, stages, args.workers, args.out / "data_log.jsonl",
                             "label+views")
 
@@ -375,8 +371,8 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "split", None) is not None:
         from .objects import split_specs
 
-        try:
-            split_specs(args.split, args.count, args.categories)
+        try:  # once, for the command: a bad split, count or category is one line here
+            args.specs = split_specs(args.split, args.count, args.categories)
         except ValueError as e:
             print(f"igsf-data: {e}", file=sys.stderr)
             return 2

@@ -134,11 +134,12 @@ def split_specs(split: str, count: int | None = None,
     specs = _split_specs(split, count)
     if categories is None:
         return specs
-    unknown = sorted(set(categories) - set(CATEGORIES))
-    if unknown or not categories:
+    keep = set(categories)
+    unknown = sorted(keep - set(CATEGORIES))
+    if unknown or not keep:
         raise ValueError(f"unknown categories {unknown or list(categories)}; known "
                          f"categories: {', '.join(CATEGORIES)}")
-    return [s for s in specs if s.category in set(categories)]
+    return [s for s in specs if s.category in keep]
 
 
 def _split_specs(split: str, count: int | None) -> list[ObjectSpec]:
