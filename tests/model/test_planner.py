@@ -116,7 +116,8 @@ def test_more_queries_give_more_candidates_and_every_grasp_stays_feasible(cloud)
     # 256 is an FPS prefix of 1024: the first 256 candidates are the same grasps.
     a, b = (Planner.random_init("compact", seed=0, num_queries=q) for q in (256, 1024))
     with torch.no_grad():
-        sub = torch.from_numpy(a._downsample(cloud) - a._downsample(cloud).mean(0))[None]
+        pts = a._downsample(cloud)
+        sub = torch.from_numpy(pts - pts.mean(0))[None]
         ca = a.net(sub, fps_ordered=True, num_queries=256).grasp_centres
         cb = b.net(sub, fps_ordered=True, num_queries=1024).grasp_centres[:, :256]
     assert torch.allclose(ca, cb, atol=1e-5)
