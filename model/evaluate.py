@@ -91,6 +91,9 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
       wider than the open hand);
     - ``top1_precision_per_category``: the same precision per object category (where a
       planner misses: the categories with few labelled stable grasps);
+    - ``top1_precision_ceiling``: the share of plans on objects with at least one
+      labelled stable grasp, what a perfect planner could reach (a heavy pitcher may
+      have none that the 20 N hand holds, and every plan on it is a miss);
     - ``feasible_share``: returned grasps flagged collision-free and inside (the planner's
       own checks), and ``mesh_collision_free_share``: the same grasps checked against the
       object's true mesh with the real hand geometry;
@@ -112,6 +115,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
     onto = planner.ontology
     feas, mesh_ok = [], []
     prec_cat: dict[str, list[float]] = {}  # top-1 hits per object category
+    reachable: list[float] = []  # per plan: its object has a labelled stable grasp
     held: dict[str, list[float]] = {t: [] for t in tasks}
     align: dict[str, list[float]] = {t: [] for t in tasks}
     align_vis: dict[str, list[float]] = {t: [] for t in tasks}
@@ -135,6 +139,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
             share = np.bincount(v.regions.astype(int), minlength=len(REGIONS)) / len(v.regions)
             visible = tuple(r for r, s in zip(REGIONS, share, strict=True) if s >= 0.02)
             for task in tasks:
+                reachable.append(float(len(stable) > 0))
                 out = planner.plan(v.points, task, num_grasps=5)
                 if len(out) == 0:
                     cat_prec.append(0.0)
@@ -173,6 +178,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
     return {
         "top1_precision": float(np.mean(prec)) if prec else float("nan"),
         "top1_precision_per_category": {c: float(np.mean(v)) for c, v in prec_cat.items() if v},
+        "top1_precision_ceiling": float(np.mean(reachable)) if reachable else float("nan"),
         "top1_task_alignment": per_task,
         "top1_task_alignment_mean": float(np.nanmean(list(per_task.values()))),
         "top1_task_alignment_visible": per_task_vis,

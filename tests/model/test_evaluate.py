@@ -102,3 +102,32 @@ def test_precision_per_category_splits_the_hits_by_object_category(planner, tiny
     assert r["top1_precision_per_category"] == {c: pytest.approx(np.mean(v))
                                                 for c, v in want.items()}
     assert r["top1_precision"] == pytest.approx(1 / len(folders))
+    assert r["top1_precision_ceiling"] == 1.0  # every tiny object has a stable label
+
+
+def test_precision_ceiling_counts_the_objects_without_a_stable_label(planner, tiny_data,
+                                                                     tmp_path):
+    import shutil
+
+    from model.data.acronym import write_acronym_h5
+
+    folders = []
+    for i, f in enumerate(object_folders(tiny_data)):
+        dst = tmp_path / f.name
+        shutil.copytree(f, dst)
+        if i == 0:  # the same object, but no candidate held: nothing a plan could match
+            gs = read_acronym_h5(dst / "grasps.h5")
+            write_acronym_h5(dst / "grasps.h5", gs.transforms_base,
+                             np.zeros(len(gs), np.int64), object_file=gs.object_file,
+                             scale=gs.scale, mass=gs.mass, friction=gs.friction,
+                             extras=gs.extras)
+        folders.append(dst)
+    grasps = []
+    for f in folders:
+        gs = read_acronym_h5(f / "grasps.h5")
+        grasps.append(gs.centres[gs.success][0] if gs.success.any() else gs.centres[0])
+    r = evaluate_planner(_FixedPlanner(planner, grasps), folders, views_per_object=1,
+                         progress=False)
+    assert r["top1_precision_ceiling"] == pytest.approx(1 - 1 / len(folders))
+    assert r["top1_precision"] == pytest.approx(1 - 1 / len(folders))  # the rest still hit
+    assert r["top1_precision_per_category"][LabelledObject.load(folders[0]).category] == 0.0
