@@ -224,7 +224,7 @@ def prepare(folders: Sequence[Path], workers: int = 1, progress: bool = True) ->
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        from .lifetime import die_with_parent
+        from model.data.lifetime import die_with_parent
 
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
                                  initializer=die_with_parent, initargs=(os.getpid(),)) as pool:

@@ -23,7 +23,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional, Sequence
 
-from .lifetime import PDEATHSIG_WORKS, die_with_parent, sigterm_exits
+from model.data.lifetime import PDEATHSIG_WORKS, die_with_parent
+
+from .lifetime import sigterm_exits
 from .methods import Method
 from .trial import TrialConfig, TrialRunner, TrialSpec, trial_config_dict
 

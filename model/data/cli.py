@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -24,6 +25,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from .lifetime import die_with_parent
 from .mesh import is_object_folder
 from .objects import SPLITS
 
@@ -112,7 +114,9 @@ def _run_pool(fn, items, workers: int, desc: str, on_result=None) -> list:
         for item in tqdm(items, desc=desc, unit="obj"):
             done(fn(*item))
         return results
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    # The workers go when this process is killed, not at the end of their queue.
+    with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent,
+                             initargs=(os.getpid(),)) as pool:
         futures = [pool.submit(fn, *item) for item in items]
         for fut in tqdm(as_completed(futures), total=len(futures), desc=desc, unit="obj"):
             done(fut.result())
@@ -287,6 +291,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--categories", type=lambda s: [c for c in s.split(",") if c],
                         default=None, help="comma-separated: only these categories' objects "
                         "of the split (the same objects, under the same names)")
+        sp.add_argument("--start", type=int, default=0,
+                        help="skip the split's first N objects (before --categories): "
+                             "--count 700 --start 400 makes objects 400-699 only")
 
     sp = sub.add_parser("objects", help="write object folders for a split")
     add_split(sp)
@@ -372,7 +379,7 @@ def main(argv: list[str] | None = None) -> int:
         from .objects import split_specs
 
         try:  # once, for the command: a bad split, count or category is one line here
-            args.specs = split_specs(args.split, args.count, args.categories)
+            args.specs = split_specs(args.split, args.count, args.categories, args.start)
         except ValueError as e:
             print(f"igsf-data: {e}", file=sys.stderr)
             return 2

@@ -119,7 +119,7 @@ SPLITS = ("train", "val", "test")
 
 
 def split_specs(split: str, count: int | None = None,
-                categories: Sequence[str] | None = None) -> list[ObjectSpec]:
+                categories: Sequence[str] | None = None, start: int = 0) -> list[ObjectSpec]:
     """Object specs of a split.
 
     ``"test"``: the fixed ``TEST_SET`` (or its first ``count``, ``count <= 50``).
@@ -130,8 +130,15 @@ def split_specs(split: str, count: int | None = None,
     ``categories`` keeps only those categories' specs of that list, so a folder made
     with it (denser labels for the hard categories, say) holds the very objects of the
     full split, under the same names.
+
+    ``start`` drops the split's first ``start`` specs (before the category filter): with
+    ``count`` it is the objects ``start .. count - 1``, so a larger training set can be
+    made in parts, or only its new objects added, each under its full-split name.
     """
     specs = _split_specs(split, count)
+    if not 0 <= start <= len(specs):
+        raise ValueError(f"start must be in [0, {len(specs)}] (the split's count), got {start}")
+    specs = specs[start:]
     if categories is None:
         return specs
     keep = set(categories)

@@ -1,11 +1,10 @@
-"""A harness that is stopped or killed leaves no process behind: its PyBullet workers and
-a service it spawned go with it (SIGTERM ends a run like Ctrl-C; SIGKILL through the
-kernel's parent-death signal)."""
+"""A harness that is stopped leaves no process behind: SIGTERM ends a run like Ctrl-C and
+stops its PyBullet workers. (SIGKILL goes through the kernel's parent-death signal,
+tested in ``tests/model/data/test_lifetime.py``.)"""
 
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -15,69 +14,13 @@ from pathlib import Path
 
 import pytest
 
+from tests.model.data.test_lifetime import _children, _wait_gone
+
 pytest.importorskip("pybullet")
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
                                 reason="the parent-death signal is Linux's")
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            return "\nState:\tZ" not in f.read()
-    except FileNotFoundError:
-        return False
-
-
-def _wait_gone(pids, timeout: float) -> list[int]:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and any(map(_alive, pids)):
-        time.sleep(0.1)
-    return [p for p in pids if _alive(p)]
-
-
-def _middle(guard: bool):
-    """A process that starts a sleeping grandchild (with or without the guard) and
-    prints its pid."""
-    child = ("from sim_harness.lifetime import die_with_parent; import os, time; "
-             + ("die_with_parent(os.getppid()); " if guard else "")
-             + "print('ready', flush=True); time.sleep(120)")
-    code = textwrap.dedent(f"""
-        import subprocess, sys, time
-        p = subprocess.Popen([sys.executable, "-c", {child!r}], stdout=subprocess.PIPE, text=True)
-        assert p.stdout.readline().strip() == "ready"
-        print(p.pid, flush=True)
-        time.sleep(120)
-    """)
-    mid = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE,
-                           text=True)
-    return mid, int(mid.stdout.readline())
-
-
-def test_a_guarded_child_goes_when_its_parent_is_killed():
-    mid, grandchild = _middle(guard=True)
-    mid.kill()
-    mid.wait()
-    assert _wait_gone([grandchild], 10.0) == []
-
-
-def test_without_the_guard_the_child_would_be_orphaned():
-    mid, grandchild = _middle(guard=False)
-    mid.kill()
-    mid.wait()
-    try:
-        assert _wait_gone([grandchild], 1.5) == [grandchild]
-    finally:
-        os.kill(grandchild, signal.SIGKILL)
-
-
-def _children(pid: int) -> list[int]:
-    kids = []
-    for task in os.listdir(f"/proc/{pid}/task"):
-        with open(f"/proc/{pid}/task/{task}/children") as f:
-            kids += [int(k) for k in f.read().split()]
-    return kids
 
 
 def test_sigterm_ends_a_parallel_run_and_stops_its_workers(tmp_path, cylinder_folder):

@@ -39,6 +39,16 @@ def test_a_category_filter_writes_only_those_objects(tmp_path, capsys):
     assert not (tmp_path / "never").exists()
 
 
+def test_start_writes_only_the_later_objects(tmp_path, capsys):
+    out = tmp_path / "later"
+    assert main(["objects", "--split", "test", "--start", "48", "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["container_1000004", "vase_1000004"]
+    assert main(["objects", "--split", "train", "--count", "5", "--start", "6",
+                 "--out", str(tmp_path / "never")]) == 2
+    assert "start must be in [0, 5]" in capsys.readouterr().err
+    assert not (tmp_path / "never").exists()
+
+
 def test_train_split_needs_a_count(capsys):
     assert main(["objects", "--split", "train", "--out", "/tmp/never"]) == 2
     assert "--count" in capsys.readouterr().err

@@ -127,6 +127,19 @@ def test_a_category_filter_keeps_the_same_objects_of_those_categories():
         split_specs("val", None, [])
 
 
+def test_start_makes_the_later_objects_of_a_larger_split_under_their_names():
+    full = split_specs("train", 70)
+    assert split_specs("train", 70, start=40) == full[40:]
+    new_hard = split_specs("train", 70, ["teapot", "vase"], start=40)
+    assert new_hard == [s for s in full[40:] if s.category in ("teapot", "vase")]
+    assert {s.seed for s in new_hard} == set(range(4, 7))
+    assert split_specs("test", None, start=50) == []
+    with pytest.raises(ValueError, match=r"start must be in \[0, 70\]"):
+        split_specs("train", 70, start=71)
+    with pytest.raises(ValueError, match="start must be"):
+        split_specs("val", None, start=-1)
+
+
 def test_bad_arguments_say_what_is_known():
     with pytest.raises(ValueError, match="known categories: mug, bottle"):
         make_object("spoon", 0)

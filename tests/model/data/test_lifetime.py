@@ -1,0 +1,102 @@
+"""Workers go when the process that started them is killed, even with SIGKILL (Linux's
+parent-death signal): ``igsf-data``'s pool here; the harness uses the same guard."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
+                                reason="the parent-death signal is Linux's")
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return "\nState:\tZ" not in f.read()
+    except FileNotFoundError:
+        return False
+
+
+def _wait_gone(pids, timeout: float) -> list[int]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and any(map(_alive, pids)):
+        time.sleep(0.1)
+    return [p for p in pids if _alive(p)]
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for task in os.listdir(f"/proc/{pid}/task"):
+        with open(f"/proc/{pid}/task/{task}/children") as f:
+            kids += [int(k) for k in f.read().split()]
+    return kids
+
+
+def _middle(guard: bool):
+    """A process that starts a sleeping grandchild (with or without the guard) and
+    prints its pid."""
+    child = ("from model.data.lifetime import die_with_parent; import os, time; "
+             + ("die_with_parent(os.getppid()); " if guard else "")
+             + "print('ready', flush=True); time.sleep(120)")
+    code = textwrap.dedent(f"""
+        import subprocess, sys, time
+        p = subprocess.Popen([sys.executable, "-c", {child!r}], stdout=subprocess.PIPE, text=True)
+        assert p.stdout.readline().strip() == "ready"
+        print(p.pid, flush=True)
+        time.sleep(120)
+    """)
+    mid = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE,
+                           text=True)
+    return mid, int(mid.stdout.readline())
+
+
+def test_a_guarded_child_goes_when_its_parent_is_killed():
+    mid, grandchild = _middle(guard=True)
+    mid.kill()
+    mid.wait()
+    assert _wait_gone([grandchild], 10.0) == []
+
+
+def test_without_the_guard_the_child_would_be_orphaned():
+    mid, grandchild = _middle(guard=False)
+    mid.kill()
+    mid.wait()
+    try:
+        assert _wait_gone([grandchild], 1.5) == [grandchild]
+    finally:
+        os.kill(grandchild, signal.SIGKILL)
+
+
+def test_a_killed_igsf_data_takes_its_workers_with_it(tmp_path):
+    """They used to live on as orphans, labelling the queue's remaining objects."""
+    pytest.importorskip("pybullet")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "model.data.cli", "all", "--split", "train", "--count", "8",
+         "--candidates", "400", "--views", "2", "--workers", "2", "--out", str(tmp_path / "d")],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        workers: list[int] = []
+        while time.monotonic() < deadline and len(workers) < 2 and proc.poll() is None:
+            time.sleep(0.1)
+            workers = _children(proc.pid)
+        assert len(workers) >= 2, "igsf-data started no worker processes"
+        time.sleep(1.0)  # into the work, past the workers' start-up
+        assert proc.poll() is None, "igsf-data finished before it could be killed"
+    finally:
+        proc.kill()
+        proc.wait()
+    left = _wait_gone(workers, 10.0)
+    for pid in left:  # a failing run must not leave them labelling
+        os.kill(pid, signal.SIGKILL)
+    assert left == []
