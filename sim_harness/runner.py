@@ -23,9 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional, Sequence
 
-from model.data.lifetime import PDEATHSIG_WORKS, die_with_parent
+from model.data.lifetime import PDEATHSIG_WORKS, die_with_parent, sigterm_exits
 
-from .lifetime import sigterm_exits
 from .methods import Method
 from .trial import TrialConfig, TrialRunner, TrialSpec, trial_config_dict
 

@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
+import signal
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -25,7 +27,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from .lifetime import die_with_parent
+from .lifetime import die_with_parent, sigterm_exits
 from .mesh import is_object_folder
 from .objects import SPLITS
 
@@ -100,9 +102,24 @@ def _summary_dict(summary) -> dict:
     return out
 
 
+def _init_worker(parent: int) -> None:
+    """A pool worker: it goes when ``igsf-data`` is killed, and leaves Ctrl-C (which the
+    terminal sends to the whole process group) to ``igsf-data``, which stops it. A
+    forked worker inherits ``sigterm_exits``' handler, which would turn the parent-death
+    SIGTERM into an exception of the current object and go on to the next one: SIGTERM
+    must end the worker."""
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent(parent)
+
+
 def _run_pool(fn, items, workers: int, desc: str, on_result=None) -> list:
     """Run ``fn(*item)`` over items with a progress bar; workers = 1 runs in-process.
-    ``on_result`` sees each result as soon as it is done (so logs survive a stop)."""
+    ``on_result`` sees each result as soon as it is done (so logs survive a stop).
+
+    Stopped (Ctrl-C, SIGTERM), the queued items are dropped and the running workers
+    terminated at once: finished objects are kept, and a rerun resumes from them."""
     results = []
 
     def done(r):
@@ -114,12 +131,18 @@ def _run_pool(fn, items, workers: int, desc: str, on_result=None) -> list:
         for item in tqdm(items, desc=desc, unit="obj"):
             done(fn(*item))
         return results
-    # The workers go when this process is killed, not at the end of their queue.
-    with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent,
-                             initargs=(os.getpid(),)) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
+                               initargs=(os.getpid(),))
+    try:
         futures = [pool.submit(fn, *item) for item in items]
         for fut in tqdm(as_completed(futures), total=len(futures), desc=desc, unit="obj"):
             done(fut.result())
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in multiprocessing.active_children():  # only the pool's workers
+            proc.terminate()
+        raise
+    pool.shutdown()
     return results
 
 
@@ -383,7 +406,16 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             print(f"igsf-data: {e}", file=sys.stderr)
             return 2
-    return args.fn(args)
+    try:
+        with sigterm_exits():
+            return args.fn(args)
+    except (KeyboardInterrupt, SystemExit) as stop:
+        code = 130 if isinstance(stop, KeyboardInterrupt) else stop.code
+        if not isinstance(code, int) or code < 128:
+            raise  # an ordinary exit, not a signal
+        print("\nigsf-data: stopped; the finished objects are kept, and the same command "
+              "resumes from them", file=sys.stderr)
+        return code
 
 
 if __name__ == "__main__":

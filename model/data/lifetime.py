@@ -1,12 +1,15 @@
-"""Process lifetime: worker processes that go when the process that started them is
-killed. Used by ``igsf-data``'s pool and by the harness (its PyBullet workers and a
-service it spawned)."""
+"""Process lifetime: a stopped or killed ``igsf-data`` or harness takes its worker
+processes (and a service it spawned) with it. SIGTERM and SIGHUP stop a run like Ctrl-C
+(:func:`sigterm_exits`); SIGKILL goes through the kernel's parent-death signal
+(:func:`die_with_parent`)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import sys
+import threading
 from typing import Optional
 
 
@@ -43,3 +46,24 @@ def die_with_parent(parent: Optional[int] = None, sig: int = signal.SIGTERM) -> 
     _PRCTL(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
     if parent is not None and os.getppid() != parent:
         os._exit(1)
+
+
+@contextlib.contextmanager
+def sigterm_exits():
+    """SIGTERM and SIGHUP end a run like Ctrl-C does (queued work cancelled, the workers
+    and a spawned service stopped, the finished work kept) instead of killing the
+    process on the spot, which would orphan them: they raise ``SystemExit(128 + signal)``.
+    Only the main thread can set handlers; elsewhere as is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum, _frame):
+        raise SystemExit(128 + signum)
+
+    old = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
