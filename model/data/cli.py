@@ -131,18 +131,20 @@ def _run_pool(fn, items, workers: int, desc: str, on_result=None) -> list:
         for item in tqdm(items, desc=desc, unit="obj"):
             done(fn(*item))
         return results
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
-                               initargs=(os.getpid(),))
+    pool = None
     try:
+        pool = ProcessPoolExecutor(max_workers=workers, initializer=_init_worker,
+                                   initargs=(os.getpid(),))
         futures = [pool.submit(fn, *item) for item in items]
         for fut in tqdm(as_completed(futures), total=len(futures), desc=desc, unit="obj"):
             done(fut.result())
+        pool.shutdown()
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
         for proc in multiprocessing.active_children():  # only the pool's workers
             proc.terminate()
         raise
-    pool.shutdown()
     return results
 
 

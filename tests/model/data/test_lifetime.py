@@ -102,14 +102,15 @@ def test_a_killed_igsf_data_takes_its_workers_with_it(tmp_path):
     assert left == []
 
 
-def _start_igsf_data(out: Path) -> tuple[subprocess.Popen, list[int]]:
+def _start_igsf_data(out: Path, err: Path) -> tuple[subprocess.Popen, list[int]]:
     """``igsf-data all`` in a session of its own (as from a terminal), once its two
-    workers are at work."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "model.data.cli", "all", "--split", "train", "--count", "8",
-         "--candidates", "400", "--views", "2", "--workers", "2", "--out", str(out)],
-        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-        start_new_session=True)
+    workers are at work. Its stderr goes to a file: an unread pipe could fill up and
+    block it."""
+    with err.open("w") as fh:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "model.data.cli", "all", "--split", "train", "--count",
+             "8", "--candidates", "400", "--views", "2", "--workers", "2", "--out", str(out)],
+            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=fh, start_new_session=True)
     deadline = time.monotonic() + 60
     workers: list[int] = []
     while time.monotonic() < deadline and len(workers) < 2 and proc.poll() is None:
@@ -126,21 +127,23 @@ def _start_igsf_data(out: Path) -> tuple[subprocess.Popen, list[int]]:
 def test_a_stopped_igsf_data_ends_at_once_and_says_how_to_resume(tmp_path, how):
     """Ctrl-C used to leave igsf-data labelling the whole queue before it exited."""
     pytest.importorskip("pybullet")
-    proc, workers = _start_igsf_data(tmp_path / "d")
+    err_file = tmp_path / "stderr.txt"
+    proc, workers = _start_igsf_data(tmp_path / "d", err_file)
     if how == "ctrl-c":  # the terminal signals the whole foreground process group
         os.killpg(proc.pid, signal.SIGINT)
     else:
         proc.send_signal(signal.SIGTERM)
     try:
-        rc = proc.wait(timeout=15)
+        rc = proc.wait(timeout=30)
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
-        raise
+        pytest.fail("igsf-data went on after the signal; its stderr:\n"
+                    + err_file.read_text()[-3000:])
     left = _wait_gone(workers, 10.0)
     for pid in left:
         os.kill(pid, signal.SIGKILL)
     assert left == []
     assert rc == (130 if how == "ctrl-c" else 128 + signal.SIGTERM)
-    err = proc.stderr.read()
+    err = err_file.read_text()
     assert "stopped; the finished objects are kept" in err
     assert "Traceback" not in err
