@@ -105,12 +105,14 @@ def test_a_killed_igsf_data_takes_its_workers_with_it(tmp_path):
 def _start_igsf_data(out: Path, err: Path) -> tuple[subprocess.Popen, list[int]]:
     """``igsf-data all`` in a session of its own (as from a terminal), once its two
     workers are at work. Its stderr goes to a file: an unread pipe could fill up and
-    block it."""
+    block it. SIGINT is reset to the default first: a test run in the background (as
+    ``nohup ... &`` does) inherits it ignored, and Python then keeps ignoring Ctrl-C."""
     with err.open("w") as fh:
         proc = subprocess.Popen(
             [sys.executable, "-m", "model.data.cli", "all", "--split", "train", "--count",
              "8", "--candidates", "400", "--views", "2", "--workers", "2", "--out", str(out)],
-            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=fh, start_new_session=True)
+            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=fh, start_new_session=True,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 60
     workers: list[int] = []
     while time.monotonic() < deadline and len(workers) < 2 and proc.poll() is None:
