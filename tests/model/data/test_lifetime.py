@@ -77,34 +77,10 @@ def test_without_the_guard_the_child_would_be_orphaned():
         os.kill(grandchild, signal.SIGKILL)
 
 
-def test_a_killed_igsf_data_takes_its_workers_with_it(tmp_path):
-    """They used to live on as orphans, labelling the queue's remaining objects."""
-    pytest.importorskip("pybullet")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "model.data.cli", "all", "--split", "train", "--count", "8",
-         "--candidates", "400", "--views", "2", "--workers", "2", "--out", str(tmp_path / "d")],
-        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 60
-        workers: list[int] = []
-        while time.monotonic() < deadline and len(workers) < 2 and proc.poll() is None:
-            time.sleep(0.1)
-            workers = _children(proc.pid)
-        assert len(workers) >= 2, "igsf-data started no worker processes"
-        time.sleep(1.0)  # into the work, past the workers' start-up
-        assert proc.poll() is None, "igsf-data finished before it could be killed"
-    finally:
-        proc.kill()
-        proc.wait()
-    left = _wait_gone(workers, 10.0)
-    for pid in left:  # a failing run must not leave them labelling
-        os.kill(pid, signal.SIGKILL)
-    assert left == []
-
-
 def _start_igsf_data(out: Path, err: Path) -> tuple[subprocess.Popen, list[int]]:
     """``igsf-data all`` in a session of its own (as from a terminal), once its two
-    workers are at work. Its stderr goes to a file: an unread pipe could fill up and
+    labelling workers are at work (the objects stage's pool ends by itself, so its
+    workers prove nothing). Its stderr goes to a file: an unread pipe could fill up and
     block it. SIGINT is reset to the default first: a test run in the background (as
     ``nohup ... &`` does) inherits it ignored, and Python then keeps ignoring Ctrl-C."""
     with err.open("w") as fh:
@@ -117,12 +93,31 @@ def _start_igsf_data(out: Path, err: Path) -> tuple[subprocess.Popen, list[int]]
     workers: list[int] = []
     while time.monotonic() < deadline and len(workers) < 2 and proc.poll() is None:
         time.sleep(0.1)
-        workers = _children(proc.pid)
+        if "label+views" in err.read_text():
+            workers = _children(proc.pid)
     time.sleep(1.0)
     if proc.poll() is not None or len(workers) < 2:
         proc.kill()
         pytest.fail("igsf-data did not get its workers going")
     return proc, workers
+
+
+def _reap(workers: list[int]) -> list[int]:
+    """The workers still alive 10 s on, after killing them: a failing run must not leave
+    them labelling."""
+    left = _wait_gone(workers, 10.0)
+    for pid in left:
+        os.kill(pid, signal.SIGKILL)
+    return left
+
+
+def test_a_killed_igsf_data_takes_its_workers_with_it(tmp_path):
+    """They used to live on as orphans, labelling the queue's remaining objects."""
+    pytest.importorskip("pybullet")
+    proc, workers = _start_igsf_data(tmp_path / "d", tmp_path / "stderr.txt")
+    proc.kill()  # igsf-data only, not its process group
+    proc.wait()
+    assert _reap(workers) == []
 
 
 @pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
@@ -141,10 +136,7 @@ def test_a_stopped_igsf_data_ends_at_once_and_says_how_to_resume(tmp_path, how):
         os.killpg(proc.pid, signal.SIGKILL)
         pytest.fail("igsf-data went on after the signal; its stderr:\n"
                     + err_file.read_text()[-3000:])
-    left = _wait_gone(workers, 10.0)
-    for pid in left:
-        os.kill(pid, signal.SIGKILL)
-    assert left == []
+    assert _reap(workers) == []
     assert rc == (130 if how == "ctrl-c" else 128 + signal.SIGTERM)
     err = err_file.read_text()
     assert "stopped; the finished objects are kept" in err
