@@ -74,7 +74,8 @@ def _as_poses(centres: np.ndarray) -> np.ndarray:
 
 
 def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
-                     progress: bool = True, verify: bool = False) -> dict:
+                     progress: bool = True, verify: bool = False,
+                     plans: list | None = None) -> dict:
     """Top-1 metrics of the planner on held-out object folders (views in the object
     frame, z up, as the harness sends them):
 
@@ -102,6 +103,10 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
       (a floating Panda hand closes, lifts and shakes; ``model.data.physics``). It judges
       the grasp itself rather than its distance to a sampled label, so it does not
       depend on how densely the labels cover the object's stable grasps.
+
+    ``plans``, when a list, receives one dict per plan (object, category, view, task,
+    ``hit``, ``aligned``, ``aligned_visible``, ``held`` with ``verify``, else None): the
+    rows that :func:`paired_comparison` pairs across two evaluations.
     """
     from tqdm import tqdm
 
@@ -133,7 +138,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
                 ceiling[task].append(float(len(idx) > 0 and np.isin(touched, idx).all(1).any()))
         pieces = convex_pieces(obj, folder) if verify else None
         views = load_views(folder)
-        for v in views[:views_per_object]:
+        for vi, v in enumerate(views[:views_per_object]):
             if len(v.points) < 64:
                 continue
             share = np.bincount(v.regions.astype(int), minlength=len(REGIONS)) / len(v.regions)
@@ -141,6 +146,11 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
             for task in tasks:
                 reachable.append(float(len(stable) > 0))
                 out = planner.plan(v.points, task, num_grasps=5)
+                row = {"object": folder.name, "category": obj.category, "view": vi,
+                       "task": task, "hit": 0.0, "aligned": 0.0, "aligned_visible": 0.0,
+                       "held": 0.0 if verify else None}
+                if plans is not None:
+                    plans.append(row)
                 if len(out) == 0:
                     cat_prec.append(0.0)
                     align[task].append(0.0)
@@ -150,10 +160,12 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
                     continue
                 poses = pose_to_matrix(out.poses)
                 top = poses[0]
-                cat_prec.append(float(pose_match(top[None], stable, 0.02, 20.0).any()))
+                row["hit"] = float(pose_match(top[None], stable, 0.02, 20.0).any())
+                cat_prec.append(row["hit"])
                 if verify:
                     res = verify_grasps(obj, pieces, top[None], seed=0)
-                    held[task].append(float(res.object_in_gripper[0]))
+                    row["held"] = float(res.object_in_gripper[0])
+                    held[task].append(row["held"])
                 between = planner.hand.points_between_fingers(top, v.points,
                                                               width=max(out.widths[0], 0.01))
                 ok = ok_vis = 0.0
@@ -164,6 +176,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
                     ok_vis = float(majority in onto.select_targets(task, visible))
                 align[task].append(ok)
                 align_vis[task].append(ok_vis)
+                row["aligned"], row["aligned_visible"] = ok, ok_vis
                 feas.extend((out.collision_free & out.inside).tolist())
                 mesh_ok.extend((~planner.hand.collides_with_mesh(poses, obj.mesh)).tolist())
     prec = [x for v in prec_cat.values() for x in v]
@@ -192,6 +205,47 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
     }
 
 
+def paired_comparison(rows_a: list[dict], rows_b: list[dict],
+                      keys=("hit", "held", "aligned", "aligned_visible")) -> dict:
+    """Pair two evaluations' per-plan rows (same object, view and task) and compare each
+    0/1 outcome: the means, the discordant pairs (``a_only``: a succeeds where b fails;
+    ``b_only``) and the exact two-sided McNemar p-value (a binomial test on the
+    discordant pairs; 1.0 when there are none). A key absent from either side (``held``
+    without ``--verify``) is skipped.
+
+    Raises ``ValueError`` when the two evaluations did not plan the same views."""
+    from scipy.stats import binomtest
+
+    def index(rows):
+        return {(r["object"], r["view"], r["task"]): r for r in rows}
+
+    ia, ib = index(rows_a), index(rows_b)
+    if ia.keys() != ib.keys():
+        only = sorted(set(ia) ^ set(ib))
+        raise ValueError(f"the two evaluations planned different views ({len(only)} plans "
+                         f"in one only, e.g. {only[0]}); run both with the same --data and "
+                         "--views-per-object")
+    plans = sorted(ia)
+    out: dict = {"plans": len(plans)}
+    for k in keys:
+        a = [ia[p].get(k) for p in plans]
+        b = [ib[p].get(k) for p in plans]
+        if not plans or any(x is None for x in a + b):
+            continue
+        a_arr, b_arr = np.asarray(a) > 0.5, np.asarray(b) > 0.5
+        a_only, b_only = int((a_arr & ~b_arr).sum()), int((b_arr & ~a_arr).sum())
+        p = binomtest(a_only, a_only + b_only, 0.5).pvalue if a_only + b_only else 1.0
+        out[k] = {"a": float(a_arr.mean()), "b": float(b_arr.mean()), "a_only": a_only,
+                  "b_only": b_only, "p_value": float(p)}
+    return out
+
+
+def _read_plans(path) -> list[dict]:
+    import json
+
+    return [json.loads(line) for line in open(path, encoding="utf-8") if line.strip()]
+
+
 def main(argv=None) -> int:
     """``igsf-eval``: network and planner metrics of a weights file on held-out views."""
     import argparse
@@ -203,7 +257,7 @@ def main(argv=None) -> int:
     from .weights import WeightsError, load_checked, read_card, write_card
 
     p = argparse.ArgumentParser(prog="igsf-eval", description=main.__doc__)
-    p.add_argument("--weights", type=Path, required=True)
+    p.add_argument("--weights", type=Path, default=None, help="the weights to evaluate")
     p.add_argument("--data", type=Path, default=Path("data/test"), help="held-out object folders")
     p.add_argument("--views", type=int, default=400, help="views for the network metrics")
     p.add_argument("--views-per-object", type=int, default=2, help="views per object (planner)")
@@ -213,7 +267,27 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--verify", action="store_true",
                    help="also check each top grasp in the PyBullet label test (top1_held)")
+    p.add_argument("--plans-out", type=Path, default=None,
+                   help="write one JSON row per plan (hit, aligned, held) for --compare")
+    p.add_argument("--compare", type=Path, nargs=2, metavar=("A", "B"), default=None,
+                   help="instead of evaluating: pair two --plans-out files (same views) and "
+                        "print each outcome's discordant plans and McNemar p-value")
     a = p.parse_args(argv)
+    if a.compare:
+        try:
+            cmp = paired_comparison(_read_plans(a.compare[0]), _read_plans(a.compare[1]))
+        except (OSError, ValueError, KeyError) as exc:
+            print(f"igsf-eval: cannot compare: {exc}")
+            return 2
+        print(f"{cmp['plans']} paired plans; A = {a.compare[0]}, B = {a.compare[1]}")
+        print("| outcome | A | B | A only | B only | McNemar p |\n|---|---|---|---|---|---|")
+        for k, v in cmp.items():
+            if isinstance(v, dict):
+                print(f"| {k} | {v['a']:.3f} | {v['b']:.3f} | {v['a_only']} | {v['b_only']} "
+                      f"| {v['p_value']:.3g} |")
+        return 0
+    if a.weights is None:
+        p.error("--weights is required (or --compare A B)")
     torch.set_num_threads(a.threads)
     try:
         net, _ = load_checked(a.weights)
@@ -223,8 +297,13 @@ def main(argv=None) -> int:
     ds = GraspViewDataset(a.data, net.cfg.encoder.num_points, augment=False)
     report = evaluate_network(net, ds, max_views=a.views)
     planner = Planner.from_weights(a.weights)
+    rows: list[dict] = []
     report.update(evaluate_planner(planner, object_folders(a.data),
-                                   views_per_object=a.views_per_object, verify=a.verify))
+                                   views_per_object=a.views_per_object, verify=a.verify,
+                                   plans=rows))
+    if a.plans_out:
+        a.plans_out.parent.mkdir(parents=True, exist_ok=True)
+        a.plans_out.write_text("".join(json.dumps(r) + "\n" for r in rows))
     text = json.dumps(report, indent=2)
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)

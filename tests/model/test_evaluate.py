@@ -131,3 +131,60 @@ def test_precision_ceiling_counts_the_objects_without_a_stable_label(planner, ti
     assert r["top1_precision_ceiling"] == pytest.approx(1 - 1 / len(folders))
     assert r["top1_precision"] == pytest.approx(1 - 1 / len(folders))  # the rest still hit
     assert r["top1_precision_per_category"][LabelledObject.load(folders[0]).category] == 0.0
+
+
+def test_plan_rows_agree_with_the_aggregates_and_pair_across_evaluations(planner, tiny_data):
+    from model.evaluate import paired_comparison
+
+    folders = object_folders(tiny_data)
+    stable, air = [], []
+    for f in folders:
+        gs = read_acronym_h5(f / "grasps.h5")
+        stable.append(gs.centres[gs.success][0])
+        air.append(stable[-1].copy())
+        air[-1][2, 3] += 0.3
+    rows_ok, rows_air = [], []
+    r_ok = evaluate_planner(_FixedPlanner(planner, stable), folders, views_per_object=1,
+                            progress=False, plans=rows_ok)
+    evaluate_planner(_FixedPlanner(planner, air), folders, views_per_object=1,
+                     progress=False, plans=rows_air)
+    assert len(rows_ok) == r_ok["plans"] == len(folders)
+    assert np.mean([r["hit"] for r in rows_ok]) == r_ok["top1_precision"]
+    assert np.mean([r["aligned"] for r in rows_ok]) == r_ok["top1_task_alignment_mean"]
+    assert all(r["held"] is None for r in rows_ok)  # no --verify: no hold outcome
+    assert {r["object"] for r in rows_ok} == {f.name for f in folders}
+    cmp = paired_comparison(rows_ok, rows_air)
+    n = len(folders)
+    assert cmp["plans"] == n and "held" not in cmp
+    assert cmp["hit"] == {"a": 1.0, "b": 0.0, "a_only": n, "b_only": 0,
+                          "p_value": pytest.approx(2 * 0.5 ** n)}
+    same = paired_comparison(rows_ok, rows_ok)
+    assert same["hit"]["a_only"] == same["hit"]["b_only"] == 0
+    assert same["hit"]["p_value"] == 1.0
+    with pytest.raises(ValueError, match="planned different views"):
+        paired_comparison(rows_ok, rows_air[1:])
+
+
+def test_igsf_eval_compare_reads_plan_files_and_refuses_mismatches(tmp_path, capsys):
+    import json
+
+    from model.evaluate import main
+
+    def write(name, hits):
+        path = tmp_path / name
+        path.write_text("".join(json.dumps({"object": f"o{i}", "view": 0, "task": "lift",
+                                            "hit": h, "aligned": 1.0, "held": None}) + "\n"
+                                for i, h in enumerate(hits)))
+        return path
+
+    a, b = write("a.jsonl", [1, 1, 1, 0]), write("b.jsonl", [0, 0, 1, 0])
+    assert main(["--compare", str(a), str(b)]) == 0
+    out = capsys.readouterr().out
+    assert "4 paired plans" in out
+    assert "| hit | 0.750 | 0.250 | 2 | 0 | 0.5 |" in out
+    short = write("c.jsonl", [1, 1])
+    assert main(["--compare", str(a), str(short)]) == 2
+    assert "planned different views" in capsys.readouterr().out
+    assert main(["--compare", str(a), str(tmp_path / "missing.jsonl")]) == 2
+    with pytest.raises(SystemExit):  # neither --weights nor --compare
+        main(["--data", str(tmp_path)])
