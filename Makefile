@@ -42,9 +42,9 @@ lint: $(STAMP)
 data-test: $(STAMP)
 	$(BIN)/igsf-data all --split test --out $(DATA)/test --workers $(WORKERS) --views 16 --candidates 600
 
-## 30 validation objects (3 per category; the planner's settings are chosen on these).
+## 50 validation objects (5 per category; the planner's settings are chosen on these).
 data-val: $(STAMP)
-	$(BIN)/igsf-data all --split val --count 30 --out $(DATA)/val --workers $(WORKERS) --views 16 --candidates 600
+	$(BIN)/igsf-data all --split val --count 50 --out $(DATA)/val --workers $(WORKERS) --views 16 --candidates 600
 
 ## The training set: 400 objects (its first 300 are stage 1's; about 4 h with 2 workers).
 data-train: $(STAMP)

@@ -267,6 +267,12 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--verify", action="store_true",
                    help="also check each top grasp in the PyBullet label test (top1_held)")
+    p.add_argument("--lam", type=float, default=None,
+                   help="planner: weight of the task affordance in the ranking S + lam*A "
+                        "(default: the planner's, 1.0)")
+    p.add_argument("--num-queries", type=int, default=None,
+                   help="planner: grasp-field queries per cloud (default: the card's "
+                        "planner.num_queries, else the training count)")
     p.add_argument("--plans-out", type=Path, default=None,
                    help="write one JSON row per plan (hit, aligned, held) for --compare")
     p.add_argument("--compare", type=Path, nargs=2, metavar=("A", "B"), default=None,
@@ -289,14 +295,19 @@ def main(argv=None) -> int:
     if a.weights is None:
         p.error("--weights is required (or --compare A B)")
     torch.set_num_threads(a.threads)
+    if a.num_queries is not None and a.num_queries < 1:
+        print(f"igsf-eval: --num-queries must be >= 1, got {a.num_queries}")
+        return 2
+    overrides = {k: v for k, v in (("lam", a.lam), ("num_queries", a.num_queries))
+                 if v is not None}
     try:
         net, _ = load_checked(a.weights)
-    except WeightsError as exc:
+        planner = Planner.from_weights(a.weights, **overrides)
+    except (WeightsError, ValueError) as exc:
         print(f"igsf-eval: {exc}")
         return 2
     ds = GraspViewDataset(a.data, net.cfg.encoder.num_points, augment=False)
     report = evaluate_network(net, ds, max_views=a.views)
-    planner = Planner.from_weights(a.weights)
     rows: list[dict] = []
     report.update(evaluate_planner(planner, object_folders(a.data),
                                    views_per_object=a.views_per_object, verify=a.verify,

@@ -79,7 +79,10 @@ class Planner:
             else Ontology.load(ontology)
         self.info = info or {"name": getattr(net.cfg, "variant", "igsf"), "version": "0",
                              "sha256": "random-init"}
-        self.lam = lam
+        if not (np.isfinite(lam) and lam >= 0):
+            raise ValueError(f"lam (the affordance weight in S + lam*A) must be a finite "
+                             f"number >= 0, got {lam}")
+        self.lam = float(lam)
         self.candidates_per_request = candidates_per_request
         self.hand = hand or PandaHand()
         self.num_points = int(net.cfg.encoder.num_points)

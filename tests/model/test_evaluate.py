@@ -188,3 +188,34 @@ def test_igsf_eval_compare_reads_plan_files_and_refuses_mismatches(tmp_path, cap
     assert main(["--compare", str(a), str(tmp_path / "missing.jsonl")]) == 2
     with pytest.raises(SystemExit):  # neither --weights nor --compare
         main(["--data", str(tmp_path)])
+
+
+def test_igsf_eval_cli_writes_plan_rows_and_refuses_bad_planner_settings(tiny_data, tmp_path,
+                                                                         capsys):
+    import json
+
+    from model.config import get_config
+    from model.evaluate import main
+    from model.igsf import IGSF
+    from model.weights import write_card
+
+    torch = pytest.importorskip("torch")
+    torch.manual_seed(0)
+    weights = tmp_path / "w" / "igsf_compact.safetensors"
+    IGSF(get_config("compact")).save_weights(weights)
+    write_card(weights, {"name": "igsf_compact", "version": "test", "config_name": "compact"})
+    rows_path, report_path = tmp_path / "plans.jsonl", tmp_path / "report.json"
+    assert main(["--weights", str(weights), "--data", str(tiny_data), "--views", "2",
+                 "--views-per-object", "1", "--lam", "2.5", "--num-queries", "128",
+                 "--plans-out", str(rows_path), "--out", str(report_path)]) == 0
+    capsys.readouterr()
+    report = json.loads(report_path.read_text())
+    rows = [json.loads(line) for line in rows_path.read_text().splitlines()]
+    assert len(rows) == report["plans"] == 5 * len(object_folders(tiny_data))
+    assert np.mean([r["hit"] for r in rows]) == pytest.approx(report["top1_precision"])
+    for bad, msg in ((["--lam", "-1"], "finite number >= 0"),
+                     (["--lam", "nan"], "finite number >= 0"),
+                     (["--num-queries", "0"], "--num-queries must be >= 1"),
+                     (["--num-queries", "5000"], "num_queries must lie in 1..1024")):
+        assert main(["--weights", str(weights), "--data", str(tiny_data), *bad]) == 2, bad
+        assert msg in capsys.readouterr().out
