@@ -252,7 +252,7 @@ def main(argv=None) -> int:
     import json
     from pathlib import Path
 
-    from .data.dataset import GraspViewDataset, object_folders
+    from .data.dataset import GraspViewDataset, labelled_folders, object_folders
     from .planner import Planner
     from .weights import WeightsError, load_checked, read_card, write_card
 
@@ -301,6 +301,7 @@ def main(argv=None) -> int:
     overrides = {k: v for k, v in (("lam", a.lam), ("num_queries", a.num_queries))
                  if v is not None}
     try:
+        labelled_folders(a.data)
         net, _ = load_checked(a.weights)
         planner = Planner.from_weights(a.weights, **overrides)
     except (WeightsError, ValueError) as exc:

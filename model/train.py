@@ -346,6 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[list[str]] = None) -> int:
+    from .data.dataset import labelled_folders
+
     a = build_parser().parse_args(argv)
     try:
         tc = TrainConfig(config=a.config, data=a.data, val=a.val or None, out=a.out,
@@ -356,6 +358,9 @@ def main(argv: Optional[list[str]] = None) -> int:
                          log_every=a.log_every, ckpt_every=a.ckpt_every,
                          eval_every=a.eval_every, val_views=a.val_views, resume=a.resume,
                          max_minutes=a.max_minutes)
+        labelled_folders(tc.data)
+        if tc.val:
+            labelled_folders(tc.val)
     except ValueError as exc:
         print(f"igsf-train: {exc}")
         return 2

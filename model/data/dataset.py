@@ -278,6 +278,34 @@ def object_folders(root: str | Path | Sequence[str | Path],
     return folders
 
 
+def labelled_folders(root: str | Path | Sequence[str | Path]) -> list[Path]:
+    """The object folders under ``root`` (as :func:`object_folders`) that carry both
+    partial views and grasp labels: what training and evaluation read.
+
+    Raises ``ValueError`` naming the folder and the command that fills it when a root is
+    missing or none of its objects is labelled and rendered yet."""
+    roots = [root] if isinstance(root, (str, Path)) else list(root)
+    out: list[Path] = []
+    for r in roots:
+        try:
+            found = object_folders(r)
+        except FileNotFoundError as exc:
+            raise ValueError(f"{exc}; make it with `igsf-data all --split test|val|train "
+                             f"--out {r}` (or `make data-test`)") from None
+        ok = [p for p in found if (p / VIEWS_FILE).is_file() and (p / GRASPS_FILE).is_file()]
+        if not found:
+            raise ValueError(f"{r} holds no object folders (an object.json and region "
+                             f"meshes each); make them with `igsf-data all --split "
+                             f"test|val|train --out {r}`")
+        if not ok:
+            raise ValueError(
+                f"no object folder under {r} has both {VIEWS_FILE} and {GRASPS_FILE} "
+                f"({len(found)} object folders there); add them with `igsf-data labels "
+                f"--root {r}` and `igsf-data views --root {r}`")
+        out.extend(ok)
+    return out
+
+
 class GraspViewDataset(Dataset):
     """All (object, view) pairs of object folders that hold ``views.npz`` and
     ``grasps.h5`` (the latter marked complete, unless ``require_complete=False``).

@@ -219,3 +219,13 @@ def test_igsf_eval_cli_writes_plan_rows_and_refuses_bad_planner_settings(tiny_da
                      (["--num-queries", "5000"], "num_queries must lie in 1..1024")):
         assert main(["--weights", str(weights), "--data", str(tiny_data), *bad]) == 2, bad
         assert msg in capsys.readouterr().out
+
+
+def test_igsf_eval_refuses_a_missing_data_folder(tmp_path, capsys):
+    from model.evaluate import main
+    from model.weights import DEFAULT_DIR
+
+    assert main(["--weights", str(DEFAULT_DIR / "igsf_compact.safetensors"),
+                 "--data", str(tmp_path / "nowhere")]) == 2
+    out = capsys.readouterr().out
+    assert "is neither an object folder" in out and "make data-test" in out

@@ -95,3 +95,27 @@ def test_train_resume_and_checked_weights(tiny_data, tmp_path):
     weights.write_bytes(bytes(data))
     with pytest.raises(WeightsError, match="sha256 mismatch"):
         load_checked(weights)
+
+
+def test_cli_refuses_missing_or_unlabelled_data_before_training(tiny_data, tmp_path, capsys):
+    from model.train import main
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    unlabelled = tmp_path / "unlabelled"
+    first = sorted(p for p in tiny_data.iterdir() if p.is_dir())[0]
+    (unlabelled / first.name).mkdir(parents=True)
+    for f in first.iterdir():  # the object without its grasps.h5
+        if f.is_file() and f.name != "grasps.h5":
+            (unlabelled / first.name / f.name).write_bytes(f.read_bytes())
+    base = ["--config", "compact", "--out", str(tmp_path / "run"), "--steps", "1"]
+    cases = [
+        (["--data", str(tmp_path / "missing")], "is neither an object folder"),
+        (["--data", str(empty)], "holds no object folders"),
+        (["--data", str(unlabelled)], "igsf-data labels --root"),
+        (["--data", str(tiny_data), "--val", str(empty)], "holds no object folders"),
+    ]
+    for args, msg in cases:
+        assert main(base + args) == 2, args
+        assert msg in capsys.readouterr().out, args
+    assert not (tmp_path / "run").exists()  # refused before anything was written
