@@ -243,7 +243,8 @@ def paired_comparison(rows_a: list[dict], rows_b: list[dict],
 def _read_plans(path) -> list[dict]:
     import json
 
-    return [json.loads(line) for line in open(path, encoding="utf-8") if line.strip()]
+    with open(path, encoding="utf-8") as fh:
+        return [json.loads(line) for line in fh if line.strip()]
 
 
 def main(argv=None) -> int:
