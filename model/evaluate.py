@@ -119,15 +119,11 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
     tasks = list(tasks or planner.tasks)
     onto = planner.ontology
     feas, mesh_ok = [], []
-    prec_cat: dict[str, list[float]] = {}  # top-1 hits per object category
+    rows: list[dict] = plans if plans is not None else []  # one per plan: the top-1 shares
     reachable: list[float] = []  # per plan: its object has a labelled stable grasp
-    held: dict[str, list[float]] = {t: [] for t in tasks}
-    align: dict[str, list[float]] = {t: [] for t in tasks}
-    align_vis: dict[str, list[float]] = {t: [] for t in tasks}
     ceiling: dict[str, list[float]] = {t: [] for t in tasks}
     for folder in tqdm(list(folders), desc="planner eval", disable=not progress):
         obj = LabelledObject.load(folder)
-        cat_prec = prec_cat.setdefault(obj.category, [])
         gs = read_acronym_h5(folder / "grasps.h5")
         stable = gs.centres[gs.success]
         present = obj.regions
@@ -149,23 +145,15 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
                 row = {"object": folder.name, "category": obj.category, "view": vi,
                        "task": task, "hit": 0.0, "aligned": 0.0, "aligned_visible": 0.0,
                        "held": 0.0 if verify else None}
-                if plans is not None:
-                    plans.append(row)
+                rows.append(row)
                 if len(out) == 0:
-                    cat_prec.append(0.0)
-                    align[task].append(0.0)
-                    align_vis[task].append(0.0)
-                    if verify:
-                        held[task].append(0.0)
                     continue
                 poses = pose_to_matrix(out.poses)
                 top = poses[0]
                 row["hit"] = float(pose_match(top[None], stable, 0.02, 20.0).any())
-                cat_prec.append(row["hit"])
                 if verify:
                     res = verify_grasps(obj, pieces, top[None], seed=0)
                     row["held"] = float(res.object_in_gripper[0])
-                    held[task].append(row["held"])
                 between = planner.hand.points_between_fingers(top, v.points,
                                                               width=max(out.widths[0], 0.01))
                 ok = ok_vis = 0.0
@@ -174,23 +162,25 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
                     majority = REGIONS[int(reg.argmax())]
                     ok = float(majority in onto.select_targets(task, present))
                     ok_vis = float(majority in onto.select_targets(task, visible))
-                align[task].append(ok)
-                align_vis[task].append(ok_vis)
                 row["aligned"], row["aligned_visible"] = ok, ok_vis
                 feas.extend((out.collision_free & out.inside).tolist())
                 mesh_ok.extend((~planner.hand.collides_with_mesh(poses, obj.mesh)).tolist())
-    prec = [x for v in prec_cat.values() for x in v]
-    per_task = {t: (float(np.mean(v)) if v else float("nan")) for t, v in align.items()}
-    per_task_vis = {t: (float(np.mean(v)) if v else float("nan")) for t, v in align_vis.items()}
+
+    def share(key: str, field: str | None = None, value=None) -> float:
+        """Mean of ``key`` over the plans (those whose ``field`` is ``value``)."""
+        v = [r[key] for r in rows if field is None or r[field] == value]
+        return float(np.mean(v)) if v else float("nan")
+
+    per_task = {t: share("aligned", "task", t) for t in tasks}
+    per_task_vis = {t: share("aligned_visible", "task", t) for t in tasks}
     extra: dict = {}
     if verify:
-        flat = [x for v in held.values() for x in v]
-        extra = {"top1_held": float(np.mean(flat)) if flat else float("nan"),
-                 "top1_held_per_task": {t: (float(np.mean(v)) if v else float("nan"))
-                                        for t, v in held.items()}}
+        extra = {"top1_held": share("held"),
+                 "top1_held_per_task": {t: share("held", "task", t) for t in tasks}}
     return {
-        "top1_precision": float(np.mean(prec)) if prec else float("nan"),
-        "top1_precision_per_category": {c: float(np.mean(v)) for c, v in prec_cat.items() if v},
+        "top1_precision": share("hit"),
+        "top1_precision_per_category": {c: share("hit", "category", c)
+                                        for c in dict.fromkeys(r["category"] for r in rows)},
         "top1_precision_ceiling": float(np.mean(reachable)) if reachable else float("nan"),
         "top1_task_alignment": per_task,
         "top1_task_alignment_mean": float(np.nanmean(list(per_task.values()))),
@@ -200,7 +190,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
                                         for t, v in ceiling.items()},
         "feasible_share": float(np.mean(feas)) if feas else float("nan"),
         "mesh_collision_free_share": float(np.mean(mesh_ok)) if mesh_ok else float("nan"),
-        "plans": len(prec),
+        "plans": len(rows),
         **extra,
     }
 
