@@ -278,6 +278,11 @@ def object_folders(root: str | Path | Sequence[str | Path],
     return folders
 
 
+def is_labelled(folder: Path) -> bool:
+    """The object folder carries both its partial views and its grasp labels."""
+    return (folder / VIEWS_FILE).is_file() and (folder / GRASPS_FILE).is_file()
+
+
 def labelled_folders(root: str | Path | Sequence[str | Path]) -> list[Path]:
     """The object folders under ``root`` (as :func:`object_folders`) that carry both
     partial views and grasp labels: what training and evaluation read.
@@ -292,7 +297,7 @@ def labelled_folders(root: str | Path | Sequence[str | Path]) -> list[Path]:
         except FileNotFoundError as exc:
             raise ValueError(f"{exc}; make it with `igsf-data all --split test|val|train "
                              f"--out {r}` (or `make data-test`)") from None
-        ok = [p for p in found if (p / VIEWS_FILE).is_file() and (p / GRASPS_FILE).is_file()]
+        ok = [p for p in found if is_labelled(p)]
         if not found:
             raise ValueError(f"{r} holds no object folders (an object.json and region "
                              f"meshes each); make them with `igsf-data all --split "
@@ -366,7 +371,7 @@ class GraspViewDataset(Dataset):
 
         folders = []
         for p in object_folders(root, names):
-            if not ((p / VIEWS_FILE).is_file() and (p / GRASPS_FILE).is_file()):
+            if not is_labelled(p):
                 continue
             if require_complete:
                 import h5py
