@@ -26,7 +26,7 @@ from pathlib import Path
 
 import torch
 
-from .weights import WeightsError, check_weights, sha256_of, write_card
+from .weights import WeightsError, check_weights, write_card
 
 __all__ = ["interpolate_state", "write_soup"]
 
@@ -68,7 +68,7 @@ def write_soup(base: str | Path, tuned: str | Path, alpha: float, out: str | Pat
     from safetensors.torch import save_file
 
     base, tuned, out = Path(base), Path(tuned), Path(out)
-    check_weights(base)
+    base_card = check_weights(base)  # each card's sha256 is now known to be its file's
     tuned_card = check_weights(tuned)
     if out.resolve() in (base.resolve(), tuned.resolve()):
         raise WeightsError(f"--out {out} would overwrite an input; write the soup elsewhere")
@@ -86,8 +86,8 @@ def write_soup(base: str | Path, tuned: str | Path, alpha: float, out: str | Pat
     card = dict(tuned_card)
     if name:
         card["name"] = name
-    card["soup"] = {"base": base.name, "base_sha256": sha256_of(base),
-                    "tuned": str(tuned), "tuned_sha256": sha256_of(tuned),
+    card["soup"] = {"base": base.name, "base_sha256": base_card["sha256"],
+                    "tuned": str(tuned), "tuned_sha256": tuned_card["sha256"],
                     "alpha": float(alpha),
                     "rule": "(1 - alpha) * base + alpha * tuned, element-wise (igsf-soup)"}
     card.pop("metrics", None)  # the tuned file's metrics are not the soup's
