@@ -260,7 +260,11 @@ def main(argv=None) -> int:
                    help="also check each top grasp in the PyBullet label test (top1_held)")
     p.add_argument("--lam", type=float, default=None,
                    help="planner: weight of the task affordance in the ranking S + lam*A "
-                        "(default: the planner's, 1.0)")
+                        "- gamma*theta (default: the planner's, model.planner.DEFAULT_LAM)")
+    p.add_argument("--antipodal-weight", type=float, default=None,
+                   help="planner: weight per degree of contact angle in S + lam*A - "
+                        "gamma*theta (default: the planner's, model.planner.ANTIPODAL_WEIGHT; 0 "
+                        "ranks by S + lam*A)")
     p.add_argument("--num-queries", type=int, default=None,
                    help="planner: grasp-field queries per cloud (default: the card's "
                         "planner.num_queries, else the training count)")
@@ -289,7 +293,8 @@ def main(argv=None) -> int:
     if a.num_queries is not None and a.num_queries < 1:
         print(f"igsf-eval: --num-queries must be >= 1, got {a.num_queries}")
         return 2
-    overrides = {k: v for k, v in (("lam", a.lam), ("num_queries", a.num_queries))
+    overrides = {k: v for k, v in (("lam", a.lam), ("num_queries", a.num_queries),
+                                   ("antipodal_weight", a.antipodal_weight))
                  if v is not None}
     try:
         labelled_folders(a.data)
@@ -301,6 +306,8 @@ def main(argv=None) -> int:
     ds = GraspViewDataset(a.data, net.cfg.encoder.num_points, augment=False)
     report = evaluate_network(net, ds, max_views=a.views)
     rows: list[dict] = []
+    report["planner"] = {"lam": planner.lam, "antipodal_weight": planner.antipodal_weight,
+                         "num_queries": planner.num_queries}
     report.update(evaluate_planner(planner, object_folders(a.data),
                                    views_per_object=a.views_per_object, verify=a.verify,
                                    plans=rows))

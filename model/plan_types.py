@@ -32,6 +32,9 @@ class PlanOutput:
     poses : (K, 7) float64, [x, y, z, qw, qx, qy, qz], grasp centres
     base_transforms : (K, 4, 4) hand-base (ACRONYM) transforms
     widths, stability, affordance, scores : (K,) float64
+    contact_angles : (K,) float64, degrees between the closing axis and the observed
+        surface at the contacts (``model.contacts``); ``scores`` of the ``igsf`` mode are
+        ``S + λA − γθ`` with it
     refined, collision_free, inside : (K,) bool
     points : (N, 3) float32, the downsampled cloud the maps refer to
     task_map : (N,) float32; region_probs : (N, R) float32 or None
@@ -53,6 +56,7 @@ class PlanOutput:
     region_names: tuple[str, ...] = REGIONS
     timings: dict = field(default_factory=dict)
     reason: Optional[str] = None
+    contact_angles: Optional[np.ndarray] = None
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -64,4 +68,4 @@ def empty_output(reason: str, points=None, task_map=None, region_probs=None,
     z = np.zeros(0)
     return PlanOutput(np.zeros((0, 7)), np.zeros((0, 4, 4)), z, z, z, z, z.astype(bool),
                       z.astype(bool), z.astype(bool), points, task_map, region_probs,
-                      timings=timings or {}, reason=reason)
+                      timings=timings or {}, reason=reason, contact_angles=z.copy())

@@ -4,8 +4,11 @@ out. No HTTP here; the service and the benchmarks wrap it.
 Pipeline (DESIGN §5): finite points → FPS to the model's N points → centre on the
 centroid → one forward pass for the whole batch → per cloud: task map from the
 ontology, ``A(G)`` = mean task affordance of the points between the finger pads, rank by
-``S(G) + λ·A(G)`` (eq. 5) → deterministic refinement → feasibility filter → distinct
-grasps → map back to the cloud frame.
+``S(G) + λ·A(G) − γ·θ(G)`` (eq. 5 and an antipodal term: θ is the angle between the
+closing axis and the observed surface at the contacts, ``model.contacts``) →
+deterministic refinement → feasibility filter → distinct grasps → map back to the cloud
+frame. The default ``antipodal_weight=0`` is the paper's ``S + λA``; θ of the returned
+grasps is reported either way.
 
 Modes (the paper's baselines): ``igsf`` (full), ``stability_only`` (rank by S, no
 affordance, no refinement), ``affordance_only`` (grasps at the affordance centroids, no
@@ -21,6 +24,7 @@ from typing import Optional, Sequence
 import numpy as np
 import torch
 
+from .contacts import contact_angles, estimate_normals
 from .geometry import (
     MAX_OPENING, canonical_quat, centre_to_base, grasp_frame, matrix_to_pose, normalize,
     quat_to_matrix, random_rotations,
@@ -32,6 +36,18 @@ from .refine import NO_REGION_REASON, Constraints, refine, task_region
 __all__ = ["MODES", "PlanItem", "PlanOutput", "Planner"]
 
 MODES = ("igsf", "stability_only", "affordance_only", "random")
+
+#: λ, the weight of the task affordance A in the ``igsf`` ranking ``S + λA − γθ``.
+DEFAULT_LAM = 1.0
+
+#: γ, per degree of contact angle θ (``model.contacts``), in the ``igsf`` ranking
+#: ``S + λA − γθ``. Off by default: γ = 0.01 (λ = 1.5) raised top-1 precision on the
+#: validation and test objects (0.843 -> 0.864, 0.872 -> 0.892) and lowered the share of
+#: top grasps that hold in the label physics (0.849 -> 0.832, 0.856 -> 0.808, p = 0.017
+#: on the test objects), most on the heavy categories: squarer contacts are not firmer
+#: holds there (benchmarks/results/planner_contact.md). Opt in per planner or with
+#: ``IGSF_ANTIPODAL_WEIGHT``; every answer reports θ either way.
+ANTIPODAL_WEIGHT = 0.0
 
 
 def _cloud_seed(points: np.ndarray, task: str) -> int:
@@ -66,8 +82,9 @@ class Planner:
     """Wraps a trained ``IGSF`` network, the ontology and the hand model."""
 
     def __init__(self, net, *, ontology=None, device: str = "cpu", info: Optional[dict] = None,
-                 lam: float = 1.0, candidates_per_request: int = 32,
-                 hand: Optional[PandaHand] = None, num_queries: Optional[int] = None):
+                 lam: float = DEFAULT_LAM, candidates_per_request: int = 32,
+                 hand: Optional[PandaHand] = None, num_queries: Optional[int] = None,
+                 antipodal_weight: float = ANTIPODAL_WEIGHT):
         from .ontology import Ontology
 
         if device == "auto":
@@ -83,6 +100,11 @@ class Planner:
             raise ValueError(f"lam (the affordance weight in S + lam*A) must be a finite "
                              f"number >= 0, got {lam}")
         self.lam = float(lam)
+        if not (np.isfinite(antipodal_weight) and antipodal_weight >= 0):
+            raise ValueError(f"antipodal_weight (per degree of contact angle in S + lam*A - "
+                             f"gamma*theta) must be a finite number >= 0, got "
+                             f"{antipodal_weight}")
+        self.antipodal_weight = float(antipodal_weight)
         self.candidates_per_request = candidates_per_request
         self.hand = hand or PandaHand()
         self.num_points = int(net.cfg.encoder.num_points)
@@ -270,6 +292,9 @@ class Planner:
         mode = item.mode
         reason = None
         refined = np.zeros(len(poses), bool)
+        # θ ranks every candidate only when γ > 0; otherwise only the answer's are measured
+        gamma = self.antipodal_weight if mode == "igsf" else 0.0
+        normals = estimate_normals(pts) if gamma > 0 else None
         if mode == "random":
             poses, w, stab = self._random_grasps(pts, item)
             aff = self._grasp_affordance(poses, w, pts, task_map)
@@ -284,14 +309,17 @@ class Planner:
                 if len(poses) == 0:
                     reason = "no task-affordance region above the threshold"
             aff = self._grasp_affordance(poses, w, pts, task_map)
+            theta = (contact_angles(self.hand, poses, pts, normals) if gamma > 0
+                     else np.zeros(len(poses)))
             use_aff = mode in ("igsf", "affordance_only") and task_map is not None
-            score = stab + (self.lam * aff if use_aff else 0.0)
+            score = stab + (self.lam * aff if use_aff else 0.0) - gamma * theta
             if mode == "affordance_only":
                 score = aff
             order = np.argsort(-score, kind="stable")
             do_refine = mode == "igsf" and item.refine and task_map is not None
-            poses, w, stab, aff, score, refined, flags, reason = self._refine_and_filter(
-                item, order, poses, w, stab, aff, score, pts, task_map, cons, do_refine, reason)
+            poses, w, stab, aff, theta, score, refined, flags, reason = self._refine_and_filter(
+                item, order, poses, w, stab, aff, theta, score, pts, normals, task_map, cons,
+                do_refine, reason)
             feasible = flags["collision_free"] & flags["above_support"] & flags["inside"]
             order = np.argsort(-score, kind="stable")
             order = order[feasible[order]]
@@ -301,6 +329,7 @@ class Planner:
                           "(the rest collide with the cloud, lie outside it or approach from "
                           "below the support plane)")
         keep = np.asarray(keep, dtype=int)
+        theta = (theta[keep] if gamma > 0 else contact_angles(self.hand, poses[keep], pts))
         final = poses[keep].copy()
         final[:, :3, 3] += centroid
         return PlanOutput(
@@ -310,6 +339,7 @@ class Planner:
             stability=np.asarray(stab)[keep].astype(np.float64),
             affordance=np.asarray(aff)[keep].astype(np.float64),
             scores=np.asarray(score)[keep].astype(np.float64),
+            contact_angles=np.asarray(theta, dtype=np.float64),
             refined=np.asarray(refined)[keep],
             collision_free=flags["collision_free"][keep],
             inside=flags["inside"][keep],
@@ -319,8 +349,8 @@ class Planner:
             reason=reason,
         )
 
-    def _refine_and_filter(self, item, order, poses, w, stab, aff, score, pts, task_map, cons,
-                           do_refine, reason):
+    def _refine_and_filter(self, item, order, poses, w, stab, aff, theta, score, pts, normals,
+                           task_map, cons, do_refine, reason):
         """Refine and check the candidates best first, ``candidates_per_request`` at a time,
         until the chunks seen hold ``num_grasps`` feasible grasps that are distinct (they
         survive ``_distinct``, as the answer must), or every candidate has been seen: the
@@ -337,7 +367,8 @@ class Planner:
         step = max(1, self.candidates_per_request)
         for s0 in range(0, len(order), step):
             top = order[s0:s0 + step]
-            p_, w_, st_, a_, sc_ = poses[top], w[top], stab[top], aff[top], score[top]
+            p_, w_, st_, a_, th_, sc_ = (poses[top], w[top], stab[top], aff[top], theta[top],
+                                         score[top])
             if do_refine:
                 def a_of(ps, idx, w_=w_):
                     return self._grasp_affordance(ps, w_[idx], pts, task_map)
@@ -347,14 +378,18 @@ class Planner:
                 p_, ref_ = r.poses, r.refined
                 fl = {"collision_free": r.collision_free, "inside": r.inside,
                       "above_support": r.above_support}
-                if ref_.any():  # only the moved grasps have a new A(G)
+                if ref_.any():  # only the moved grasps have a new A(G) (and θ, if ranked)
                     a_ = a_.copy()
                     a_[ref_] = self._grasp_affordance(p_[ref_], w_[ref_], pts, task_map)
-                sc_ = st_ + self.lam * a_
+                    if normals is not None:
+                        th_ = th_.copy()
+                        th_[ref_] = contact_angles(self.hand, p_[ref_], pts, normals)
+                sc_ = st_ + self.lam * a_ - (self.antipodal_weight * th_
+                                             if normals is not None else 0.0)
             else:
                 fl = cons.check(p_, lazy=True)
                 ref_ = np.zeros(len(p_), bool)
-            parts.append((p_, w_, st_, a_, sc_, ref_, fl))
+            parts.append((p_, w_, st_, a_, th_, sc_, ref_, fl))
             ok = fl["collision_free"] & fl["inside"] & fl["above_support"]
             ok_poses.append(p_[ok])
             ok_scores.append(sc_[ok])
@@ -366,10 +401,10 @@ class Planner:
                     break
         if not parts:
             z = np.zeros(0, bool)
-            return (poses[:0], w[:0], stab[:0], aff[:0], score[:0], z,
+            return (poses[:0], w[:0], stab[:0], aff[:0], theta[:0], score[:0], z,
                     {"collision_free": z, "inside": z, "above_support": z}, reason)
-        cat = [np.concatenate([pt[i] for pt in parts]) for i in range(6)]
-        flags = {k: np.concatenate([pt[6][k] for pt in parts]) for k in parts[0][6]}
+        cat = [np.concatenate([pt[i] for pt in parts]) for i in range(7)]
+        flags = {k: np.concatenate([pt[7][k] for pt in parts]) for k in parts[0][7]}
         return (*cat, flags, reason)
 
     def _random_grasps(self, pts: np.ndarray, item: PlanItem):

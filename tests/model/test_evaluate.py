@@ -207,14 +207,17 @@ def test_igsf_eval_cli_writes_plan_rows_and_refuses_bad_planner_settings(tiny_da
     rows_path, report_path = tmp_path / "plans.jsonl", tmp_path / "report.json"
     assert main(["--weights", str(weights), "--data", str(tiny_data), "--views", "2",
                  "--views-per-object", "1", "--lam", "2.5", "--num-queries", "128",
+                 "--antipodal-weight", "0.02",
                  "--plans-out", str(rows_path), "--out", str(report_path)]) == 0
     capsys.readouterr()
     report = json.loads(report_path.read_text())
     rows = [json.loads(line) for line in rows_path.read_text().splitlines()]
     assert len(rows) == report["plans"] == 5 * len(object_folders(tiny_data))
+    assert report["planner"] == {"lam": 2.5, "antipodal_weight": 0.02, "num_queries": 128}
     assert np.mean([r["hit"] for r in rows]) == pytest.approx(report["top1_precision"])
     for bad, msg in ((["--lam", "-1"], "finite number >= 0"),
                      (["--lam", "nan"], "finite number >= 0"),
+                     (["--antipodal-weight", "-0.5"], "antipodal_weight"),
                      (["--num-queries", "0"], "--num-queries must be >= 1"),
                      (["--num-queries", "5000"], "num_queries must lie in 1..1024")):
         assert main(["--weights", str(weights), "--data", str(tiny_data), *bad]) == 2, bad

@@ -25,9 +25,10 @@ def test_every_mode_returns_consistent_arrays(planner, cloud, mode):
     out = planner.plan(cloud, "handover", num_grasps=6, mode=mode)
     k = len(out)
     assert k <= 6 and out.poses.shape == (k, 7) and out.base_transforms.shape == (k, 4, 4)
-    for name in ("widths", "stability", "affordance", "scores", "refined", "collision_free",
-                 "inside"):
+    for name in ("widths", "stability", "affordance", "scores", "contact_angles", "refined",
+                 "collision_free", "inside"):
         assert getattr(out, name).shape == (k,), name
+    assert ((out.contact_angles >= 0) & (out.contact_angles <= 90)).all()
     if k:
         np.testing.assert_allclose(np.linalg.norm(out.poses[:, 3:], axis=1), 1, atol=1e-9)
         assert (out.poses[:, 3] >= 0).all()
@@ -144,3 +145,12 @@ def test_from_weights_takes_the_query_count_from_the_card(tmp_path):
     assert "planner" in path.with_suffix(".md").read_text()
     assert Planner.from_weights(path).num_queries == 768
     assert Planner.from_weights(path, num_queries=512).num_queries == 512  # caller wins
+
+
+
+def test_the_contact_weight_is_off_by_default_and_must_be_finite_and_not_negative(planner):
+    assert planner.antipodal_weight == 0.0 and planner.lam == 1.0  # the paper's S + λA
+    assert Planner(planner.net, antipodal_weight=0.02).antipodal_weight == 0.02
+    for bad in (-0.01, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="antipodal_weight"):
+            Planner(planner.net, antipodal_weight=bad)

@@ -72,6 +72,27 @@ def test_top_lift_grasp_holds_a_bottle_body_from_the_side(planner, index):
     assert abs(approach[2]) < 0.5, f"approach {approach} is not from the side"
 
 
+def test_igsf_ranks_by_stability_affordance_and_the_contact_angle(planner, mug):
+    """``score = S + λA − γθ`` in the igsf mode, with θ the reported contact angle; γ = 0
+    is the paper's ``S + λA`` and the default; the baseline's scores carry no contact term.
+    A larger γ buys squarer contacts for the top grasps."""
+    _, pts, _ = mug
+    top_theta = {}
+    for gamma in (0.0, 0.01, 0.05):
+        pl = Planner(planner.net, antipodal_weight=gamma, info=planner.info)
+        for refine in (True, False):
+            out = pl.plan(pts, "grasp", num_grasps=8, refine=refine)
+            assert len(out) == 8
+            np.testing.assert_allclose(
+                out.scores, out.stability + pl.lam * out.affordance - gamma * out.contact_angles,
+                atol=1e-6)
+            assert (np.diff(out.scores) <= 1e-9).all()
+        top_theta[gamma] = out.contact_angles[:3].mean()
+    assert top_theta[0.05] <= top_theta[0.01] < top_theta[0.0]
+    out = planner.plan(pts, "grasp", num_grasps=8, mode="stability_only")
+    np.testing.assert_allclose(out.scores, out.stability, atol=1e-6)
+
+
 def test_returned_grasps_are_feasible_and_unit(planner, mug):
     obj, pts, _ = mug
     out = planner.plan(pts, "lift", num_grasps=10)

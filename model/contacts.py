@@ -1,0 +1,98 @@
+"""How squarely a grasp's fingers meet the observed surface (the antipodal term of the
+ranking).
+
+A parallel-jaw grasp holds by friction at two contacts; it slips unless the closing line
+lies inside the friction cone at each, i.e. the angle between the closing axis and the
+surface normal there stays below ``atan(μ)`` (the test that proposes the label
+candidates, ``model.data.antipodal``). The object's friction is not in the cloud, so the
+planner cannot apply that cut, but it can prefer grasps whose contact angle is small
+(``Planner(antipodal_weight=γ)``, the ranking ``S + λA − γθ``). Measured, that raises
+label-matching precision and lowers the share of top grasps that hold, most on heavy
+objects, so it is off by default (benchmarks/results/planner_contact.md); every answer
+reports θ of its grasps.
+
+:func:`contact_angles` estimates the angle from the cloud alone. For each grasp it takes
+the cloud points in the closing region at full opening; on each side of the grasp centre
+along the closing axis the points within ``band`` of the outermost one are where that
+finger pad touches first; their normals (:func:`estimate_normals`, PCA over the k
+nearest neighbours, unsigned) against the closing axis give the side's angle, and the
+grasp's angle is the mean over the sides that have points. A partial view often shows
+one side only; a grasp with nothing between its fingers gets 90°.
+
+On the 50 validation objects (750 plans of the shipped v3 weights) the top grasp matched
+a labelled stable grasp in 0.98 of the plans with a contact angle below 10°, 0.94 at
+10-20°, 0.74 at 20-30° and 0.55-0.61 above 30°.
+
+NumPy and SciPy only; no randomness.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .geometry import MAX_OPENING
+
+__all__ = ["NO_CONTACT_DEG", "contact_angles", "estimate_normals"]
+
+#: The contact angle of a grasp with no cloud point between its fingers.
+NO_CONTACT_DEG = 90.0
+
+
+def estimate_normals(points: np.ndarray, k: int = 16,
+                     at: np.ndarray | None = None) -> np.ndarray:
+    """Unit surface normals (sign arbitrary): the least-variance direction of each point's
+    ``k`` nearest neighbours in the cloud (itself included). ``(P, 3)`` for every point,
+    or ``(len(at), 3)`` for the points of index array ``at`` only."""
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(pts) < 3:
+        raise ValueError(f"need at least 3 points to estimate normals, got {len(pts)}")
+    k = int(min(max(k, 3), len(pts)))
+    where = pts if at is None else pts[np.asarray(at, dtype=int)]
+    if len(where) == 0:
+        return np.zeros((0, 3))
+    _, idx = cKDTree(pts).query(where, k=k)
+    nb = pts[idx] - pts[idx].mean(axis=1, keepdims=True)
+    cov = np.einsum("nki,nkj->nij", nb, nb)
+    _, vecs = np.linalg.eigh(cov)  # ascending eigenvalues: column 0 is the normal
+    return vecs[:, :, 0]
+
+
+def contact_angles(hand, poses: np.ndarray, points: np.ndarray,
+                   normals: np.ndarray | None = None, band: float = 0.005) -> np.ndarray:
+    """Contact angle in degrees ``(M,)`` of grasps ``poses (M, 4, 4)`` (or one ``(4, 4)``,
+    giving ``(1,)``) on the cloud ``points (P, 3)`` with ``normals (P, 3)``: 0° when the
+    closing axis meets the surface head-on at the contacts, :data:`NO_CONTACT_DEG` when
+    no point lies between the fingers. Without ``normals`` only the points between some
+    grasp's fingers get one (:func:`estimate_normals` ``at`` them): cheaper for a few
+    grasps on a large cloud, the same angles."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    if len(poses) == 0:
+        return np.zeros(0)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if normals is not None:
+        normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+        if normals.shape != pts.shape:
+            raise ValueError(f"normals {normals.shape} do not match points {pts.shape}")
+    inside = np.atleast_2d(hand.points_between_fingers(poses, pts, width=MAX_OPENING))
+    used = np.flatnonzero(inside.any(axis=0))  # only these points can be contacts
+    if len(used) == 0:
+        return np.full(len(poses), NO_CONTACT_DEG)
+    nrm = estimate_normals(pts, at=used) if normals is None else normals[used]
+    pts, inside = pts[used], inside[:, used]
+    axis = poses[:, :3, 0]                                           # (M, 3) closing axis
+    s = pts @ axis.T - np.einsum("mi,mi->m", poses[:, :3, 3], axis)  # (P', M) along it
+    s = s.T                                                          # (M, P)
+    cos = np.abs(axis @ nrm.T)                                       # (M, P)
+    total = np.zeros(len(poses))
+    sides = np.zeros(len(poses))
+    for sign in (-1.0, 1.0):
+        d = np.where(inside & (sign * s > 0), sign * s, -np.inf)     # distance out that side
+        far = d.max(axis=1)                                          # the outermost point
+        has = np.isfinite(far)
+        touch = d >= (far - band)[:, None]                           # the first-touch band
+        n = touch.sum(axis=1)
+        mean_cos = np.where(has, (cos * touch).sum(axis=1) / np.maximum(n, 1), 1.0)
+        total += np.where(has, np.degrees(np.arccos(np.clip(mean_cos, 0.0, 1.0))), 0.0)
+        sides += has
+    return np.where(sides > 0, total / np.maximum(sides, 1), NO_CONTACT_DEG)
