@@ -141,6 +141,7 @@ def response_from_proto(msg: Any) -> GraspResponse:
         Grasp(pose=list(g.pose), width=g.width, stability=g.stability,
               affordance=g.affordance, score=g.score, refined=g.refined,
               collision_free=g.collision_free, inside=g.inside,
+              contact_angle=g.contact_angle,
               base_transform=np.asarray(g.base_transform, dtype=np.float64)
               .reshape(4, 4).tolist())
         for g in msg.grasps

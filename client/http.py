@@ -68,6 +68,11 @@ class PlanResult:
     def scores(self) -> np.ndarray:
         return np.asarray([g.score for g in self.response.grasps], dtype=np.float64)
 
+    @property
+    def contact_angles(self) -> np.ndarray:
+        """``(K,)`` degrees between each closing axis and the surface at its contacts."""
+        return np.asarray([g.contact_angle for g in self.response.grasps], dtype=np.float64)
+
     def base_transforms(self) -> np.ndarray:
         """(K, 4, 4) hand-base transforms, as the service computed them."""
         return np.asarray([g.base_transform for g in self.response.grasps],

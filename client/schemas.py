@@ -113,7 +113,11 @@ class Grasp(BaseModel):
     width: float = Field(description="Predicted opening (m), at most 0.08.")
     stability: float = Field(description="S(G), predicted probability the grasp holds.")
     affordance: float = Field(description="A(G), task affordance between the finger pads.")
-    score: float = Field(description="Ranking score S + λA.")
+    score: float = Field(description="Ranking score S + λA − γθ (igsf mode; S + λA with γ = 0).")
+    contact_angle: float = Field(
+        default=0.0, description="θ, degrees between the closing axis and the observed surface "
+                                 "at the finger contacts (0 = head-on; 90 = nothing between "
+                                 "the fingers).")
     refined: bool = Field(description="True when the refinement moved this grasp.")
     collision_free: bool = Field(description="No hand collision with the observed cloud.")
     inside: bool = Field(description="Grasp centre inside the cloud's convex hull.")

@@ -39,6 +39,10 @@ def load_planners(settings: Settings) -> dict[str, Any]:
     kw = dict(device=settings.device, ontology=settings.ontology)
     if settings.num_queries is not None:
         kw["num_queries"] = settings.num_queries
+    if settings.lam is not None:
+        kw["lam"] = settings.lam
+    if settings.antipodal_weight is not None:
+        kw["antipodal_weight"] = settings.antipodal_weight
     if settings.random_init:
         default = Planner.random_init(settings.random_init, **kw)
     else:
@@ -160,6 +164,7 @@ def to_response(out: Any, planner: Any, req: GraspRequest, total_ms: float) -> G
         Grasp(pose=[float(v) for v in out.poses[i]], width=float(out.widths[i]),
               stability=float(out.stability[i]), affordance=float(out.affordance[i]),
               score=float(out.scores[i]), refined=bool(out.refined[i]),
+              contact_angle=float(out.contact_angles[i]),
               collision_free=bool(out.collision_free[i]), inside=bool(out.inside[i]),
               base_transform=np.asarray(out.base_transforms[i], dtype=float).tolist())
         for i in range(len(out.poses))

@@ -57,6 +57,7 @@ def response_to_proto(resp) -> igsf_pb2.PlanResponse:
         out.grasps.add(pose=g.pose, width=g.width, stability=g.stability,
                        affordance=g.affordance, score=g.score, refined=g.refined,
                        collision_free=g.collision_free, inside=g.inside,
+                       contact_angle=g.contact_angle,
                        base_transform=np.asarray(g.base_transform).ravel().tolist())
     out.model.CopyFrom(igsf_pb2.ModelInfo(**resp.model.model_dump()))
     t = resp.timing_ms

@@ -34,6 +34,16 @@ class Settings(BaseSettings):
                     "points); default: the weights' card, else the training count. More "
                     "queries rank more candidates: slower, slightly more precise "
                     "(benchmarks/results/planner_queries.md).")
+    lam: float | None = Field(
+        default=None, ge=0.0, allow_inf_nan=False,
+        description="λ, the weight of the task affordance in the igsf ranking S + λA − γθ "
+                    "for every hosted model; default: the planner's.")
+    antipodal_weight: float | None = Field(
+        default=None, ge=0.0, allow_inf_nan=False,
+        description="γ per degree of contact angle in the igsf ranking S + λA − γθ for every "
+                    "hosted model; default: the planner's, 0 (the paper's S + λA); 0.01 with "
+                    "λ = 1.5 raises label precision and lowers the hold rate "
+                    "(benchmarks/results/planner_contact.md).")
     torch_threads: int = Field(
         default=0, ge=0,
         description="PyTorch threads per planner; 0 = 1 per worker process, or PyTorch's "

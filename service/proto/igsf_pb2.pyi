@@ -1,15 +1,13 @@
-from collections.abc import Iterable as _Iterable
-from collections.abc import Mapping as _Mapping
-from typing import ClassVar as _ClassVar
-
+from google.protobuf.internal import containers as _containers
 from google.protobuf import descriptor as _descriptor
 from google.protobuf import message as _message
-from google.protobuf.internal import containers as _containers
+from collections.abc import Iterable as _Iterable, Mapping as _Mapping
+from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class PlanRequest(_message.Message):
-    __slots__ = ("mode", "model", "num_grasps", "points_f32", "refine", "return_affordance", "task")
+    __slots__ = ("points_f32", "task", "num_grasps", "refine", "return_affordance", "model", "mode")
     POINTS_F32_FIELD_NUMBER: _ClassVar[int]
     TASK_FIELD_NUMBER: _ClassVar[int]
     NUM_GRASPS_FIELD_NUMBER: _ClassVar[int]
@@ -24,10 +22,10 @@ class PlanRequest(_message.Message):
     return_affordance: bool
     model: str
     mode: str
-    def __init__(self, points_f32: bytes | None = ..., task: str | None = ..., num_grasps: int | None = ..., refine: bool | None = ..., return_affordance: bool | None = ..., model: str | None = ..., mode: str | None = ...) -> None: ...
+    def __init__(self, points_f32: _Optional[bytes] = ..., task: _Optional[str] = ..., num_grasps: _Optional[int] = ..., refine: _Optional[bool] = ..., return_affordance: _Optional[bool] = ..., model: _Optional[str] = ..., mode: _Optional[str] = ...) -> None: ...
 
 class Grasp(_message.Message):
-    __slots__ = ("affordance", "base_transform", "collision_free", "inside", "pose", "refined", "score", "stability", "width")
+    __slots__ = ("pose", "width", "stability", "affordance", "score", "refined", "collision_free", "inside", "base_transform", "contact_angle")
     POSE_FIELD_NUMBER: _ClassVar[int]
     WIDTH_FIELD_NUMBER: _ClassVar[int]
     STABILITY_FIELD_NUMBER: _ClassVar[int]
@@ -37,6 +35,7 @@ class Grasp(_message.Message):
     COLLISION_FREE_FIELD_NUMBER: _ClassVar[int]
     INSIDE_FIELD_NUMBER: _ClassVar[int]
     BASE_TRANSFORM_FIELD_NUMBER: _ClassVar[int]
+    CONTACT_ANGLE_FIELD_NUMBER: _ClassVar[int]
     pose: _containers.RepeatedScalarFieldContainer[float]
     width: float
     stability: float
@@ -46,20 +45,21 @@ class Grasp(_message.Message):
     collision_free: bool
     inside: bool
     base_transform: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, pose: _Iterable[float] | None = ..., width: float | None = ..., stability: float | None = ..., affordance: float | None = ..., score: float | None = ..., refined: bool | None = ..., collision_free: bool | None = ..., inside: bool | None = ..., base_transform: _Iterable[float] | None = ...) -> None: ...
+    contact_angle: float
+    def __init__(self, pose: _Optional[_Iterable[float]] = ..., width: _Optional[float] = ..., stability: _Optional[float] = ..., affordance: _Optional[float] = ..., score: _Optional[float] = ..., refined: _Optional[bool] = ..., collision_free: _Optional[bool] = ..., inside: _Optional[bool] = ..., base_transform: _Optional[_Iterable[float]] = ..., contact_angle: _Optional[float] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("name", "sha256", "version")
+    __slots__ = ("name", "version", "sha256")
     NAME_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     SHA256_FIELD_NUMBER: _ClassVar[int]
     name: str
     version: str
     sha256: str
-    def __init__(self, name: str | None = ..., version: str | None = ..., sha256: str | None = ...) -> None: ...
+    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., sha256: _Optional[str] = ...) -> None: ...
 
 class Timing(_message.Message):
-    __slots__ = ("inference_ms", "preprocess_ms", "refine_ms", "total_ms")
+    __slots__ = ("preprocess_ms", "inference_ms", "refine_ms", "total_ms")
     PREPROCESS_MS_FIELD_NUMBER: _ClassVar[int]
     INFERENCE_MS_FIELD_NUMBER: _ClassVar[int]
     REFINE_MS_FIELD_NUMBER: _ClassVar[int]
@@ -68,10 +68,10 @@ class Timing(_message.Message):
     inference_ms: float
     refine_ms: float
     total_ms: float
-    def __init__(self, preprocess_ms: float | None = ..., inference_ms: float | None = ..., refine_ms: float | None = ..., total_ms: float | None = ...) -> None: ...
+    def __init__(self, preprocess_ms: _Optional[float] = ..., inference_ms: _Optional[float] = ..., refine_ms: _Optional[float] = ..., total_ms: _Optional[float] = ...) -> None: ...
 
 class PlanResponse(_message.Message):
-    __slots__ = ("affordance_points_f32", "grasps", "model", "reason", "task", "task_map_f32", "timing")
+    __slots__ = ("grasps", "task", "model", "timing", "affordance_points_f32", "task_map_f32", "reason")
     GRASPS_FIELD_NUMBER: _ClassVar[int]
     TASK_FIELD_NUMBER: _ClassVar[int]
     MODEL_FIELD_NUMBER: _ClassVar[int]
@@ -86,4 +86,4 @@ class PlanResponse(_message.Message):
     affordance_points_f32: bytes
     task_map_f32: bytes
     reason: str
-    def __init__(self, grasps: _Iterable[Grasp | _Mapping] | None = ..., task: str | None = ..., model: ModelInfo | _Mapping | None = ..., timing: Timing | _Mapping | None = ..., affordance_points_f32: bytes | None = ..., task_map_f32: bytes | None = ..., reason: str | None = ...) -> None: ...
+    def __init__(self, grasps: _Optional[_Iterable[_Union[Grasp, _Mapping]]] = ..., task: _Optional[str] = ..., model: _Optional[_Union[ModelInfo, _Mapping]] = ..., timing: _Optional[_Union[Timing, _Mapping]] = ..., affordance_points_f32: _Optional[bytes] = ..., task_map_f32: _Optional[bytes] = ..., reason: _Optional[str] = ...) -> None: ...
