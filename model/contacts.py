@@ -7,9 +7,10 @@ surface normal there stays below ``atan(μ)`` (the test that proposes the label
 candidates, ``model.data.antipodal``). The object's friction is not in the cloud, so the
 planner cannot apply that cut, but it can prefer grasps whose contact angle is small
 (``Planner(antipodal_weight=γ)``, the ranking ``S + λA − γθ``). Measured, that raises
-label-matching precision and lowers the share of top grasps that hold, most on heavy
-objects, so it is off by default (benchmarks/results/planner_contact.md); every answer
-reports θ of its grasps.
+label-matching precision and lowers the share of top grasps that hold in the label
+physics, most on heavy objects, while the Panda trials of the simulation protocol succeed
+more often; it is off by default (benchmarks/results/planner_contact.md,
+sim_contact_*.md). Every answer reports θ of its grasps.
 
 :func:`contact_angles` estimates the angle from the cloud alone. For each grasp it takes
 the cloud points in the closing region at full opening; on each side of the grasp centre

@@ -42,8 +42,8 @@ class Settings(BaseSettings):
         default=None, ge=0.0, allow_inf_nan=False,
         description="γ per degree of contact angle in the igsf ranking S + λA − γθ for every "
                     "hosted model; default: the planner's, 0 (the paper's S + λA); 0.01 with "
-                    "λ = 1.5 raises label precision and lowers the hold rate "
-                    "(benchmarks/results/planner_contact.md).")
+                    "λ = 1.5 raises label precision and Panda-trial GSR and lowers the label "
+                    "physics' hold rate (benchmarks/results/planner_contact.md).")
     torch_threads: int = Field(
         default=0, ge=0,
         description="PyTorch threads per planner; 0 = 1 per worker process, or PyTorch's "
