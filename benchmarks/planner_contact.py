@@ -46,25 +46,21 @@ def parse_grid(text: str) -> list[tuple[float, float]]:
 def run(weights: str, data: str, lam: float, gamma: float, views_per_object: int) -> dict:
     """One setting on one folder of objects: the report's top-1 shares and the plan rows."""
     import torch
+    from planner_queries import score
 
     from model.data.dataset import labelled_folders
-    from model.evaluate import evaluate_planner
     from model.planner import Planner
 
     torch.set_num_threads(1)
     planner = Planner.from_weights(weights, lam=lam, antipodal_weight=gamma)
     rows: list[dict] = []
     t0 = time.perf_counter()
-    r = evaluate_planner(planner, labelled_folders(data), views_per_object=views_per_object,
-                         progress=False, verify=True, plans=rows)
-    keep = ("top1_precision", "top1_held", "top1_task_alignment_mean", "top1_task_alignment",
-            "feasible_share", "mesh_collision_free_share", "plans")
-    return {**{k: r[k] for k in keep}, "seconds": time.perf_counter() - t0, "rows": rows}
+    r = score(planner, labelled_folders(data), views_per_object, plans=rows)
+    return {**r, "seconds": time.perf_counter() - t0, "rows": rows}
 
 
 def qualifies(base: dict, r: dict, alpha: float, min_ta: float) -> bool:
     """Not significantly worse than ``base`` in held or task alignment, and on target."""
-
     if r["top1_task_alignment_mean"] < min_ta:
         return False
     return not losses(base, r, alpha)

@@ -29,11 +29,13 @@ import numpy as np
 import torch
 
 
-def score(planner, folders, views_per_object: int = 1) -> dict:
+def score(planner, folders, views_per_object: int = 1, plans: list | None = None) -> dict:
+    """The planner's top-1 shares (with the hold rate) on ``folders``; ``plans``, when a
+    list, receives the per-plan rows (``evaluate_planner``)."""
     from model.evaluate import evaluate_planner
 
     r = evaluate_planner(planner, folders, views_per_object=views_per_object, progress=False,
-                         verify=True)
+                         verify=True, plans=plans)
     keep = ("top1_precision", "top1_held", "top1_task_alignment_mean", "top1_task_alignment",
             "feasible_share", "mesh_collision_free_share", "plans")
     return {k: r[k] for k in keep}

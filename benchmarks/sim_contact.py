@@ -42,19 +42,18 @@ def load(path: Path) -> dict:
 
 
 def pair(a: dict, b: dict) -> dict:
-    from scipy.stats import binomtest
+    """The trials both arms ran, paired as ``igsf-eval --compare`` pairs plans (a trial
+    stands in for the view)."""
+    from model.evaluate import paired_comparison
 
     keys = sorted(set(a) & set(b))
-    out = {"trials": len(keys)}
-    for k in OUTCOMES:
-        x = [bool(a[q][k]) for q in keys]
-        y = [bool(b[q][k]) for q in keys]
-        a_only = sum(u and not v for u, v in zip(x, y, strict=True))
-        b_only = sum(v and not u for u, v in zip(x, y, strict=True))
-        p = binomtest(a_only, a_only + b_only).pvalue if a_only + b_only else 1.0
-        out[k] = {"a": sum(x) / max(len(x), 1), "b": sum(y) / max(len(y), 1),
-                  "a_only": a_only, "b_only": b_only, "p_value": float(p)}
-    return out
+
+    def rows(flags: dict) -> list[dict]:
+        return [{"object": o, "view": t, "task": task,
+                 **{k: float(flags[o, task, t][k]) for k in OUTCOMES}} for o, task, t in keys]
+
+    cmp = paired_comparison(rows(a), rows(b), keys=tuple(OUTCOMES))
+    return {"trials": cmp.pop("plans"), **cmp}
 
 
 def main(argv=None) -> int:
