@@ -385,8 +385,7 @@ class Planner:
                     if normals is not None:
                         th_ = th_.copy()
                         th_[ref_] = contact_angles(self.hand, p_[ref_], pts, normals)
-                sc_ = st_ + self.lam * a_ - (self.antipodal_weight * th_
-                                             if normals is not None else 0.0)
+                sc_ = st_ + self.lam * a_ - self.antipodal_weight * th_  # th_ is 0 at γ = 0
             else:
                 fl = cons.check(p_, lazy=True)
                 ref_ = np.zeros(len(p_), bool)

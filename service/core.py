@@ -37,12 +37,9 @@ def load_planners(settings: Settings) -> dict[str, Any]:
     from model.planner import Planner
 
     kw = dict(device=settings.device, ontology=settings.ontology)
-    if settings.num_queries is not None:
-        kw["num_queries"] = settings.num_queries
-    if settings.lam is not None:
-        kw["lam"] = settings.lam
-    if settings.antipodal_weight is not None:
-        kw["antipodal_weight"] = settings.antipodal_weight
+    for name in ("num_queries", "lam", "antipodal_weight"):  # unset: the planner's own
+        if getattr(settings, name) is not None:
+            kw[name] = getattr(settings, name)
     if settings.random_init:
         default = Planner.random_init(settings.random_init, **kw)
     else:
