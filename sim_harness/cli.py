@@ -76,6 +76,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--method", default="igsf", help=f"{', '.join(METHODS)}, or the name of any hosted model"
     )
+    r.add_argument(
+        "--run-name",
+        default=None,
+        help="report the trials under this name instead of the method's (e.g. one method "
+        "against services with different --server-env settings; same seeds, so the report "
+        "pairs them)",
+    )
     r.add_argument("--model", default=None, help="override the method's hosted model")
     r.add_argument("--planner-mode", default=None, help="override the method's planner mode")
     r.add_argument("--no-refine", action="store_true", help="send refine=false")
@@ -130,7 +137,7 @@ def cmd_run(args) -> int:
     from .panda import ControlConfig
     from .runner import DEFAULT_SERVER_CMD, DEFAULT_TASKS, RunConfig, SpawnedServer, run
     from .scene import SceneConfig
-    from .trial import TrialConfig
+    from .trial import TrialConfig, check_run_name
 
     try:
         w, h = (int(v) for v in args.image.lower().split("x"))
@@ -142,6 +149,7 @@ def cmd_run(args) -> int:
         method = resolve(
             args.method, args.model, args.planner_mode, False if args.no_refine else None
         )
+        check_run_name(args.run_name)
         folders = (
             resolve_object_folders(args.objects)
             if args.objects
@@ -178,6 +186,7 @@ def cmd_run(args) -> int:
             trial=trial,
             progress=not args.no_progress,
             limit=args.limit,
+            run_name=args.run_name,
         )
         return run(cfg)
 

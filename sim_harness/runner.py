@@ -26,7 +26,14 @@ from typing import Callable, Optional, Sequence
 from model.data.lifetime import PDEATHSIG_WORKS, die_with_parent, sigterm_exits
 
 from .methods import Method
-from .trial import TrialConfig, TrialRunner, TrialSpec, trial_config_dict
+from .trial import (
+    TrialConfig,
+    TrialRunner,
+    TrialSpec,
+    check_run_name,
+    run_name,
+    trial_config_dict,
+)
 
 TRIALS_FILE = "trials.jsonl"
 RUNS_FILE = "runs.jsonl"
@@ -63,6 +70,10 @@ class RunConfig:
     planner_factory: Optional[Callable[[], Callable]] = None
     #: Resume into a folder whose config.json differs in method, seed or trial settings.
     allow_mixed: bool = False
+    #: Report the trials under this name instead of the method's, e.g. ``igsf_contact``
+    #: for ``igsf`` against a service with other planner settings; the trial seeds do not
+    #: depend on it, so two runs of one method pair trial by trial.
+    run_name: Optional[str] = None
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
@@ -74,6 +85,7 @@ class RunConfig:
             raise ValueError("no objects to run on")
         if not self.tasks:
             raise ValueError("no tasks to run")
+        check_run_name(self.run_name)
 
 
 def make_specs(cfg: RunConfig) -> list[TrialSpec]:
@@ -96,6 +108,7 @@ def make_specs(cfg: RunConfig) -> list[TrialSpec]:
                         m.mode,
                         m.refine,
                         cfg.trial.robot,
+                        cfg.run_name,
                     )
                 )
     return specs
@@ -212,7 +225,7 @@ def run(cfg: RunConfig) -> dict:
 
         bar = tqdm(
             total=len(todo),
-            desc=f"{cfg.method.name} ({cfg.trial.robot})",
+            desc=f"{cfg.run_name or cfg.method.name} ({cfg.trial.robot})",
             unit="trial",
             dynamic_ncols=True,
         )
@@ -270,6 +283,7 @@ def run(cfg: RunConfig) -> dict:
             bar.close()
     wall = time.perf_counter() - t0
     summary = {
+        "run": run_name(cfg.run_name or cfg.method.name, cfg.trial.robot),
         "method": cfg.method.name,
         "robot": cfg.trial.robot,
         "workers": cfg.workers,
@@ -289,7 +303,7 @@ def run(cfg: RunConfig) -> dict:
 
 
 #: Settings that change what a trial measures: a folder must not mix them.
-_PINNED = ("method", "seed", "trial")
+_PINNED = ("method", "run_name", "seed", "trial")
 
 
 def _check_same_config(cfg: RunConfig) -> None:
@@ -309,6 +323,7 @@ def _check_same_config(cfg: RunConfig) -> None:
 def _config_json(cfg: RunConfig) -> dict:
     return {
         "method": cfg.method.__dict__,
+        "run_name": cfg.run_name,
         "tasks": list(cfg.tasks),
         "trials": cfg.trials,
         "objects": [str(o) for o in cfg.objects],

@@ -53,20 +53,31 @@ class TrialSpec:
     mode: Optional[str] = None
     refine: bool = True
     robot: str = "arm"
+    #: The name the trials report under instead of the method's (``--run-name``), for
+    #: runs of one method against services with different settings.
+    label: Optional[str] = None
 
     @property
     def run(self) -> str:
-        return run_name(self.method, self.robot)
+        return run_name(self.label or self.method, self.robot)
 
     @property
     def key(self) -> str:
-        return trial_key(self.method, self.object, self.task, self.index, self.robot)
+        return trial_key(self.label or self.method, self.object, self.task, self.index, self.robot)
 
 
 def run_name(method: str, robot: str = "arm") -> str:
     """How results are grouped: the method, tagged with the robot unless it is the arm
     (the protocol's): ``igsf``, ``igsf@floating``."""
     return method if robot == "arm" else f"{method}@{robot}"
+
+
+def check_run_name(name: Optional[str]) -> Optional[str]:
+    """A ``--run-name`` as given, or ValueError: non-empty, without the ``|`` of the trial
+    keys, the ``/`` of paths or the ``@`` of the robot tag."""
+    if name is not None and (not name.strip() or any(c in name for c in "|/@")):
+        raise ValueError(f"run name {name!r} must be non-empty without '|', '/' or '@'")
+    return name
 
 
 def trial_key(method: str, obj: str, task: str, index: int, robot: str = "arm") -> str:

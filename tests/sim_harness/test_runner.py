@@ -44,7 +44,7 @@ def top_down_planner():
     return plan
 
 
-def _cfg(out, folders, trials, method="igsf"):
+def _cfg(out, folders, trials, method="igsf", run_name=None):
     return RunConfig(
         out=out,
         objects=folders,
@@ -55,6 +55,7 @@ def _cfg(out, folders, trials, method="igsf"):
         progress=False,
         trial=TrialConfig(robot="floating", cloud_points=256),
         planner_factory=top_down_planner,
+        run_name=run_name,
     )
 
 
@@ -137,3 +138,45 @@ def test_a_folder_refuses_a_different_experiment(tmp_path, cylinder_folder):
         run(other)
     other.allow_mixed = True
     assert run(other)["ran"] == 1
+
+
+def test_a_run_name_reports_one_method_twice_paired(tmp_path, cylinder_folder, box_folder):
+    """Two runs of ``igsf`` (say, against services with different planner settings) under
+    their own names: their own trial keys, the same seeds, and a report that pairs them."""
+    from sim_harness.report import build_report
+
+    objs = [cylinder_folder, box_folder]
+    a, b = tmp_path / "paper", tmp_path / "contact"
+    run(_cfg(a, objs, 2))
+    s = run(_cfg(b, objs, 2, run_name="igsf_contact"))
+    rows_a, rows_b = read_rows(a), read_rows(b)
+    assert {r["run"] for r in rows_b} == {"igsf_contact@floating"}
+    assert {r["method"] for r in rows_b} == {"igsf"}
+    assert sorted(r["key"] for r in rows_b) == sorted(
+        r["key"].replace("igsf@", "igsf_contact@", 1) for r in rows_a
+    )
+    assert sorted(r["seed"] for r in rows_a) == sorted(r["seed"] for r in rows_b)
+    runs_b = [json.loads(line) for line in (b / "runs.jsonl").read_text().splitlines()]
+    assert runs_b[0]["run"] == "igsf_contact@floating" and s["ran"] == 4
+    # Resuming under the same name runs nothing; under another name the folder refuses.
+    assert run(_cfg(b, objs, 2, run_name="igsf_contact"))["ran"] == 0
+    with pytest.raises(ValueError, match="different run_name"):
+        run(_cfg(b, objs, 2, run_name="other"))
+    summary = build_report([a, b], tmp_path / "report", figures=False)
+    assert set(summary) == {"igsf@floating", "igsf_contact@floating"}
+    assert summary["igsf_contact@floating"]["trials"] == 4
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "IGSF (ours), floating hand vs igsf_contact, floating hand" in md
+
+
+@pytest.mark.parametrize("name", ["", " ", "a|b", "a/b", "igsf@arm"])
+def test_a_bad_run_name_is_refused(tmp_path, cylinder_folder, name):
+    with pytest.raises(ValueError, match="run name"):
+        _cfg(tmp_path / "x", [cylinder_folder], 1, run_name=name)
+    from sim_harness.cli import main
+
+    argv = ["run", "--server", "http://127.0.0.1:9", "--objects", str(cylinder_folder),
+            "--run-name", name, "--out", str(tmp_path / "y"), "--no-progress"]
+    with pytest.raises(SystemExit, match="igsf-harness: run name"):
+        main(argv)
+    assert not (tmp_path / "y").exists()
