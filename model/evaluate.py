@@ -95,6 +95,12 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
     - ``top1_precision_ceiling``: the share of plans on objects with at least one
       labelled stable grasp, what a perfect planner could reach (a heavy pitcher may
       have none that the 20 N hand holds, and every plan on it is a miss);
+    - ``top1_unlabelled_share``: the share of plans whose top grasp has no labelled
+      candidate at all, stable or not, within 2 cm and 20°: the labels never tried that
+      pose, so it counts as a miss whatever it would do. ``top1_precision_labelled`` is
+      the precision over the other plans, where the labels can judge the grasp. A large
+      unlabelled share means the labels are too sparse for the precision to measure the
+      planner (``igsf-data --candidates``);
     - ``feasible_share``: returned grasps flagged collision-free and inside (the planner's
       own checks), and ``mesh_collision_free_share``: the same grasps checked against the
       object's true mesh with the real hand geometry;
@@ -105,8 +111,10 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
       depend on how densely the labels cover the object's stable grasps.
 
     ``plans``, when a list, receives one dict per plan (object, category, view, task,
-    ``hit``, ``aligned``, ``aligned_visible``, ``held`` with ``verify``, else None): the
-    rows that :func:`paired_comparison` pairs across two evaluations.
+    ``hit``, ``aligned``, ``aligned_visible``, ``held`` with ``verify``, else None,
+    ``labelled`` (a labelled candidate lies near the top grasp; None without one) and
+    ``pose``, the top grasp ``[x, y, z, qw, qx, qy, qz]`` in the object frame): the rows
+    that :func:`paired_comparison` pairs across two evaluations.
     """
     from tqdm import tqdm
 
@@ -125,7 +133,8 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
     for folder in tqdm(list(folders), desc="planner eval", disable=not progress):
         obj = LabelledObject.load(folder)
         gs = read_acronym_h5(folder / "grasps.h5")
-        stable = gs.centres[gs.success]
+        labelled = gs.centres
+        stable = labelled[gs.success]
         present = obj.regions
         if gs.touched_regions is not None:
             touched = gs.touched_regions[gs.success]
@@ -144,13 +153,15 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
                 out = planner.plan(v.points, task, num_grasps=5)
                 row = {"object": folder.name, "category": obj.category, "view": vi,
                        "task": task, "hit": 0.0, "aligned": 0.0, "aligned_visible": 0.0,
-                       "held": 0.0 if verify else None}
+                       "held": 0.0 if verify else None, "labelled": None, "pose": None}
                 rows.append(row)
                 if len(out) == 0:
                     continue
                 poses = pose_to_matrix(out.poses)
                 top = poses[0]
+                row["pose"] = [round(float(x), 6) for x in out.poses[0]]
                 row["hit"] = float(pose_match(top[None], stable, 0.02, 20.0).any())
+                row["labelled"] = float(pose_match(top[None], labelled, 0.02, 20.0).any())
                 if verify:
                     res = verify_grasps(obj, pieces, top[None], seed=0)
                     row["held"] = float(res.object_in_gripper[0])
@@ -171,6 +182,9 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
         v = [r[key] for r in rows if field is None or r[field] == value]
         return float(np.mean(v)) if v else float("nan")
 
+    judged = [r for r in rows if r["labelled"]]
+    answered = [r for r in rows if r["labelled"] is not None]
+
     per_task = {t: share("aligned", "task", t) for t in tasks}
     per_task_vis = {t: share("aligned_visible", "task", t) for t in tasks}
     extra: dict = {}
@@ -182,6 +196,10 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
         "top1_precision_per_category": {c: share("hit", "category", c)
                                         for c in dict.fromkeys(r["category"] for r in rows)},
         "top1_precision_ceiling": float(np.mean(reachable)) if reachable else float("nan"),
+        "top1_unlabelled_share": (float(np.mean([not r["labelled"] for r in answered]))
+                                  if answered else float("nan")),
+        "top1_precision_labelled": (float(np.mean([r["hit"] for r in judged]))
+                                    if judged else float("nan")),
         "top1_task_alignment": per_task,
         "top1_task_alignment_mean": float(np.nanmean(list(per_task.values()))),
         "top1_task_alignment_visible": per_task_vis,

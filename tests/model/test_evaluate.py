@@ -232,3 +232,36 @@ def test_igsf_eval_refuses_a_missing_data_folder(tmp_path, capsys):
                  "--data", str(tmp_path / "nowhere")]) == 2
     out = capsys.readouterr().out
     assert "is neither an object folder" in out and "make data-test" in out
+
+
+def test_unlabelled_top_grasps_are_counted_apart_from_judged_misses(planner, tiny_data):
+    """A top grasp far from every labelled candidate is a miss the labels never judged;
+    one on a labelled unstable candidate is a judged miss; the rows carry the pose."""
+    from model.geometry import pose_to_matrix
+    from model.metrics import pose_match
+
+    folders = object_folders(tiny_data)
+    grasps, kinds = [], []
+    for f in folders:  # three plans per object (three tasks): one grasp of each kind
+        gs = read_acronym_h5(f / "grasps.h5")
+        stable, unstable = gs.centres[gs.success], gs.centres[~gs.success]
+        lonely = unstable[~pose_match(unstable, stable).any(1)]  # no stable label near
+        assert len(stable) and len(lonely)
+        air = gs.centres[0].copy()
+        air[2, 3] += 0.3
+        grasps += [stable[0], lonely[0], air]
+        kinds += ["stable", "unstable", "air"]
+    fixed = _FixedPlanner(planner, grasps)
+    fixed.tasks = ["lift", "pour", "grasp"]
+    rows = []
+    r = evaluate_planner(fixed, folders, views_per_object=1, progress=False, plans=rows)
+    kinds = np.array(kinds)
+    labelled = np.array([row["labelled"] for row in rows])
+    hit = np.array([row["hit"] for row in rows])
+    assert (labelled[kinds == "air"] == 0).all() and (labelled[kinds != "air"] == 1).all()
+    assert (hit[kinds == "stable"] == 1).all() and (hit[kinds != "stable"] == 0).all()
+    assert r["top1_unlabelled_share"] == pytest.approx(np.mean(kinds == "air"))
+    judged = kinds != "air"
+    assert r["top1_precision_labelled"] == pytest.approx(np.mean(kinds[judged] == "stable"))
+    for row, g in zip(rows, grasps, strict=True):
+        np.testing.assert_allclose(pose_to_matrix(np.array(row["pose"])), g, atol=1e-5)
