@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DATA ?= data
 WORKERS ?= 2
 
-.PHONY: setup serve demo test test-fast lint fuzz bench protocol openapi proto data-test data-val data-train train finetune clean
+.PHONY: setup serve demo test test-fast lint fuzz bench protocol openapi proto data-test data-test-dense data-val data-train train finetune clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -41,6 +41,12 @@ lint: $(STAMP)
 ## The 50 fixed test objects, labelled and rendered (about 30 min with 2 workers).
 data-test: $(STAMP)
 	$(BIN)/igsf-data all --split test --out $(DATA)/test --workers $(WORKERS) --views 16 --candidates 600
+
+## The same 50 test objects and views with 2,000 label candidates each (about 1,000
+## verified: ACRONYM's density is 2,000), for benchmarks/label_density.py (about 70 min
+## with 2 workers).
+data-test-dense: $(STAMP)
+	$(BIN)/igsf-data all --split test --out $(DATA)/test_dense --workers $(WORKERS) --views 16 --candidates 2000
 
 ## 50 validation objects (5 per category; the planner's settings are chosen on these).
 data-val: $(STAMP)

@@ -4,6 +4,8 @@
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
 
@@ -110,7 +112,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
       the grasp itself rather than its distance to a sampled label, so it does not
       depend on how densely the labels cover the object's stable grasps.
 
-    ``plans``, when a list, receives one dict per plan (object, category, view, task,
+    ``plans``, when a list, receives one dict per plan (object, category, seed, view, task,
     ``hit``, ``aligned``, ``aligned_visible``, ``held`` with ``verify``, else None,
     ``labelled`` (a labelled candidate lies near the top grasp; None without one) and
     ``pose``, the top grasp ``[x, y, z, qw, qx, qy, qz]`` in the object frame): the rows
@@ -151,7 +153,8 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
             for task in tasks:
                 reachable.append(float(len(stable) > 0))
                 out = planner.plan(v.points, task, num_grasps=5)
-                row = {"object": folder.name, "category": obj.category, "view": vi,
+                row = {"object": folder.name, "category": obj.category, "seed": obj.seed,
+                       "view": vi,
                        "task": task, "hit": 0.0, "aligned": 0.0, "aligned_visible": 0.0,
                        "held": 0.0 if verify else None, "labelled": None, "pose": None}
                 rows.append(row)
@@ -213,6 +216,41 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
     }
 
 
+def rejudge_plans(rows: list[dict], folders) -> list[dict]:
+    """The plan rows of :func:`evaluate_planner` with ``hit`` and ``labelled`` judged
+    again against the labels (``grasps.h5``) of other object folders: the same objects
+    labelled more densely, say (``igsf-data labels --candidates``). Rows are matched to
+    folders by object name; the other fields are kept. Raises ``ValueError`` when a
+    row's object has no folder, or a folder holds another object (its seed differs)."""
+    import json
+
+    from .data.acronym import read_acronym_h5
+    from .geometry import pose_to_matrix
+
+    by_name = {f.name: f for f in map(Path, folders)}
+    labels: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    out = []
+    for r in rows:
+        name = r["object"]
+        if name not in labels:
+            if name not in by_name:
+                raise ValueError(f"no object folder for {name} among the {len(by_name)} given")
+            folder = by_name[name]
+            seed = json.loads((folder / "object.json").read_text()).get("seed")
+            if r.get("seed") is not None and seed != r["seed"]:
+                raise ValueError(f"{folder} holds another {name} (seed {seed}, not {r['seed']})")
+            gs = read_acronym_h5(folder / "grasps.h5")
+            labels[name] = (gs.centres, gs.success)
+        centres, success = labels[name]
+        row = dict(r)
+        if r.get("pose") is not None:
+            top = pose_to_matrix(np.asarray(r["pose"], dtype=np.float64))[None]
+            row["hit"] = float(pose_match(top, centres[success], 0.02, 20.0).any())
+            row["labelled"] = float(pose_match(top, centres, 0.02, 20.0).any())
+        out.append(row)
+    return out
+
+
 def paired_comparison(rows_a: list[dict], rows_b: list[dict],
                       keys=("hit", "held", "aligned", "aligned_visible")) -> dict:
     """Pair two evaluations' per-plan rows (same object, view and task) and compare each
@@ -259,7 +297,6 @@ def main(argv=None) -> int:
     """``igsf-eval``: network and planner metrics of a weights file on held-out views."""
     import argparse
     import json
-    from pathlib import Path
 
     from .data.dataset import GraspViewDataset, labelled_folders, object_folders
     from .planner import Planner

@@ -265,3 +265,45 @@ def test_unlabelled_top_grasps_are_counted_apart_from_judged_misses(planner, tin
     assert r["top1_precision_labelled"] == pytest.approx(np.mean(kinds[judged] == "stable"))
     for row, g in zip(rows, grasps, strict=True):
         np.testing.assert_allclose(pose_to_matrix(np.array(row["pose"])), g, atol=1e-5)
+
+
+
+def test_plan_rows_are_judged_again_against_other_labels_of_the_same_objects(
+        planner, tiny_data, tmp_path):
+    import json
+    import shutil
+
+    from model.data.acronym import write_acronym_h5
+    from model.evaluate import rejudge_plans
+
+    folders = object_folders(tiny_data)
+    grasps = []
+    for f in folders:
+        gs = read_acronym_h5(f / "grasps.h5")
+        grasps.append(gs.centres[gs.success][0])
+    rows = []
+    evaluate_planner(_FixedPlanner(planner, grasps), folders, views_per_object=1,
+                     progress=False, plans=rows)
+    assert all(r["hit"] == 1.0 and r["labelled"] == 1.0 for r in rows)
+    assert rejudge_plans(rows, folders) == rows  # the same labels: the same judgement
+    # The same objects with every candidate relabelled unstable: labelled, not hit.
+    relabelled = []
+    for f in folders:
+        dst = tmp_path / "relabelled" / f.name
+        shutil.copytree(f, dst)
+        gs = read_acronym_h5(dst / "grasps.h5")
+        write_acronym_h5(dst / "grasps.h5", gs.transforms_base, np.zeros(len(gs), np.int64),
+                         object_file=gs.object_file, scale=gs.scale, mass=gs.mass,
+                         friction=gs.friction, extras=gs.extras)
+        relabelled.append(dst)
+    again = rejudge_plans(rows, relabelled)
+    assert [r["hit"] for r in again] == [0.0] * len(rows)
+    assert [r["labelled"] for r in again] == [1.0] * len(rows)
+    assert [r["task"] for r in again] == [r["task"] for r in rows]
+    with pytest.raises(ValueError, match="no object folder"):
+        rejudge_plans(rows, relabelled[:1])
+    meta = json.loads((relabelled[0] / "object.json").read_text())
+    meta["seed"] += 1
+    (relabelled[0] / "object.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="another"):
+        rejudge_plans(rows, relabelled)
