@@ -42,9 +42,9 @@ lint: $(STAMP)
 data-test: $(STAMP)
 	$(BIN)/igsf-data all --split test --out $(DATA)/test --workers $(WORKERS) --views 16 --candidates 600
 
-## The same 50 test objects and views with 2,000 label candidates each (about 1,000
-## verified: ACRONYM's density is 2,000), for benchmarks/label_density.py (about 70 min
-## with 2 workers).
+## The same 50 test objects and views with 2,000 label candidates each (1,909 labelled
+## grasps per object on average; ACRONYM has 2,000), for benchmarks/label_density.py (79 min
+## with 2 workers here).
 data-test-dense: $(STAMP)
 	$(BIN)/igsf-data all --split test --out $(DATA)/test_dense --workers $(WORKERS) --views 16 --candidates 2000
 

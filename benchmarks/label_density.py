@@ -1,9 +1,9 @@
 """How much of the top-1 precision the label density decides (issue B).
 
 Top-1 precision counts a top grasp as a hit when a labelled stable grasp lies within 2 cm
-and 20° of it. The test objects carry 600 antipodal candidates each (about 300-500 survive
-the checks and are verified in PyBullet); ACRONYM, the paper's data, has 2,000 verified
-grasps per object. A top grasp the labels never tried counts as a miss whatever it would
+and 20° of it. The test objects' labels verify 600 antipodal candidates each in PyBullet
+(573 labelled grasps per object on average, stable or not); ACRONYM, the paper's data, has 2,000
+verified grasps per object. A top grasp the labels never tried counts as a miss whatever it would
 do. This scores the same plans against two labellings of the same objects and views:
 
     make data-test data-test-dense      # 600 and 2,000 candidates per object
