@@ -32,8 +32,8 @@ def label_counts(folders) -> dict:
     for f in folders:
         gs = read_acronym_h5(f / "grasps.h5")
         n, stable = n + len(gs), stable + int(gs.success.sum())
-    return {"objects": len(folders), "verified": n, "stable": stable,
-            "verified_per_object": n / max(len(folders), 1)}
+    return {"objects": len(folders), "grasps": n, "stable": stable,
+            "grasps_per_object": n / max(len(folders), 1)}
 
 
 def _mean(values) -> float:
@@ -126,10 +126,10 @@ def markdown(res: dict, a: argparse.Namespace) -> str:
     lines = ["# Top-1 precision and the density of the labels", "",
              f"The same plans ({a.views_per_object} view per object, five tasks) judged "
              f"against two labellings of the same {s['objects']} objects: `{s['folder']}` "
-             f"({s['verified_per_object']:.0f} verified candidates per object, "
-             f"{s['stable']} stable of {s['verified']}) and `{d['folder']}` "
-             f"({d['verified_per_object']:.0f} per object, {d['stable']} stable of "
-             f"{d['verified']}). Unlabelled: the top grasp has no labelled candidate, stable "
+             f"({s['grasps_per_object']:.0f} labelled grasps per object, "
+             f"{s['stable']} stable of {s['grasps']}) and `{d['folder']}` "
+             f"({d['grasps_per_object']:.0f} per object, {d['stable']} stable of "
+             f"{d['grasps']}). Unlabelled: the top grasp has no labelled candidate, stable "
              "or not, within 2 cm and 20°. p: exact McNemar test of the plans whose "
              "judgement differs.", "",
              "| ranking | plans | precision (sparse) | precision (dense) | p | unlabelled "

@@ -45,7 +45,7 @@ def test_the_same_plans_judged_by_two_labellings(bench, tiny_data, tmp_path):
     assert de["top1_precision_labelled"] == 1.0
     assert de["top1_precision"] >= sp["top1_precision"]
     assert run["sparse_vs_dense"]["hit"]["a_only"] == 0
-    assert res["dense"]["stable"] == res["dense"]["verified"] == res["sparse"]["verified"]
+    assert res["dense"]["stable"] == res["dense"]["grasps"] == res["sparse"]["grasps"]
     md = out.with_suffix(".md").read_text()
     assert "| 1:0 | 10 |" in md and "Per category" in md
     # Plans made before (igsf-eval --plans-out rows) are judged the same way.
