@@ -2,7 +2,7 @@
 (Franka Panda, DESIGN §7) with the paper's ranking and with ``S + λA − γθ``, paired.
 
     make data-val data-test
-    .venv/bin/python benchmarks/sim_contact.py --objects data/val --trials 2
+    .venv/bin/python benchmarks/sim_contact.py --objects data/val --trials 6
     .venv/bin/python benchmarks/sim_contact.py --objects data/test --trials 3
 
 Each arm is one ``igsf-harness run --spawn-server`` with ``IGSF_LAM`` and

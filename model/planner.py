@@ -45,7 +45,7 @@ DEFAULT_LAM = 1.0
 #: validation and test objects (0.843 -> 0.864, 0.872 -> 0.892) and lowered the share of
 #: top grasps that hold in the label physics (0.849 -> 0.832, 0.856 -> 0.808, p = 0.017
 #: on the test objects, most on the heavy categories); in Panda trials its GSR rose
-#: 80.2 -> 82.4 % (validation, p = 0.17) and 77.2 -> 82.5 % (test, p = 0.0003)
+#: 80.2 -> 82.4 % (1,500 validation trials, p = 0.02) and 77.2 -> 82.5 % (750 test, p = 0.0003)
 #: (benchmarks/results/planner_contact.md, sim_contact_*.md). Opt in per planner or with
 #: ``IGSF_ANTIPODAL_WEIGHT``; every answer reports θ either way.
 ANTIPODAL_WEIGHT = 0.0
