@@ -22,7 +22,6 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
 
 
 def label_counts(folders) -> dict:
@@ -36,23 +35,14 @@ def label_counts(folders) -> dict:
             "grasps_per_object": n / max(len(folders), 1)}
 
 
-def _mean(values) -> float:
-    values = list(values)
-    return float(np.mean(values)) if values else float("nan")
-
-
 def summarise(rows: list[dict]) -> dict:
-    answered = [r for r in rows if r.get("labelled") is not None]
-    judged = [r for r in answered if r["labelled"]]
-    cats = sorted({r["category"] for r in rows})
-    return {
-        "plans": len(rows),
-        "top1_precision": _mean(r["hit"] for r in rows),
-        "top1_unlabelled_share": _mean(not r["labelled"] for r in answered),
-        "top1_precision_labelled": _mean(r["hit"] for r in judged),
-        "per_category": {c: _mean(r["hit"] for r in rows if r["category"] == c)
-                         for c in cats},
-    }
+    from model.evaluate import top1_label_metrics
+
+    m = top1_label_metrics(rows)
+    return {"plans": len(rows), "top1_precision": m["top1_precision"],
+            "top1_unlabelled_share": m["top1_unlabelled_share"],
+            "top1_precision_labelled": m["top1_precision_labelled"],
+            "per_category": m["top1_precision_per_category"]}
 
 
 def plan_rows(setting: str, a: argparse.Namespace) -> list[dict]:

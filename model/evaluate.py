@@ -185,9 +185,6 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
         v = [r[key] for r in rows if field is None or r[field] == value]
         return float(np.mean(v)) if v else float("nan")
 
-    judged = [r for r in rows if r["labelled"]]
-    answered = [r for r in rows if r["labelled"] is not None]
-
     per_task = {t: share("aligned", "task", t) for t in tasks}
     per_task_vis = {t: share("aligned_visible", "task", t) for t in tasks}
     extra: dict = {}
@@ -195,14 +192,8 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
         extra = {"top1_held": share("held"),
                  "top1_held_per_task": {t: share("held", "task", t) for t in tasks}}
     return {
-        "top1_precision": share("hit"),
-        "top1_precision_per_category": {c: share("hit", "category", c)
-                                        for c in dict.fromkeys(r["category"] for r in rows)},
+        **top1_label_metrics(rows),
         "top1_precision_ceiling": float(np.mean(reachable)) if reachable else float("nan"),
-        "top1_unlabelled_share": (float(np.mean([not r["labelled"] for r in answered]))
-                                  if answered else float("nan")),
-        "top1_precision_labelled": (float(np.mean([r["hit"] for r in judged]))
-                                    if judged else float("nan")),
         "top1_task_alignment": per_task,
         "top1_task_alignment_mean": float(np.nanmean(list(per_task.values()))),
         "top1_task_alignment_visible": per_task_vis,
@@ -213,6 +204,27 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
         "mesh_collision_free_share": float(np.mean(mesh_ok)) if mesh_ok else float("nan"),
         "plans": len(rows),
         **extra,
+    }
+
+
+def top1_label_metrics(rows: list[dict]) -> dict:
+    """What the labels say of the plan rows' top grasps (:func:`evaluate_planner`):
+    ``top1_precision`` overall and per category (in the rows' order),
+    ``top1_unlabelled_share`` (no labelled candidate near the top grasp, over the plans
+    that returned one) and ``top1_precision_labelled`` (precision over the others). NaN
+    where a share has no plans."""
+    def mean(values) -> float:
+        values = list(values)
+        return float(np.mean(values)) if values else float("nan")
+
+    answered = [r for r in rows if r.get("labelled") is not None]
+    return {
+        "top1_precision": mean(r["hit"] for r in rows),
+        "top1_precision_per_category": {
+            c: mean(r["hit"] for r in rows if r["category"] == c)
+            for c in dict.fromkeys(r["category"] for r in rows)},
+        "top1_unlabelled_share": mean(not r["labelled"] for r in answered),
+        "top1_precision_labelled": mean(r["hit"] for r in answered if r["labelled"]),
     }
 
 
