@@ -43,8 +43,8 @@ data-test: $(STAMP)
 	$(BIN)/igsf-data all --split test --out $(DATA)/test --workers $(WORKERS) --views 16 --candidates 600
 
 ## The same 50 test objects and views with 2,000 label candidates each (1,909 labelled
-## grasps per object on average; ACRONYM has 2,000), for benchmarks/label_density.py (79 min
-## with 2 workers here).
+## grasps per object on average; ACRONYM has 2,000), as in
+## experiments/2026-12-17_label_density/ (79 min with 2 workers here).
 data-test-dense: $(STAMP)
 	$(BIN)/igsf-data all --split test --out $(DATA)/test_dense --workers $(WORKERS) --views 16 --candidates 2000
 

@@ -7,7 +7,8 @@ verified grasps per object. A top grasp the labels never tried counts as a miss 
 do. This scores the same plans against two labellings of the same objects and views:
 
     make data-test data-test-dense      # 600 and 2,000 candidates per object
-    .venv/bin/python benchmarks/label_density.py --sparse data/test --dense data/test_dense
+    .venv/bin/python experiments/2026-12-17_label_density/label_density.py \
+        --sparse data/test --dense data/test_dense
 
 It plans each setting (``--settings λ:γ,...``, the ranking ``S + λA − γθ``) once on the
 sparse folders' views, then judges every top grasp against both labellings
@@ -75,7 +76,7 @@ def main(argv=None) -> int:
     p.add_argument("--plans", type=Path, nargs="*", default=None,
                    help="igsf-eval --plans-out files to judge instead of planning")
     p.add_argument("--views-per-object", type=int, default=1)
-    p.add_argument("--out", type=Path, default=Path("benchmarks/results/label_density"))
+    p.add_argument("--out", type=Path, default=Path(__file__).with_name("label_density"))
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     for folder in (a.sparse, a.dense):
@@ -143,7 +144,8 @@ def markdown(res: dict, a: argparse.Namespace) -> str:
         lines += ["", f"Dense labels, {name} against {next(iter(res['runs']))}: precision "
                   f"{h['a']:.3f} → {h['b']:.3f} ({h['a_only']} plans lost, {h['b_only']} "
                   f"gained, p = {h['p_value']:.2g})."]
-    lines += ["", f"`python benchmarks/label_density.py --sparse {s['folder']} --dense "
+    lines += ["", "`python experiments/2026-12-17_label_density/label_density.py "
+              f"--sparse {s['folder']} --dense "
               f"{d['folder']}` regenerates this ({res['wall_s']:.0f} s here)."]
     return "\n".join(lines)
 

@@ -2,8 +2,8 @@
 objects, then measure the choice once on the test objects.
 
     make data-val data-test
-    .venv/bin/python benchmarks/planner_queries.py                 # grid on data/val, pick, test
-    .venv/bin/python benchmarks/planner_queries.py --update-card   # + record it in the card
+    # grid on data/val, pick, test (--update-card: + record it in the card):
+    .venv/bin/python experiments/2026-12-17_planner_queries/planner_queries.py
 
 The grasp field is implicit: it answers at any query point, and the network trains with
 ``cfg.grasp_field.num_queries`` FPS queries per cloud. At inference more queries give
@@ -13,7 +13,8 @@ alignment by more than ``--max-ta-drop``, nor the share of top grasps that hold 
 label physics (``top1_held``, ``igsf-eval --verify``) by more than ``--max-held-drop``,
 against the training count, and ties go to the smaller count (the cheaper one). The hold
 rate is part of the rule because more queries raise label-matching precision and lower
-it (benchmarks/results/val50_candidates.md). Only the training count and the winner run
+it (experiments/2026-12-17_val50_candidates/val50_candidates.md). Only the training count
+and the winner run
 on the test objects, so the test numbers are not tuned on. Writes JSON + Markdown;
 ``--update-card`` records the winner as ``planner.num_queries`` in the weights' card,
 which ``Planner.from_weights`` reads.
@@ -85,7 +86,7 @@ def main(argv=None) -> int:
                    help="how much lower top1_held than the training count's may be")
     p.add_argument("--views-per-object", type=int, default=1)
     p.add_argument("--update-card", action="store_true")
-    p.add_argument("--out", type=Path, default=Path("benchmarks/results/planner_queries"))
+    p.add_argument("--out", type=Path, default=Path(__file__).with_name("planner_queries"))
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     net, card = load_checked(a.weights)
@@ -136,7 +137,8 @@ def main(argv=None) -> int:
              "plan p50 ms: the median wall time of one plan over the validation objects' "
              "first views, single-threaded, every count in the same run (compare the counts "
              "with each other, not with other runs: this machine is shared).", "",
-             "`python benchmarks/planner_queries.py` regenerates this; `--update-card` "
+             "`python experiments/2026-12-17_planner_queries/planner_queries.py` regenerates "
+             "this; `--update-card` "
              "records the choice in the weights' card, which the shipped card does not "
              "(see `model/weights/igsf_compact.md`)."]
     a.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
@@ -144,7 +146,8 @@ def main(argv=None) -> int:
     if a.update_card:
         card = read_card(a.weights)
         card["planner"] = {"num_queries": chosen,
-                           "chosen_by": f"benchmarks/planner_queries.py on {len(val)} "
+                           "chosen_by": "experiments/2026-12-17_planner_queries/planner_queries.py "
+                                        f"on {len(val)} "
                                         f"validation objects ({a.out.with_suffix('.md')})"}
         write_card(a.weights, card)
         print(f"recorded planner.num_queries = {chosen} in {a.weights.with_suffix('.json')}")

@@ -2,7 +2,8 @@
 then measure the choice once on the test objects.
 
     make data-val data-test
-    .venv/bin/python benchmarks/planner_contact.py              # grid on data/val, pick, test
+    # grid on data/val, pick, test:
+    .venv/bin/python experiments/2026-12-17_contact_term/planner_contact.py
 
 θ is the contact angle (``model.contacts``): degrees between the closing axis and the
 observed surface at the finger contacts. The object's friction is not in the cloud, and
@@ -19,16 +20,19 @@ settings), so the rule asks for evidence of a loss rather than none at all. Only
 baseline and the winner run on the test objects, where the same rule says whether the
 choice holds up. Writes JSON + Markdown; the planner's defaults
 (``model.planner.ANTIPODAL_WEIGHT`` and ``DEFAULT_LAM``) are set by hand, from this and
-from the simulation protocol (``benchmarks/sim_contact.py``).
+from the simulation protocol (``sim_contact.py`` beside this file).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+# planner_queries.score, from the experiment beside this one
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "2026-12-17_planner_queries"))
 
 BASE = (1.0, 0.0)
 TASKS = ("pour", "handover", "drink", "lift", "grasp")
@@ -115,7 +119,7 @@ def main(argv=None) -> int:
     p.add_argument("--min-ta", type=float, default=0.90, help="the task-alignment target")
     p.add_argument("--views-per-object", type=int, default=3)
     p.add_argument("--workers", type=int, default=2, help="settings evaluated at once")
-    p.add_argument("--out", type=Path, default=Path("benchmarks/results/planner_contact"))
+    p.add_argument("--out", type=Path, default=Path(__file__).with_name("planner_contact"))
     a = p.parse_args(argv)
     card = check_weights(a.weights)
     grid = [BASE] + [s for s in parse_grid(a.grid) if s != BASE]
@@ -175,7 +179,8 @@ def main(argv=None) -> int:
               "On the test objects the choice is significantly worse than the paper's "
               "ranking in " + ", ".join(f"{OUTCOME[k]} (p = {p:.2g})" for k, p in worse.items())
               + "."), "",
-             "`python benchmarks/planner_contact.py` regenerates this (about "
+             "`python experiments/2026-12-17_contact_term/planner_contact.py` regenerates "
+             "this (about "
              f"{sum(r['seconds'] for r in [*val.values(), *test.values()]) / 60:.0f} "
              f"CPU-minutes, {a.workers} settings at a time)."]
     a.out.with_suffix(".md").write_text("\n".join(lines) + "\n")

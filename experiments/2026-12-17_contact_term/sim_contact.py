@@ -2,8 +2,10 @@
 (Franka Panda, DESIGN §7) with the paper's ranking and with ``S + λA − γθ``, paired.
 
     make data-val data-test
-    .venv/bin/python benchmarks/sim_contact.py --objects data/val --trials 6
-    .venv/bin/python benchmarks/sim_contact.py --objects data/test --trials 3
+    .venv/bin/python experiments/2026-12-17_contact_term/sim_contact.py \
+        --objects data/val --trials 6
+    .venv/bin/python experiments/2026-12-17_contact_term/sim_contact.py \
+        --objects data/test --trials 3
 
 Each arm is one ``igsf-harness run --spawn-server`` with ``IGSF_LAM`` and
 ``IGSF_ANTIPODAL_WEIGHT`` set for its service, so both plan the same trials (the seeds
@@ -66,11 +68,11 @@ def main(argv=None) -> int:
     p.add_argument("--runs", type=Path, default=None,
                    help="trial folders (default: runs/sim_contact_<objects folder>)")
     p.add_argument("--out", type=Path, default=None,
-                   help="report stem (default: benchmarks/results/sim_contact_<objects>)")
+                   help="report stem (default: sim_contact_<objects> beside this file)")
     a = p.parse_args(argv)
     tag = a.objects.name
     a.runs = a.runs or Path("runs") / f"sim_contact_{tag}"
-    a.out = a.out or Path("benchmarks/results") / f"sim_contact_{tag}"
+    a.out = a.out or Path(__file__).with_name(f"sim_contact_{tag}")
     arm = f"lam{a.lam:g}_gamma{a.gamma:g}"
     base = load(run_arm("paper", *ARMS["paper"], a))
     cand = load(run_arm(arm, a.lam, a.gamma, a))
@@ -87,7 +89,8 @@ def main(argv=None) -> int:
         r = res[k]
         lines.append(f"| {name} | {100 * r['a']:.1f} % | {100 * r['b']:.1f} % | "
                      f"{r['a_only']} | {r['b_only']} | {r['p_value']:.2g} |")
-    lines += ["", f"`python benchmarks/sim_contact.py --objects {a.objects} --trials "
+    lines += ["", "`python experiments/2026-12-17_contact_term/sim_contact.py "
+              f"--objects {a.objects} --trials "
               f"{a.trials}` regenerates this (trials resume from `{a.runs}`)."]
     a.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
