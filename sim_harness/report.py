@@ -432,6 +432,19 @@ def _reason_class(reason: str) -> str:
     return reason.split(":")[0]
 
 
+def _turned(ex: dict) -> bool:
+    """Whether a held trial failed only by turning in the hand: it rose with the hand
+    (the success rule's rise part) but turned beyond the rule's bound. Rows without
+    ``turn_in_hand_deg`` (older runs) never did."""
+    if "turn_in_hand_deg" not in ex:
+        return False
+    from model.data.success import DEFAULT_RULE
+
+    hand = ex.get("hand_rise") or 0.0
+    return (hand > 0 and ex["rise"] >= DEFAULT_RULE.level_fraction * hand
+            and ex["turn_in_hand_deg"] > DEFAULT_RULE.max_turn_deg)
+
+
 def failure_breakdown(rows: Sequence[dict]) -> dict:
     """Outcome counts of a method's trials, the top-grasp rejection reasons and the
     regions touched in successful trials that missed the task's target."""
@@ -456,6 +469,9 @@ def failure_breakdown(rows: Sequence[dict]) -> dict:
             c["closed on air"] += 1
         elif min(ex["closing"]["n_points"]) == 0:
             c["one finger touched"] += 1
+        elif not f["success"] and ex.get("touching_both") and _turned(ex):
+            # Rose with the hand but turned in it beyond the success rule's bound.
+            c["held, turned in the hand"] += 1
         elif not f["success"] and ex.get("touching_both"):
             # Still in both fingers after the hold but short of the rise: the object
             # pivoted or slid down in the grasp (a bowl held by its rim tips over).
@@ -474,6 +490,7 @@ def failure_breakdown(rows: Sequence[dict]) -> dict:
         "one finger touched",
         "dropped / slipped",
         "held, sagged below 0.1 m",
+        "held, turned in the hand",
         "held, wrong region",
         "held, task-aligned",
         "held",

@@ -26,7 +26,12 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from model.data.physics import touched_regions_from_contacts
+from model.data.success import (
+    SuccessRule,
+    judge_grasp,
+    touched_regions_from_contacts,
+    turn_in_hand_deg,
+)
 from model.data.regions import REGIONS
 from model.data.views import object_target
 from model.geometry import pose_to_matrix
@@ -376,13 +381,13 @@ class TrialRunner:
             if done >= sc.steps(0.15) and robot.finger_speed() < 0.005:
                 break
         steps += done
-        closing = self._contacts(hobj)
+        closing, closing_raw = self._contacts(hobj)
         closing["time"] = _r(done / sc.cfg.rate, 3)
         closing["width"] = _r(robot.finger_width(), 5)
         closing["other_links"] = robot.other_contacts(body)
         closing["moved_mm"] = _r(1000 * abs(sc.object_com_height() - z0), 2)
 
-        hand0 = robot.hand_pose()[0]
+        hand0, hand_q0 = robot.hand_pose()
         orn0 = sc.p.getBasePositionAndOrientation(body, **sc.kw)[1]
         heights: list[list[float]] = []
         every = max(1, sc.steps(ctl.sample_every))
@@ -418,25 +423,38 @@ class TrialRunner:
                 steps += n_hold
         rise = sc.object_com_height() - z0
         touching = robot.touching_both(body)
-        success = bool(touching and rise >= ctl.lift_height - ctl.rise_tolerance)
-        # What the hand did and how far the object turned in it, from closing to the end:
-        # tells an object that pivoted in the grasp from one the hand never lifted.
+        hand1, hand_q1 = robot.hand_pose()
         orn1 = sc.p.getBasePositionAndOrientation(body, **sc.kw)[1]
+        # The shared success rule (labels use it too): held, risen with the hand (and at
+        # least the lift less the IK tolerance), not turned in the hand.
+        outcome = judge_grasp(
+            touching_both=touching, object_rise=rise, hand_rise=float(hand1[2] - hand0[2]),
+            turn_deg=turn_in_hand_deg(hand_q0, orn0, hand_q1, orn1),
+            finger=closing_raw[0], regions=closing_raw[1], normal_force=closing_raw[2],
+            rule=SuccessRule(min_rise=ctl.lift_height - ctl.rise_tolerance))
+        success = outcome.lifted_level
+        # How far the object turned in the world, closing to end: tells an object that
+        # pivoted in the grasp from one the hand never lifted.
         dq = abs(float(np.dot(orn0, orn1)))
         return {
             "closing": closing,
             "heights": heights,
             "rise": _r(rise),
-            "hand_rise": _r(float(robot.hand_pose()[0][2] - hand0[2])),
+            "hand_rise": _r(outcome.hand_rise),
             "object_turn_deg": _r(float(np.degrees(2 * np.arccos(min(dq, 1.0)))), 2),
+            "turn_in_hand_deg": _r(outcome.turn_deg, 2),
             "touching_both": touching,
+            "held": outcome.held,
+            "lifted_level": outcome.lifted_level,
             "success": success,
             "early_stop": early,
             "sim_steps": int(steps),
         }
 
-    def _contacts(self, hobj: HarnessObject) -> dict:
-        """Finger-object contacts now, in the object frame, with their regions."""
+    def _contacts(self, hobj: HarnessObject) -> tuple[dict, tuple]:
+        """Finger-object contacts now, in the object frame, with their regions: the
+        trial row's record, and the unrounded (finger, region, normal force) arrays the
+        success rule judges."""
         sc = self.scene
         per = self.robot.finger_contacts(sc.body)
         finger = np.concatenate([np.full(len(c[0]), k) for k, c in enumerate(per)]).astype(int)
@@ -445,6 +463,7 @@ class TrialRunner:
         pts = sc.to_object_frame(pts_w)
         regions = hobj.obj.point_regions(pts) if len(pts) else np.zeros(0, int)
         touched = touched_regions_from_contacts(finger, regions, force)
+        raw = (finger, np.asarray(regions, dtype=np.int64), force)
         return {
             "finger": finger.tolist(),
             "points_object": _pts(pts),
@@ -452,7 +471,7 @@ class TrialRunner:
             "regions": [REGIONS[int(r)] if r >= 0 else None for r in regions],
             "touched": [REGIONS[int(r)] if r >= 0 else None for r in touched],
             "n_points": [int((finger == 0).sum()), int((finger == 1).sum())],
-        }
+        }, raw
 
     # ------------------------------------------------------------------ flags
     def flags(

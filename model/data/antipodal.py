@@ -1,4 +1,4 @@
-"""Antipodal grasp candidates on a labelled mesh, the ACRONYM way (DESIGN §6).
+"""Antipodal grasp candidates on a labelled mesh, the ACRONYM way (docs/design.md §6).
 
 A surface point ``p1`` is drawn (area-weighted) with its outward normal ``n1``; a ray
 cast inwards along ``-n1`` finds where it leaves the material, ``p2``. The pair is a
@@ -30,7 +30,7 @@ class GraspCandidates:
 
     Attributes
     ----------
-    transforms : (M, 4, 4) float64, grasp-centre poses (DESIGN §2)
+    transforms : (M, 4, 4) float64, grasp-centre poses (docs/design.md §2)
     widths : (M,) float64, distance between the two contacts (m)
     contacts : (M, 2, 3) float64, finger contacts; index 0 is the finger on the ``+x``
         side (URDF ``panda_leftfinger``), index 1 the one on ``-x``
@@ -69,9 +69,13 @@ class GraspCandidates:
                      ("transforms", "widths", "contacts", "contact_regions")))
 
 
-def _surface_samples(mesh, count: int, rng: np.random.Generator):
-    """Area-weighted points ``(count, 3)`` on ``mesh`` and the index of their faces."""
+def _surface_samples(mesh, count: int, rng: np.random.Generator,
+                     face_weights: np.ndarray | None = None):
+    """Area-weighted points ``(count, 3)`` on ``mesh`` and the index of their faces;
+    ``face_weights (F,)`` multiplies each face's area (more samples where it is > 1)."""
     area = mesh.area_faces
+    if face_weights is not None:
+        area = area * face_weights
     faces = rng.choice(len(area), size=count, p=area / area.sum())
     u, v = rng.random(count), rng.random(count)
     flip = u + v > 1.0
@@ -95,13 +99,15 @@ def antipodal_pairs(
     max_width: float = MAX_OPENING,
     min_width: float = 0.001,
     max_cone_deg: float = 45.0,
+    face_weights: np.ndarray | None = None,
 ):
-    """Draw ``count`` surface points and keep the antipodal pairs.
+    """Draw ``count`` surface points (area-weighted, times ``face_weights (F,)`` when
+    given) and keep the antipodal pairs.
 
     Returns ``p1 (K, 3)``, ``p2 (K, 3)``, face indices ``f1 (K,)``, ``f2 (K,)``. The
     friction cone half-angle is ``atan(friction)``, capped at ``max_cone_deg``.
     """
-    p1, f1 = _surface_samples(mesh, count, rng)
+    p1, f1 = _surface_samples(mesh, count, rng, face_weights)
     n1 = mesh.face_normals[f1]
     d = -n1
     # Start a hair inside the surface so the ray does not re-hit its own face.
@@ -152,8 +158,13 @@ def sample_antipodal(
     max_width: float = MAX_OPENING,
     table_z: float | None = 0.0,
     max_draws: int | None = None,
+    region_boost: dict[str, float] | None = None,
 ) -> GraspCandidates:
     """Up to ``n`` collision-free antipodal grasps of ``obj`` (object frame).
+
+    ``region_boost`` (region name -> factor) draws the first contact that many times more
+    often per unit area on those regions (e.g. ``{"handle": 3}``): the task regions are
+    small, and a denser candidate set there teaches the network where tasks live.
 
     Surface points are drawn in rounds until ``n`` grasps are found or ``max_draws``
     points (default ``max(2000, 20 n)``) have been tried, so an object with few graspable
@@ -169,6 +180,15 @@ def sample_antipodal(
         raise ValueError(f"max_width must lie in (0, {MAX_OPENING}], got {max_width}")
     hand = hand or PandaHand()
     mesh = obj.mesh
+    weights = None
+    if region_boost:
+        from .regions import region_index
+
+        weights = np.ones(len(mesh.faces))
+        for name, factor in region_boost.items():
+            if not factor > 0:
+                raise ValueError(f"region_boost[{name!r}] must be > 0, got {factor}")
+            weights[obj.face_regions == region_index(name)] = float(factor)
     max_draws = max(2000, 20 * n) if max_draws is None else max_draws
     found: list[GraspCandidates] = []
     total, drawn = 0, 0
@@ -176,7 +196,8 @@ def sample_antipodal(
     while total < n and drawn < max_draws:
         count = min(batch, max_draws - drawn)
         drawn += count
-        p1, p2, f1, f2 = antipodal_pairs(mesh, count, rng, obj.friction, max_width=max_width)
+        p1, p2, f1, f2 = antipodal_pairs(mesh, count, rng, obj.friction, max_width=max_width,
+                                         face_weights=weights)
         if len(p1) == 0:
             continue
         poses, pair = grasps_from_pairs(p1, p2, approaches_per_pair, rng)

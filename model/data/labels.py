@@ -1,5 +1,6 @@
-"""Grasp labels for one object folder (DESIGN §6): antipodal candidates, the PyBullet
-physics check, and ``grasps.h5`` in ACRONYM's layout next to the object's meshes.
+"""Grasp labels for one object folder (docs/design.md §6): antipodal candidates, the
+PyBullet physics check judged by the shared success rule (``success.py``), and
+``grasps.h5`` in ACRONYM's layout next to the object's meshes.
 
 ``label_object`` is resumable: a folder whose ``grasps.h5`` says ``complete`` is skipped.
 """
@@ -19,6 +20,13 @@ from .acronym import GRASPS_FILE, contacts_from_mesh, write_acronym_h5
 from .antipodal import GraspCandidates, sample_antipodal
 from .mesh import OBJECT_JSON, LabelledObject
 from .physics import SimConfig, convex_pieces, sources_mtime, verify_grasps
+from .success import DEFAULT_RULE, SuccessRule
+
+#: Where tasks live: the first contact of an antipodal candidate is drawn this many
+#: times more often per unit area on these regions.
+TASK_REGION_BOOST = {"handle": 3.0, "rim": 3.0, "spout": 3.0}
+#: Label files written under an older rule are labelled again (``is_complete``).
+LABEL_VERSION = 2
 
 _SUCCESS = "grasps/qualities/flex/object_in_gripper"
 
@@ -52,7 +60,8 @@ def is_complete(path: str | Path) -> bool:
         return False
     try:
         with h5py.File(path, "r") as f:
-            return bool(f.attrs.get("complete", False)) and _SUCCESS in f
+            return (bool(f.attrs.get("complete", False)) and _SUCCESS in f
+                    and int(f.attrs.get("igsf_label_version", 1)) >= LABEL_VERSION)
     except OSError:  # truncated or not HDF5: label again
         return False
 
@@ -74,7 +83,22 @@ def perturbed_candidates(obj: LabelledObject, source: GraspCandidates, n: int,
     found again on the mesh by closing the fingers along the new x axis."""
     if n <= 0 or len(source) == 0:
         return GraspCandidates.empty()
-    pick = rng.integers(0, len(source), size=2 * n)
+    parts, total = [], 0
+    # A perturbed copy that collides is replaced by another draw, not dropped.
+    for _ in range(8):
+        part = _perturb_once(obj, source, 2 * n, rng, hand, max_angle_deg, sigma_t)
+        parts.append(part)
+        total += len(part)
+        if total >= n:
+            break
+    return GraspCandidates.concatenate(parts).subset(slice(0, n))
+
+
+def _perturb_once(obj: LabelledObject, source: GraspCandidates, draws: int,
+                  rng: np.random.Generator, hand: PandaHand, max_angle_deg: float,
+                  sigma_t: float) -> GraspCandidates:
+    """``draws`` perturbed copies of ``source``, the collision-free ones kept."""
+    pick = rng.integers(0, len(source), size=draws)
     t = source.transforms[pick].copy()
     axis = rng.normal(size=(len(pick), 3))
     axis /= np.linalg.norm(axis, axis=1, keepdims=True)
@@ -87,7 +111,7 @@ def perturbed_candidates(obj: LabelledObject, source: GraspCandidates, n: int,
     t[:, :3, 3] += rng.normal(scale=sigma_t, size=(len(pick), 3))
     ok = ~hand.collides_with_mesh(t, obj.mesh, width=MAX_OPENING)
     ok &= hand.lowest_z(t, width=MAX_OPENING) >= 0.0
-    t = t[ok][:n]
+    t = t[ok]
     contacts = contacts_from_mesh(t, None, obj.mesh)
     regions = np.full((len(t), 2), -1, dtype=np.int64)
     hit = np.isfinite(contacts).all(axis=2)
@@ -109,15 +133,19 @@ def label_object(
     sim: SimConfig | None = None,
     force: bool = False,
     perturb_fraction: float = 0.4,
+    rule: SuccessRule = DEFAULT_RULE,
+    region_boost: dict[str, float] | None = TASK_REGION_BOOST,
 ) -> LabelSummary:
     """Label one object folder and write ``folder/grasps.h5``.
 
     Samples up to ``n_candidates`` collision-free antipodal grasps (rng seeded with
     ``seed``), verifies the first ``max_verify`` of them (all when None) in PyBullet, and
     writes the verified ones: ``grasps/transforms`` in the hand-base convention,
-    ``object_in_gripper``, and our ``grasps/igsf/{widths, contacts, contact_regions,
-    touched_regions}``. A ``perturb_fraction`` of the candidates are near misses
-    (``perturbed_candidates``), so that the labels hold failures as well as successes.
+    ``object_in_gripper`` (the shared rule's ``lifted_level``), and our
+    ``grasps/igsf/{widths, contacts, contact_regions, touched_regions, held, rise,
+    hand_rise, turn_deg}``. A ``perturb_fraction`` of the candidates are near misses
+    (``perturbed_candidates``), so that the labels hold failures as well as successes;
+    ``region_boost`` samples the task regions more densely (``TASK_REGION_BOOST``).
     Skips a folder whose file is already complete unless ``force``.
     """
     folder = Path(folder)
@@ -133,14 +161,16 @@ def label_object(
     rng = np.random.default_rng(seed)
     hand = hand or PandaHand()
     n_near = int(round(n_candidates * perturb_fraction))
-    cands = sample_antipodal(obj, n_candidates - n_near, rng, hand=hand)
+    cands = sample_antipodal(obj, n_candidates - n_near, rng, hand=hand,
+                             region_boost=region_boost)
     cands = GraspCandidates.concatenate(
         [cands, perturbed_candidates(obj, cands, n_near, rng, hand)])
     n_found = len(cands)
     if max_verify is not None:
         cands = cands.subset(slice(0, max(0, int(max_verify))))
     t2 = time.perf_counter()
-    res = verify_grasps(obj, pieces, cands.transforms, seed=seed, config=sim, progress=progress)
+    res = verify_grasps(obj, pieces, cands.transforms, seed=seed, config=sim, progress=progress,
+                        rule=rule)
     t3 = time.perf_counter()
 
     write_acronym_h5(
@@ -156,6 +186,10 @@ def label_object(
             "contacts": cands.contacts,
             "contact_regions": cands.contact_regions.astype(np.int8),
             "touched_regions": res.touched_regions.astype(np.int8),
+            "held": res.held.astype(np.int8),
+            "rise": res.rise.astype(np.float32),
+            "hand_rise": res.hand_rise.astype(np.float32),
+            "turn_deg": res.turn_deg.astype(np.float32),
         },
         complete=False,
     )
@@ -164,6 +198,9 @@ def label_object(
         f.attrs["igsf_seed"] = int(seed)
         f.attrs["igsf_n_candidates"] = int(n_found)
         f.attrs["igsf_sim_config"] = json.dumps(asdict(sim))
+        f.attrs["igsf_success_rule"] = json.dumps(asdict(rule))
+        f.attrs["igsf_region_boost"] = json.dumps(region_boost or {})
+        f.attrs["igsf_label_version"] = LABEL_VERSION
         f.attrs["complete"] = True
     return LabelSummary(
         name=obj.name,

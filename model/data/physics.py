@@ -1,13 +1,14 @@
-"""Physics check of grasp labels in PyBullet (DESIGN §6): close, lift against gravity,
-shake; ``object_in_gripper`` is 1 when the object still touches both fingers after.
+"""Physics check of grasp labels in PyBullet (docs/design.md §6): close, lift against
+gravity, shake, hold; ``object_in_gripper`` is 1 when the shared success rule
+(``success.py``, the harness's too) says held and lifted level.
 
 The object is a dynamic multibody made of convex pieces (``coacd``, cached in the
 object folder as ``collision.obj``: one ``o`` group per piece, which PyBullet loads as
 one compound shape). The hand is a floating Panda hand (``panda_hand`` and its two
 prismatic fingers, meshes from ``pybullet_data``) written as a small URDF whose base
-inertial frame *is* the link frame, so its base pose is the hand base pose (DESIGN §10:
+inertial frame *is* the link frame, so its base pose is the hand base pose (docs/design.md §10:
 the stock URDF's hand has its inertial origin 4 cm off). A ``JOINT_FIXED`` constraint to
-the world drives it, orientations passed by keyword (DESIGN §10).
+the world drives it, orientations passed by keyword (docs/design.md §10).
 
 pybullet and coacd are imported inside the functions that need them (STYLE §6).
 """
@@ -25,6 +26,8 @@ from ..geometry import HAND_DEPTH, MAX_OPENING
 from ..gripper import FINGER_JOINT_Z, panda_mesh_dir, urdf_hand_pose
 from .mesh import OBJECT_JSON, LabelledObject
 from .regions import NO_REGION
+from .success import DEFAULT_RULE, GraspOutcome, SuccessRule, judge_grasp, turn_in_hand_deg
+from .success import touched_regions_from_contacts  # noqa: F401  (re-exported)
 
 COLLISION_FILE = "collision.obj"
 
@@ -185,36 +188,6 @@ def hand_urdf_path() -> Path:
     return _HAND_URDF
 
 
-# ------------------------------------------------------------- region mapping
-def touched_regions_from_contacts(finger: np.ndarray, regions: np.ndarray,
-                                  normal_force: np.ndarray | None = None) -> np.ndarray:
-    """The region each finger touches: per finger, the region carrying the largest total
-    normal force over its contact points (the most points when forces are not given).
-
-    Shapes: finger (C,) int in {0, 1} (0 = ``+x`` finger), regions (C,) int region index
-    of each contact, normal_force (C,) float. Returns (2,) int64, ``NO_REGION`` (-1) for
-    a finger without contacts.
-    """
-    finger = np.asarray(finger, dtype=np.int64).reshape(-1)
-    regions = np.asarray(regions, dtype=np.int64).reshape(-1)
-    if normal_force is None:
-        w = np.ones(len(finger))
-    else:
-        w = np.asarray(normal_force, dtype=np.float64).reshape(-1)
-    if not (len(finger) == len(regions) == len(w)):
-        raise ValueError("finger, regions and normal_force must have the same length")
-    out = np.full(2, NO_REGION, dtype=np.int64)
-    for k in (0, 1):
-        sel = (finger == k) & (regions >= 0)
-        if not sel.any():
-            continue
-        r = regions[sel]
-        # Zero-force contacts still count as touching: add a tiny weight per point.
-        score = np.bincount(r, weights=np.maximum(w[sel], 0.0) + 1e-9)
-        out[k] = int(np.argmax(score))
-    return out
-
-
 # ------------------------------------------------------------------ simulation
 @dataclass
 class SimConfig:
@@ -249,9 +222,14 @@ class SimConfig:
 
 @dataclass
 class VerifyResult:
-    """Per grasp (all arrays have ``M`` rows; finger 0 is on ``+x``, finger 1 on ``-x``).
+    """Per grasp (all arrays have ``M`` rows; finger 0 is on ``+x``, finger 1 on ``-x``),
+    each judged by the shared rule (``success.judge_grasp``).
 
-    object_in_gripper : (M,) bool, the object touches both fingers after lift and shake
+    object_in_gripper : (M,) bool, the success label: held *and* lifted level (the object
+        rose with the hand and did not turn in it beyond the rule's bound)
+    held : (M,) bool, the object touches both fingers after lift and shake
+    rise, hand_rise : (M,) float64, metres the object and the hand rose, closing to end
+    turn_deg : (M,) float64, the object's turn in the hand, closing to end
     touched_regions : (M, 2) int64, region each finger touched when closed, -1 for none
     contacts : (M, 2, 3) float64, mean contact point of each finger when closed, object
         frame, NaN for none
@@ -264,6 +242,10 @@ class VerifyResult:
     contacts: np.ndarray
     widths: np.ndarray
     seconds: float = 0.0
+    held: np.ndarray | None = None
+    rise: np.ndarray | None = None
+    hand_rise: np.ndarray | None = None
+    turn_deg: np.ndarray | None = None
 
     @property
     def ms_per_grasp(self) -> float:
@@ -302,9 +284,10 @@ def _axis_quat(axis, angle):
 class _Scene:
     """One object and the floating hand in the process's client; reused across grasps."""
 
-    def __init__(self, obj: LabelledObject, pieces_path: Path, cfg: SimConfig):
+    def __init__(self, obj: LabelledObject, pieces_path: Path, cfg: SimConfig,
+                 rule: SuccessRule = DEFAULT_RULE):
         p, cid = _client()
-        self.p, self.cid, self.cfg, self.obj = p, cid, cfg, obj
+        self.p, self.cid, self.cfg, self.obj, self.rule = p, cid, cfg, obj, rule
         kw = {"physicsClientId": cid}
         p.resetSimulation(**kw)
         p.setPhysicsEngineParameter(fixedTimeStep=1.0 / cfg.rate, numSubSteps=0,
@@ -376,8 +359,17 @@ class _Scene:
         return (pts_world - np.asarray(pos)) @ rot + self.com
 
     # ------------------------------------------------------------------- trial
+    def _poses(self):
+        """(hand base z, hand orientation, object centre-of-mass z, object orientation)."""
+        kw = {"physicsClientId": self.cid}
+        hpos, horn = self.p.getBasePositionAndOrientation(self.hand, **kw)
+        opos, oorn = self.p.getBasePositionAndOrientation(self.body, **kw)
+        return hpos[2], horn, opos[2], oorn
+
     def trial(self, centre_T: np.ndarray, rng: np.random.Generator):
-        """One grasp: returns (in_gripper, touched (2,), contacts (2, 3), width)."""
+        """One grasp: returns (outcome, contacts (2, 3), width), the outcome judged by the
+        shared rule (``success.judge_grasp``) from the rise and turn measured between
+        closing and the end of the hold."""
         p, cid, cfg = self.p, self.cid, self.cfg
         kw = {"physicsClientId": cid}
         dt = 1.0 / cfg.rate
@@ -404,23 +396,31 @@ class _Scene:
             if done >= 0.05 * cfg.rate and self._settled():
                 break
         contacts = self._finger_contacts()
-        touched = np.full(2, NO_REGION, dtype=np.int64)
         mean = nan2.copy()
         width = sum(p.getJointState(self.hand, j, **kw)[0] for j in self.fingers)
-        # A finger that closed on air makes no grasp: no need to lift (the finger that
-        # touched is still reported).
-        closed_on_air = any(len(c[0]) == 0 for c in contacts)
         finger_idx = np.concatenate([np.full(len(c[0]), k) for k, c in enumerate(contacts)])
+        regions = np.zeros(0, dtype=np.int64)
+        force = np.zeros(0)
         if len(finger_idx):
             pts_obj = self._object_frame(np.concatenate([c[0] for c in contacts]))
             regions = self.obj.point_regions(pts_obj)
             force = np.concatenate([c[1] for c in contacts])
-            touched = touched_regions_from_contacts(finger_idx, regions, force)
             for k in (0, 1):
                 if np.any(finger_idx == k):
                     mean[k] = pts_obj[finger_idx == k].mean(axis=0)
-        if closed_on_air:
-            return False, touched, mean, width
+        hz0, hq0, oz0, oq0 = self._poses()
+
+        def judged(touching: bool) -> GraspOutcome:
+            hz1, hq1, oz1, oq1 = self._poses()
+            return judge_grasp(touching_both=touching, object_rise=oz1 - oz0,
+                               hand_rise=hz1 - hz0, turn_deg=turn_in_hand_deg(hq0, oq0, hq1, oq1),
+                               finger=finger_idx, regions=regions, normal_force=force,
+                               rule=self.rule)
+
+        # A finger that closed on air makes no grasp: no need to lift (the finger that
+        # touched is still reported).
+        if any(len(c[0]) == 0 for c in contacts):
+            return judged(False), mean, width
 
         # Lift against gravity, then shake, then hold.
         p.setGravity(0, 0, -9.81, **kw)
@@ -453,10 +453,10 @@ class _Scene:
             self._move(hpos, _quat_mul(q, orn))
             self._steps(1)
             if i % 30 == 29 and not self._holding():
-                return False, touched, mean, width
+                return judged(False), mean, width
         self._move(top, orn)
         self._steps(int(round(cfg.hold_time * cfg.rate)))
-        return self._holding(), touched, mean, width
+        return judged(self._holding()), mean, width
 
     def _settled(self) -> bool:
         states = self.p.getJointStates(self.hand, self.fingers, physicsClientId=self.cid)
@@ -478,10 +478,12 @@ def verify_grasps(
     seed: int = 0,
     config: SimConfig | None = None,
     progress: bool = False,
+    rule: SuccessRule = DEFAULT_RULE,
 ) -> VerifyResult:
     """Run the physics check on grasp-centre poses ``transforms (M, 4, 4)`` (object
-    frame, the object standing as in its folder). One PyBullet DIRECT client per
-    process is reused; the scene is rebuilt once per call. Deterministic for a seed.
+    frame, the object standing as in its folder), each judged by ``rule``. One PyBullet
+    DIRECT client per process is reused; the scene is rebuilt once per call.
+    Deterministic for a seed.
     """
     cfg = config or SimConfig()
     t = np.asarray(transforms, dtype=np.float64)
@@ -490,11 +492,13 @@ def verify_grasps(
     start = time.perf_counter()
     m = len(t)
     ok = np.zeros(m, dtype=bool)
+    held = np.zeros(m, dtype=bool)
+    rise, hand_rise, turn = np.zeros(m), np.zeros(m), np.zeros(m)
     touched = np.full((m, 2), NO_REGION, dtype=np.int64)
     contacts = np.full((m, 2, 3), np.nan)
     widths = np.zeros(m)
     if m:
-        scene = _Scene(obj, Path(pieces_path), cfg)
+        scene = _Scene(obj, Path(pieces_path), cfg, rule)
         rng = np.random.default_rng(seed)
         it = range(m)
         if progress:
@@ -502,5 +506,8 @@ def verify_grasps(
 
             it = tqdm(it, desc=f"verify {obj.name}", unit="grasp")
         for i in it:
-            ok[i], touched[i], contacts[i], widths[i] = scene.trial(t[i], rng)
-    return VerifyResult(ok, touched, contacts, widths, time.perf_counter() - start)
+            out, contacts[i], widths[i] = scene.trial(t[i], rng)
+            ok[i], held[i], touched[i] = out.lifted_level, out.held, out.touched
+            rise[i], hand_rise[i], turn[i] = out.rise, out.hand_rise, out.turn_deg
+    return VerifyResult(ok, touched, contacts, widths, time.perf_counter() - start,
+                        held=held, rise=rise, hand_rise=hand_rise, turn_deg=turn)
