@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The simulation protocol (DESIGN §7, issue D) against one local service that hosts the
+# The simulation protocol (docs/design.md §7, issue D) against one local service that hosts the
 # shipped default and every ablation variant, then the report.
 #
 #   benchmarks/protocol.sh                       # igsf + task_agnostic x10, the rest x2

@@ -48,7 +48,7 @@ services:
     depends_on:
       igsf:
         condition: service_healthy
-    # The protocol (DESIGN §7): the 50 test objects, five tasks, ten trials each, the arm;
+    # The protocol (docs/design.md §7): the 50 test objects, five tasks, ten trials each, the arm;
     # resumable, so the same command again picks up where it stopped. An empty --api-key
     # sends none.
     command:

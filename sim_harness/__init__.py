@@ -1,4 +1,4 @@
-"""The simulation harness (DESIGN §7): PyBullet Franka Panda trials against the grasp
+"""The simulation harness (docs/design.md §7): PyBullet Franka Panda trials against the grasp
 service, the paper's metrics, statistics and reports.
 
 A client of the service like any robot: it imports ``client``, ``model.data`` (objects,
@@ -10,7 +10,7 @@ labels, physics helpers), the pure-numpy frame conventions of ``model.geometry``
 
 Modules: ``camera`` (intrinsics, back-projection), ``scene`` (table, object, camera),
 ``panda`` (arm IK/control, floating hand), ``trial`` (one trial -> one row),
-``metrics`` (DESIGN §7), ``stats`` (paired t-tests + Holm), ``report``, ``runner``,
+``metrics`` (docs/design.md §7), ``stats`` (paired t-tests + Holm), ``report``, ``runner``,
 ``cli`` (``igsf-harness``).
 """
 

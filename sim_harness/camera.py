@@ -9,7 +9,7 @@ centre at integer coordinates, so the principal point of a centred 640x480 camer
 ``(319.5, 239.5)``.
 
 Back-projection is the exact inverse of what the renderer did: pixel centre and depth
-buffer value to normalised device coordinates, then ``inv(proj @ view)`` (DESIGN §10).
+buffer value to normalised device coordinates, then ``inv(proj @ view)`` (docs/design.md §10).
 
 Only numpy here; pybullet is used by ``scene.py``.
 """

@@ -1,4 +1,4 @@
-"""Methods of the paper's tables and what each sends to the service (DESIGN §7, §9).
+"""Methods of the paper's tables and what each sends to the service (docs/design.md §7, §9).
 
 A method is a ``(model, mode, refine)`` triple for the request: ``model`` a hosted model
 name (None = the service's default model), ``mode`` a planner mode. Any other method

@@ -1,4 +1,4 @@
-"""Objects the harness runs on: object folders (DESIGN §3) plus everything a trial needs
+"""Objects the harness runs on: object folders (docs/design.md §3) plus everything a trial needs
 from them, loaded once per worker.
 
 ``HarnessObject`` bundles the labelled mesh, its convex pieces (``collision.obj``, made

@@ -1,7 +1,7 @@
 """The robot: the Franka Panda arm + gripper (``franka_panda/panda.urdf``, fixed base), or
 the Panda hand alone floating in space, with one interface for the trial.
 
-Frames (DESIGN §2, ``model.gripper``): a grasp is a grasp-centre transform ``centre_T``
+Frames (docs/design.md §2, ``model.gripper``): a grasp is a grasp-centre transform ``centre_T``
 (``+z`` approach, ``+x`` closing); the URDF hand link sits at ``t - 0.1034 z`` turned by
 ``R_grasp @ Rz(-90°)``, because the URDF's fingers slide along the hand link's ``±y``.
 Finger 0 is ``panda_finger_joint1`` (the left finger), on the grasp's ``+x`` side.
@@ -19,8 +19,8 @@ everything from there on is: joint position motors with the URDF's effort limits
 fingers closed by force (velocity motors whose force limit is the grip force).
 
 Floating hand. ``model.data.physics``'s floating hand URDF (its base inertial frame is
-the hand link frame, DESIGN §10), driven by a ``JOINT_FIXED`` constraint to the world
-whose orientations are passed by keyword (DESIGN §10); reachability is not a question,
+the hand link frame, docs/design.md §10), driven by a ``JOINT_FIXED`` constraint to the world
+whose orientations are passed by keyword (docs/design.md §10); reachability is not a question,
 collisions are checked the same way.
 """
 
@@ -56,7 +56,7 @@ IK_SEEDS = (
 
 @dataclass(frozen=True)
 class ControlConfig:
-    """The grasp protocol (DESIGN §7). Distances in m, times in simulated s, forces in N."""
+    """The grasp protocol (docs/design.md §7). Distances in m, times in simulated s, forces in N."""
 
     pregrasp: float = 0.1
     approach_time: float = 0.8

@@ -9,7 +9,7 @@ are placed on the table in front of the robot, ``x`` in ~[0.45, 0.62].
 The object is a dynamic body (never welded): its collision shape is the cached convex
 decomposition (one compound of convex pieces), its visual shape the true mesh (so the
 camera sees cavities and handles as they are), mass and friction from ``object.json``,
-inertia from the mesh. PyBullet's base pose is the *inertial* frame (DESIGN §10); the
+inertia from the mesh. PyBullet's base pose is the *inertial* frame (docs/design.md §10); the
 object-frame pose is recovered by undoing the centre-of-mass offset.
 
 pybullet is imported where a scene is made (STYLE §6).
@@ -198,7 +198,7 @@ class Scene:
             localInertiaDiagonal=hobj.inertia.tolist(),
             **kw,
         )
-        # The base pose is the inertial frame's (DESIGN §10): set it explicitly.
+        # The base pose is the inertial frame's (docs/design.md §10): set it explicitly.
         p.resetBasePositionAndOrientation(self.body, com_world.tolist(), _xyzw(pose[:3, :3]), **kw)
         self.object = hobj
         return self.body

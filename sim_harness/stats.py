@@ -1,4 +1,4 @@
-"""Significance (DESIGN §7): paired t-tests over object-task pairs, Holm-Bonferroni
+"""Significance (docs/design.md §7): paired t-tests over object-task pairs, Holm-Bonferroni
 corrected over the family of comparisons made for one metric.
 
 Input is a per-pair table per method, ``{method: {(object, task): value}}`` (e.g.

@@ -1,5 +1,5 @@
 """The contact term of the ranking in the simulation protocol: the same PyBullet trials
-(Franka Panda, DESIGN §7) with the paper's ranking and with ``S + λA − γθ``, paired.
+(Franka Panda, docs/design.md §7) with the paper's ranking and with ``S + λA − γθ``, paired.
 
     make data-val data-test
     .venv/bin/python experiments/2026-12-17_contact_term/sim_contact.py \

@@ -1,4 +1,4 @@
-"""Grasp-label files in ACRONYM's HDF5 layout (DESIGN §6), so that our labels and the
+"""Grasp-label files in ACRONYM's HDF5 layout (docs/design.md §6), so that our labels and the
 real ACRONYM files load through one reader.
 
 Layout (the ACRONYM fields first, then ours)::
@@ -18,7 +18,7 @@ Layout (the ACRONYM fields first, then ours)::
     attrs: region_names (our ``REGIONS``, so indices survive a vocabulary change),
            complete (False while a labelling run is still writing)
 
-``grasps/transforms`` place the hand base; the grasp centre (DESIGN §2) is
+``grasps/transforms`` place the hand base; the grasp centre (docs/design.md §2) is
 ``HAND_DEPTH`` further along the approach axis (``geometry.base_to_centre``).
 """
 from __future__ import annotations
@@ -78,7 +78,7 @@ class GraspSet:
 
     @property
     def centres(self) -> np.ndarray:
-        """``(M, 4, 4) float64`` grasp-centre poses (DESIGN §2 convention)."""
+        """``(M, 4, 4) float64`` grasp-centre poses (docs/design.md §2 convention)."""
         return base_to_centre(self.transforms_base)
 
 

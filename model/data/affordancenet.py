@@ -1,4 +1,4 @@
-"""Reader for 3D AffordanceNet records, mapped onto our affordance regions (DESIGN §4).
+"""Reader for 3D AffordanceNet records, mapped onto our affordance regions (docs/design.md §4).
 
 The dataset ships pickles holding a list of dicts::
 
@@ -40,7 +40,7 @@ AFFORDANCE_TO_REGION: dict[str, str] = {
     "contain": "rim",
 }
 #: Per semantic class overrides of ``AFFORDANCE_TO_REGION``. A bottle pours through its
-#: neck, which our vocabulary calls ``spout`` (DESIGN §4). 3D AffordanceNet has no
+#: neck, which our vocabulary calls ``spout`` (docs/design.md §4). 3D AffordanceNet has no
 #: kettle or teapot class; add rows here for datasets that do.
 CLASS_OVERRIDES: dict[str, dict[str, str]] = {
     "Bottle": {"pourable": "spout"},

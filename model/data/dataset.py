@@ -1,6 +1,6 @@
 """Training data: (object, view) pairs with per-point region, stability and pose targets.
 
-Targets follow Contact-GraspNet's contact-based assignment (DESIGN §6): every stable
+Targets follow Contact-GraspNet's contact-based assignment (docs/design.md §6): every stable
 grasp (``object_in_gripper = 1``) has two finger contacts; an observed point with a
 stable contact within ``contact_radius`` is a positive query and takes the grasp of
 the nearest such contact (either finger: the frame is the same grasp, the 180° flip
@@ -31,7 +31,7 @@ Each item is one view, downsampled to ``num_points``:
   per item, and the random density is part of the augmentation.
 
 Both pad by repetition when a view has fewer points. Then the cloud is centred on its
-centroid (the model's input convention, DESIGN §2) and, when augmenting, turned by a
+centroid (the model's input convention, docs/design.md §2) and, when augmenting, turned by a
 random rotation about the vertical axis plus a small tilt; every pose target is turned
 with it.
 """
@@ -70,7 +70,7 @@ SET_RADIUS = 0.015
 
 @dataclass
 class Augmentation:
-    """Per-item augmentation (DESIGN §5).
+    """Per-item augmentation (docs/design.md §5).
 
     dropout : each item drops a fraction of its view's points drawn from [0, dropout]
     noise_std : Gaussian noise on every coordinate (m)

@@ -1,18 +1,18 @@
-"""Real ACRONYM grasp files (with their ShapeNetSem meshes) -> object folders (DESIGN §3).
+"""Real ACRONYM grasp files (with their ShapeNetSem meshes) -> object folders (docs/design.md §3).
 
 An ACRONYM file holds the grasps of one mesh: ``object/file`` names the mesh (a
 ShapeNetSem model, ``meshes/<Class>/<id>.obj``), ``object/scale`` scales it, and
 ``grasps/transforms`` are hand-base poses in the frame of the *scaled* mesh. That
 frame is the ShapeNetSem model's own: ACRONYM neither centres nor re-orients it, and
 the model sits wherever its author left it. Our objects are z up, resting on ``z = 0``
-(DESIGN §3), so each import applies one rigid placement ``T`` to the mesh *and* to every
+(docs/design.md §3), so each import applies one rigid placement ``T`` to the mesh *and* to every
 grasp (``G' = T @ G``):
 
 1. turn the model's up axis (``up``, +z for most ShapeNetSem models) onto +z;
 2. shift it so its bounding box is centred on ``x = y = 0`` with its lowest point on
    ``z = 0``.
 
-ACRONYM's transforms already follow our hand-base convention (DESIGN §2: the Panda
+ACRONYM's transforms already follow our hand-base convention (docs/design.md §2: the Panda
 hand base, ``+z`` approach, ``+x`` closing; the grasp centre ``HAND_DEPTH`` along
 ``+z``), so nothing else changes. ``T`` is kept in ``object.json`` (``source``) and in
 the grasp file's attributes, so a result can be mapped back to the ACRONYM frame with

@@ -1,5 +1,5 @@
 """A labelled object: one rigid mesh whose faces carry affordance regions, and its folder
-format on disk (DESIGN §3)::
+format on disk (docs/design.md §3)::
 
     mug_0007/
       object.json   {"name", "category", "seed", "mass", "friction", "regions": {...}}

@@ -1,7 +1,7 @@
-"""Procedural household objects in the paper's ten categories (DESIGN §6).
+"""Procedural household objects in the paper's ten categories (docs/design.md §6).
 
 Every object is one watertight mesh in metres, z up, resting on ``z = 0`` with its body
-axis on ``x = y = 0``, and every face carries an affordance region (DESIGN §4):
+axis on ``x = y = 0``, and every face carries an affordance region (docs/design.md §4):
 
 - Bodies are revolved profiles (a lathe) with real wall thickness: the outer wall, a
   rounded lip, the inner wall offset inwards by the wall thickness, and an inner floor.
@@ -103,7 +103,7 @@ def _spec(category: str, seed: int) -> ObjectSpec:
     return ObjectSpec(object_name(category, seed), category, seed)
 
 
-#: The 50 unseen objects of the simulation protocol (DESIGN §7), fixed forever. Ordered
+#: The 50 unseen objects of the simulation protocol (docs/design.md §7), fixed forever. Ordered
 #: round-robin over the categories so that any prefix is balanced.
 TEST_SET: tuple[ObjectSpec, ...] = tuple(
     _spec(c, TEST_SEED_START + i) for i in range(TEST_PER_CATEGORY) for c in CATEGORIES

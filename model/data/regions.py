@@ -1,4 +1,4 @@
-"""The affordance-region vocabulary (DESIGN §4). Indices are stable: they are stored in
+"""The affordance-region vocabulary (docs/design.md §4). Indices are stable: they are stored in
 label files and are the network's output channels."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Point-cloud subsampling (DESIGN §2: clouds are downsampled to ``N`` points by farthest
+"""Point-cloud subsampling (docs/design.md §2: clouds are downsampled to ``N`` points by farthest
 point sampling, paper eq. 4)."""
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """Partial views: single-view depth renders of a labelled object on a table, back-projected
-to clouds with per-point region labels and sensor noise (DESIGN §6).
+to clouds with per-point region labels and sensor noise (docs/design.md §6).
 
 Camera convention (OpenCV): ``camera_T`` is camera-to-world, the camera looks along its
 ``+z``, ``+x`` points right in the image and ``+y`` down. Pixel ``(u, v)`` (column, row)
