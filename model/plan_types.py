@@ -14,7 +14,12 @@ from .data.regions import REGIONS
 @dataclass
 class PlanItem:
     """One request. ``points (M, 3) float32`` in any frame; ``up (3,)`` the support
-    normal in that frame (default ``+z``)."""
+    normal in that frame (default ``+z``); ``refine`` turns the task-conditioned
+    refinement off when False.
+
+    ``mode`` is a research setting: ``igsf`` (the default) is the full model, the others
+    are the paper's baselines (:mod:`model.baselines`), kept for the benchmark; a robot
+    wants the default."""
 
     points: np.ndarray
     task: str
@@ -34,7 +39,7 @@ class PlanOutput:
     widths, stability, affordance, scores : (K,) float64
     contact_angles : (K,) float64, degrees between the closing axis and the observed
         surface at the contacts (``model.contacts``); ``scores`` of the ``igsf`` mode are
-        ``S + λA − γθ`` with it
+        ``S + λA − γθ`` with it (``model.pipeline.ranking``), a baseline's its own
     refined, collision_free, inside : (K,) bool
     points : (N, 3) float32, the downsampled cloud the maps refer to
     task_map : (N,) float32; region_probs : (N, R) float32 or None

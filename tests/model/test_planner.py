@@ -101,13 +101,14 @@ def test_degenerate_clouds_give_no_grasps_and_a_reason(planner, pts, reason):
 def test_more_queries_give_more_candidates_and_every_grasp_stays_feasible(cloud):
     import torch
 
+    from model.pipeline.preprocess import downsample
     from model.planner import Planner
 
     seen = {}
     for q in (256, 1024):
         pl = Planner.random_init("compact", seed=0, num_queries=q)
         with torch.no_grad():
-            sub = pl._downsample(cloud)
+            sub = downsample(cloud, pl.num_points)
             seen[q] = pl.net(torch.from_numpy(sub - sub.mean(0))[None], fps_ordered=True,
                              num_queries=pl.num_queries).grasp_centres.shape[1]
         out = pl.plan(cloud, "grasp", mode="stability_only", refine=False, num_grasps=5)
@@ -117,7 +118,7 @@ def test_more_queries_give_more_candidates_and_every_grasp_stays_feasible(cloud)
     # 256 is an FPS prefix of 1024: the first 256 candidates are the same grasps.
     a, b = (Planner.random_init("compact", seed=0, num_queries=q) for q in (256, 1024))
     with torch.no_grad():
-        pts = a._downsample(cloud)
+        pts = downsample(cloud, a.num_points)
         sub = torch.from_numpy(pts - pts.mean(0))[None]
         ca = a.net(sub, fps_ordered=True, num_queries=256).grasp_centres
         cb = b.net(sub, fps_ordered=True, num_queries=1024).grasp_centres[:, :256]

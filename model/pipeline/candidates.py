@@ -1,0 +1,53 @@
+"""Stage 3, candidates: the cloud's :class:`Scene` (its task map from the ontology, the
+feasibility constraints) and the grasp field's candidates with what the ranking reads
+of them: ``S(G)`` from the network, ``A(G)`` from the task map, and ``θ(G)`` when the
+ranking weighs it (docs/design.md §5)."""
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+
+from ..geometry import MAX_OPENING, canonical_quat, quat_to_matrix
+from .types import Candidates, NetworkOutput, Prepared, Scene
+
+
+def task_map(ontology, probs: Optional[np.ndarray], task: str) -> Optional[np.ndarray]:
+    """``A_T`` per point over the targets that count on this object ("first present
+    region wins", judged from the predicted region mass); None without region
+    probabilities."""
+    if probs is None:
+        return None
+    present = ontology.present_regions(probs)
+    return np.asarray(ontology.task_map(probs, task, present_regions=present),
+                      dtype=np.float32)
+
+
+def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, hand,
+               up: Optional[np.ndarray] = None, with_normals: bool = False) -> Scene:
+    """The scene of one cloud; ``with_normals`` estimates its surface normals (for a
+    ranking that weighs the contact angle)."""
+    from ..contacts import estimate_normals
+    from ..refine import Constraints
+
+    pts = prepared.points
+    tmap = task_map(ontology, net.region_probs, task)
+    return Scene(points=pts, centroid=prepared.centroid, task=task, task_map=tmap,
+                 region_probs=net.region_probs, refine_params=ontology.refine_params(task),
+                 constraints=Constraints(pts, hand, up=up),
+                 normals=estimate_normals(pts) if with_normals else None)
+
+
+def network_candidates(scene: Scene, net: NetworkOutput) -> Candidates:
+    """One candidate per grasp-field query: its pose (canonical quaternion), predicted
+    width (the full opening without a width head) and stability, ``A(G)``, and ``θ(G)``
+    when the scene has normals."""
+    q = canonical_quat(net.quats.astype(np.float64))
+    poses = np.tile(np.eye(4), (len(q), 1, 1))
+    poses[:, :3, :3] = quat_to_matrix(q)
+    poses[:, :3, 3] = net.centres
+    w = net.widths if net.widths is not None else np.full(len(q), MAX_OPENING)
+    return Candidates(poses=poses, widths=w, stability=net.stability,
+                      affordance=scene.affordance(poses, w),
+                      contact_angles=(scene.contact_angles(poses)
+                                      if scene.normals is not None else None))

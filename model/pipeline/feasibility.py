@@ -1,0 +1,55 @@
+"""Stage 6, feasibility: of the checked candidates, the ones that satisfy every
+constraint (collision-free with the hand, centre inside the cloud's convex hull, above
+the support plane; :class:`model.refine.Constraints`), best first by their final score,
+with near-duplicates suppressed (docs/design.md §5)."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..geometry import rotation_angle_between
+from .types import Candidates, Checked, Scene, Selection
+
+
+def distinct(poses: np.ndarray, order: np.ndarray, k: int, min_dist: float = 0.01,
+             min_angle_deg: float = 15.0) -> list[int]:
+    """Greedy non-maximum suppression over ``order``: keep a grasp unless an already kept
+    one is within ``min_dist`` and ``min_angle_deg`` (symmetric about the approach);
+    at most ``k``."""
+    kept: list[int] = []
+    lim = np.deg2rad(min_angle_deg)
+    for i in order:
+        if len(kept) == k:
+            break
+        if kept:
+            kp = poses[kept]
+            near = np.linalg.norm(kp[:, :3, 3] - poses[i, :3, 3], axis=1) < min_dist
+            if near.any():
+                ang = rotation_angle_between(kp[near, :3, :3], poses[i, :3, :3][None])
+                if (ang < lim).any():
+                    continue
+        kept.append(int(i))
+    return kept
+
+
+def select_feasible(checked: Checked, num_grasps: int) -> Selection:
+    """Up to ``num_grasps`` feasible, distinct grasps, best first; the reason when there
+    are fewer."""
+    c = checked.candidates
+    order = np.argsort(-c.scores, kind="stable")
+    order = order[checked.feasible[order]]
+    keep = distinct(c.poses, order, num_grasps)
+    reason = checked.reason
+    if len(keep) < num_grasps and reason is None:
+        reason = (f"{len(keep)} feasible distinct grasps of {len(c)} candidates "
+                  "(the rest collide with the cloud, lie outside it or approach from "
+                  "below the support plane)")
+    return Selection(checked, np.asarray(keep, dtype=int), reason)
+
+
+def select_unfiltered(ranked: Candidates, scene: Scene, num_grasps: int) -> Selection:
+    """The first ``num_grasps`` of ``ranked`` as they are, each with all three flags
+    tested (for a baseline that is reported as drawn, such as ``random``)."""
+    fl = scene.constraints.check(ranked.poses)
+    checked = Checked(ranked, np.zeros(len(ranked), bool), fl["collision_free"],
+                      fl["inside"], fl["above_support"], reason=ranked.reason)
+    return Selection(checked, np.arange(len(ranked))[:num_grasps], checked.reason)

@@ -1,0 +1,53 @@
+"""Stage 4, ranking: one score per candidate, and the candidates best first.
+
+The full model's score is :func:`ranking_score`, ``S(G) + λ·A(G) − γ·θ(G)`` (paper eq. 5
+with the antipodal term of :mod:`model.contacts`). The refinement stage scores the
+grasps it moves again with the same function, after it has measured their ``A(G)`` (and
+``θ(G)``) anew, so every term here must be a function of the :class:`Candidates` record.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Callable
+
+import numpy as np
+
+from .types import Candidates
+
+#: λ, the weight of the task affordance A in the full model's ranking.
+DEFAULT_LAM = 1.0
+
+#: γ, per degree of contact angle θ, in the full model's ranking. 0 by default (the
+#: paper's ``S + λA``); set per planner (``Planner(antipodal_weight=...)``). Its measured
+#: effect: docs/results.md.
+ANTIPODAL_WEIGHT = 0.0
+
+Scorer = Callable[[Candidates], np.ndarray]
+
+
+def ranking_score(c: Candidates, *, lam: float, gamma: float) -> np.ndarray:
+    """``S + λ·A − γ·θ`` of each candidate ``(K,)``, float64. ``θ`` counts only when the
+    candidates carry it (the planner measures it only for ``γ > 0``)."""
+    score = c.stability + lam * c.affordance
+    if c.contact_angles is not None:
+        score = score - gamma * c.contact_angles
+    return score
+
+
+def full_scorer(lam: float, gamma: float) -> Scorer:
+    """The full model's scorer with weights ``λ`` and ``γ``."""
+    def score(c: Candidates) -> np.ndarray:
+        return ranking_score(c, lam=lam, gamma=gamma)
+
+    return score
+
+
+def best_first(scores: np.ndarray) -> np.ndarray:
+    """Indices of ``scores`` from the highest down; ties keep their order."""
+    return np.argsort(-scores, kind="stable")
+
+
+def rank(c: Candidates, score: Scorer) -> Candidates:
+    """The candidates scored by ``score`` and sorted best first."""
+    s = score(c)
+    return replace(c, scores=s).take(best_first(s))

@@ -1,0 +1,88 @@
+"""Stage 5, refinement: the task-conditioned refinement of the ranked candidates
+(:func:`model.refine.refine`, docs/design.md §5.4) and the constraint flags of every
+candidate examined.
+
+The candidates are taken best first, ``chunk`` at a time, until the chunks seen hold
+``num_grasps`` feasible grasps that survive the feasibility stage's suppression of
+near-duplicates, or every candidate has been seen. A usual request touches one or two
+chunks, and an object whose best-scored grasps all collide (a bottle too wide for the
+hand at its body) still gets the feasible ones further down the list. The refinement
+checks the constraints itself (it backs a step off when the moved grasp breaks one), so
+the flags come out of this stage either way; the feasibility stage applies them.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Optional
+
+import numpy as np
+
+from ..refine import NO_REGION_REASON, Region, RefineParams, refine, task_region
+from .feasibility import distinct
+from .ranking import Scorer, best_first
+from .types import Candidates, Checked, Scene
+
+
+def refine_and_check(ranked: Candidates, scene: Scene, *, params: Optional[RefineParams],
+                     score: Scorer, num_grasps: int, chunk: int) -> Checked:
+    """Refine (with ``params``; None: no refinement) and flag the ``ranked`` candidates
+    (best first) chunk by chunk until enough are feasible. A refined grasp is scored
+    again with ``score``."""
+    reason = ranked.reason
+    region = None
+    if params is not None:  # one clustering for every chunk; no region, nothing to refine
+        region = task_region(scene.points, scene.task_map, params)
+        if region is None:
+            params = None
+            reason = reason or NO_REGION_REASON
+    step = max(1, chunk)
+    parts: list[Checked] = []
+    n_ok = 0
+    for s0 in range(0, len(ranked), step):
+        cands = ranked.take(slice(s0, s0 + step))
+        part = (_refine_chunk(cands, scene, params, region, score) if params is not None
+                else _check_chunk(cands, scene))
+        parts.append(part)
+        n_ok += int(part.feasible.sum())
+        if n_ok >= num_grasps and _enough_distinct(parts, num_grasps):
+            break
+    if not parts:
+        z = np.zeros(0, bool)
+        return Checked(ranked, z, z, z, z, reason=reason)
+    return Checked.concat(parts, reason)
+
+
+def _check_chunk(cands: Candidates, scene: Scene) -> Checked:
+    fl = scene.constraints.check(cands.poses, lazy=True)
+    return Checked(cands, np.zeros(len(cands), bool), fl["collision_free"], fl["inside"],
+                   fl["above_support"])
+
+
+def _refine_chunk(cands: Candidates, scene: Scene, params: RefineParams, region: Region,
+                  score: Scorer) -> Checked:
+    w = cands.widths
+
+    def affordance_of(poses, idx):
+        return scene.affordance(poses, w[idx])
+
+    r = refine(cands.poses, cands.stability, scene.points, scene.task_map, scene.constraints,
+               params, affordance=affordance_of, current_affordance=cands.affordance,
+               region=region)
+    moved = r.refined
+    aff, theta = cands.affordance, cands.contact_angles
+    if moved.any():  # only the moved grasps have a new A(G) (and θ, if ranked)
+        aff = aff.copy()
+        aff[moved] = scene.affordance(r.poses[moved], w[moved])
+        if theta is not None:
+            theta = theta.copy()
+            theta[moved] = scene.contact_angles(r.poses[moved])
+    out = replace(cands, poses=r.poses, affordance=aff, contact_angles=theta)
+    out = replace(out, scores=score(out))
+    return Checked(out, moved, r.collision_free, r.inside, r.above_support)
+
+
+def _enough_distinct(parts: list[Checked], num_grasps: int) -> bool:
+    """Whether the feasible grasps of ``parts`` hold ``num_grasps`` distinct ones."""
+    poses = np.concatenate([p.candidates.poses[p.feasible] for p in parts])
+    scores = np.concatenate([p.candidates.scores[p.feasible] for p in parts])
+    return len(distinct(poses, best_first(scores), num_grasps)) >= num_grasps

@@ -1,0 +1,186 @@
+"""The records passed from one planner stage to the next (NumPy only).
+
+Frames: every pose and point here is in the *centred* cloud frame (the input frame
+shifted by ``Prepared.centroid``) until the response stage moves the answer back.
+Poses are ``(K, 4, 4)`` grasp-centre transforms (docs/design.md §2: ``+z`` approach,
+``+x`` closing).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Callable, Optional
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from ..gripper import PandaHand
+    from ..plan_types import PlanItem
+    from ..refine import Constraints, RefineParams
+
+
+@dataclass
+class Prepared:
+    """preprocess → network: one cloud as the network sees it."""
+
+    points: np.ndarray    # (N, 3) float32: downsampled to the network's N, centred
+    centroid: np.ndarray  # (3,) float32: what was subtracted (added back in the response)
+    fps_ordered: bool     # the raw cloud had at least N points, so ``points`` is in FPS order
+    ms: float = 0.0       # time spent preparing it
+
+
+@dataclass
+class NetworkOutput:
+    """network → candidates: one cloud's predictions, one row per grasp-field query."""
+
+    centres: np.ndarray                 # (Q, 3) grasp centres
+    quats: np.ndarray                   # (Q, 4) wxyz, not yet canonical
+    stability: np.ndarray               # (Q,) S(G) in [0, 1] (sigmoid of the logits)
+    widths: Optional[np.ndarray]        # (Q,) predicted opening, or None (no width head)
+    region_probs: Optional[np.ndarray]  # (N, R) P(region | point), or None (no affordance)
+
+
+@dataclass
+class Scene:
+    """What every stage after the network knows of one cloud.
+
+    ``task_map (N,)`` is ``A_T`` per point (None without an affordance head);
+    ``refine_params`` the task's region threshold, clustering and refinement settings
+    (from the ontology); ``constraints`` tests the feasibility conditions against
+    ``points``; ``normals`` are the cloud's surface normals when the ranking uses the
+    contact angle θ (None otherwise: then only the answer's grasps get a θ, in the
+    response stage).
+    """
+
+    points: np.ndarray
+    centroid: np.ndarray
+    task: str
+    task_map: Optional[np.ndarray]
+    region_probs: Optional[np.ndarray]
+    refine_params: "RefineParams"
+    constraints: "Constraints"
+    normals: Optional[np.ndarray] = None
+
+    @property
+    def hand(self) -> "PandaHand":
+        return self.constraints.hand
+
+    def affordance(self, poses: np.ndarray, widths: np.ndarray) -> np.ndarray:
+        """``A(G)``: the mean task affordance of the cloud points between the finger pads
+        of each grasp (opened to its width, at least 1 cm); 0 with no point there or no
+        task map."""
+        if self.task_map is None or len(poses) == 0:
+            return np.zeros(len(poses))
+        mask = self.hand.points_between_fingers(poses, self.points,
+                                                width=np.maximum(widths, 0.01))
+        cnt = mask.sum(1)
+        held = mask.astype(np.float32) @ np.asarray(self.task_map, dtype=np.float32)
+        return np.where(cnt > 0, held / np.maximum(cnt, 1), 0.0)
+
+    def contact_angles(self, poses: np.ndarray) -> np.ndarray:
+        """``θ(G)`` in degrees (:func:`model.contacts.contact_angles`), with the scene's
+        normals when it has them."""
+        from ..contacts import contact_angles
+
+        return contact_angles(self.hand, poses, self.points, self.normals)
+
+
+@dataclass
+class Candidates:
+    """candidates → ranking → refinement: grasps and what the ranking reads of them.
+
+    ``contact_angles`` is None when the ranking does not use θ; ``scores`` is None until
+    the ranking stage sets it. ``reason`` says why there are few or none, when known.
+    """
+
+    poses: np.ndarray                           # (K, 4, 4)
+    widths: np.ndarray                          # (K,)
+    stability: np.ndarray                       # (K,) S(G)
+    affordance: np.ndarray                      # (K,) A(G)
+    contact_angles: Optional[np.ndarray] = None  # (K,) θ(G), degrees
+    scores: Optional[np.ndarray] = None          # (K,) the ranking score
+    reason: Optional[str] = None
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    def take(self, idx) -> "Candidates":
+        """The candidates at ``idx`` (an index array or a slice), in that order."""
+        def pick(a):
+            return None if a is None else a[idx]
+
+        return replace(self, poses=self.poses[idx], widths=self.widths[idx],
+                       stability=self.stability[idx], affordance=self.affordance[idx],
+                       contact_angles=pick(self.contact_angles), scores=pick(self.scores))
+
+    @staticmethod
+    def empty() -> "Candidates":
+        return Candidates(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0), np.zeros(0))
+
+
+@dataclass
+class Checked:
+    """refinement → feasibility: the candidates that were examined, best first by their
+    score before refinement, with the constraint flags of their (possibly refined) poses.
+    ``collision_free`` is tested only where the cheaper two flags hold (see
+    :meth:`model.refine.Constraints.check`), so ``feasible`` is exact either way."""
+
+    candidates: Candidates
+    refined: np.ndarray         # (K,) bool: the refinement moved it
+    collision_free: np.ndarray  # (K,) bool
+    inside: np.ndarray          # (K,) bool: centre inside the cloud's convex hull
+    above_support: np.ndarray   # (K,) bool
+    reason: Optional[str] = None
+
+    def __len__(self) -> int:
+        return len(self.candidates)
+
+    @property
+    def feasible(self) -> np.ndarray:
+        return self.collision_free & self.inside & self.above_support
+
+    @staticmethod
+    def concat(parts: list["Checked"], reason: Optional[str]) -> "Checked":
+        """One record of ``parts`` (at least one), in order."""
+        cs = [p.candidates for p in parts]
+
+        def cat(name):
+            arrs = [getattr(c, name) for c in cs]
+            return None if arrs[0] is None else np.concatenate(arrs)
+
+        cands = Candidates(np.concatenate([c.poses for c in cs]), cat("widths"),
+                           cat("stability"), cat("affordance"), cat("contact_angles"),
+                           cat("scores"), cs[0].reason)
+        return Checked(cands, *(np.concatenate([getattr(p, f) for p in parts])
+                                for f in ("refined", "collision_free", "inside",
+                                          "above_support")), reason=reason)
+
+
+@dataclass
+class Selection:
+    """feasibility → response: the answer's rows of ``checked``, best first."""
+
+    checked: Checked
+    keep: np.ndarray  # (k,) int indices into ``checked``
+    reason: Optional[str] = None
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """How one planner mode fills the stages (the full model, or a research baseline of
+    :mod:`model.baselines`).
+
+    ``propose(scene, item)`` makes the candidates (None: the network's grasp field);
+    ``score(candidates)`` ranks them (None: the planner's ``S + λA − γθ``);
+    ``refine`` whether the task-conditioned refinement runs; ``feasible_only`` whether
+    the answer keeps only feasible, distinct grasps (False: the ranked candidates as
+    drawn, with their flags); ``needs_affordance`` whether the mode needs the network's
+    affordance head.
+    """
+
+    name: str
+    summary: str
+    propose: Optional[Callable[[Scene, "PlanItem"], Candidates]] = None
+    score: Optional[Callable[[Candidates], np.ndarray]] = None
+    refine: bool = False
+    feasible_only: bool = True
+    needs_affordance: bool = False
