@@ -6,11 +6,9 @@ lies inside the friction cone at each, i.e. the angle between the closing axis a
 surface normal there stays below ``atan(μ)`` (the test that proposes the label
 candidates, ``model.data.antipodal``). The object's friction is not in the cloud, so the
 planner cannot apply that cut, but it can prefer grasps whose contact angle is small
-(``Planner(antipodal_weight=γ)``, the ranking ``S + λA − γθ``). Measured, that raises
-label-matching precision and lowers the share of top grasps that hold in the label
-physics, most on heavy objects, while the Panda trials of the simulation protocol succeed
-more often; it is off by default (benchmarks/results/planner_contact.md,
-sim_contact_*.md). Every answer reports θ of its grasps.
+(``Planner(antipodal_weight=γ)``, the ranking ``S + λA − γθ`` of
+``model.pipeline.ranking``). It is off by default (its measured effect:
+docs/results.md); every answer reports θ of its grasps.
 
 :func:`contact_angles` estimates the angle from the cloud alone. For each grasp it takes
 the cloud points in the closing region at full opening; on each side of the grasp centre
@@ -19,10 +17,6 @@ finger pad touches first; their normals (:func:`estimate_normals`, PCA over the 
 nearest neighbours, unsigned) against the closing axis give the side's angle, and the
 grasp's angle is the mean over the sides that have points. A partial view often shows
 one side only; a grasp with nothing between its fingers gets 90°.
-
-On the 50 validation objects (750 plans of the shipped v3 weights) the top grasp matched
-a labelled stable grasp in 0.98 of the plans with a contact angle below 10°, 0.94 at
-10-20°, 0.74 at 20-30° and 0.55-0.61 above 30°.
 
 NumPy and SciPy only; no randomness.
 """

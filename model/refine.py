@@ -1,4 +1,4 @@
-"""Deterministic task-conditioned refinement (DESIGN §5.4, paper eqs. 14-16).
+"""Deterministic task-conditioned refinement (docs/design.md §5.4, paper eqs. 14-16).
 
 1. Threshold the task map, ``A_T(p) >= θ`` (eq. 14), cluster the surviving points with
    DBSCAN and take the cluster holding the most affordance mass; its affordance-weighted
@@ -20,11 +20,8 @@
    toward it can carry a grasp off the very region it should reach; such a step is
    backed off like an infeasible one. A candidate that already holds the region
    (``A(G) >= settled``, by default the threshold θ) is left where it is: moving it
-   toward the centroid gains nothing for the task and costs stability. On the 50 test
-   objects (500 plans) refining every stable candidate cost 5 points of top-1 precision
-   (0.822 unrefined, 0.774) and 2.5 points of true-mesh collision-freeness for 1 point
-   of task alignment; with the gate the precision is 0.808 and task alignment 0.846
-   (0.840 unrefined).
+   toward the centroid gains nothing for the task and costs stability (the gate's
+   measured effect: docs/results.md).
 
 No randomness anywhere: same input, same output.
 """
