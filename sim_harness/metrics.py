@@ -1,14 +1,21 @@
-"""The paper's metrics, exactly as DESIGN §7 defines them, per trial and per object-task pair.
+"""The paper's metrics, exactly as docs/design.md §7 defines them, per trial and per
+object-task pair.
 
 - GSR: % of trials where the object ends >= 0.1 m above its start and still touches
-  both fingers after the 5 s hold. Here ``success``: rise >= ``lift_height -
-  rise_tolerance`` (5 mm, the IK tolerance the arm reaches its targets with) and both
-  finger links in contact.
+  both fingers after the 5 s hold. Here ``success``: the shared success rule
+  (``model.data.success``, the labels' too) says lifted level: both finger links in
+  contact, the object rose >= 95 % of the hand's rise and >= ``lift_height -
+  rise_tolerance`` (5 mm, the IK tolerance the arm reaches its targets with), and it
+  turned in the hand by at most 20°.
 - TA: % of trials whose finger-object contacts at closing fall in the task's target
   region (ground-truth face labels). Here ``task_aligned``: both fingers touch, and the
   region each finger touches (largest total normal force over its contact points,
-  ``model.data.physics.touched_regions_from_contacts``) is a target region of the task
-  on this object.
+  ``model.data.success.touched_regions_from_contacts``) is a target region of the task
+  on this object. The headline TA.
+- TA (paper's definition), ``task_aligned_paper``: the gripper mesh at the executed grasp
+  pose, fingers at the width they closed to, intersects a ground-truth target face
+  (``gripper_meets_regions``). Looser than ours (one finger or the palm on the region is
+  enough); reported beside it so that Table 3 compares like for like.
 - INSIDE: % of trials whose grasp centre lies inside the object's mesh boundary (its
   convex hull). Here ``inside``: the executed grasp (else the top returned one), in the
   object frame at the start pose, inside the hull to within ``INSIDE_TOLERANCE`` (2 mm,
@@ -26,7 +33,7 @@
   the target region (the nearest one when several count).
 
 Target regions come from the ontology (``model/ontology.json``, read as data): per task an
-ordered list; mode ``first_present`` keeps the first one the object carries (DESIGN §4),
+ordered list; mode ``first_present`` keeps the first one the object carries (docs/design.md §4),
 mode ``any`` keeps every one it carries. A pair whose object carries none of its task's
 regions has no TA, pose MSE or precision (NaN, left out of the means).
 
@@ -46,7 +53,7 @@ import numpy as np
 
 from model.data.regions import REGIONS
 
-#: DESIGN §4's table, used when no ontology file is found.
+#: docs/design.md §4's table, used when no ontology file is found.
 DEFAULT_ONTOLOGY = {
     "pour": {"targets": ["spout", "rim"], "mode": "first_present"},
     "handover": {"targets": ["handle", "body"], "mode": "first_present"},
@@ -56,7 +63,7 @@ DEFAULT_ONTOLOGY = {
 }
 PRECISION_THRESHOLDS = (0.01, 0.03, 0.05, 0.10)
 #: Per-pair metrics in percent, then the per-pair means over successful trials.
-PERCENT_METRICS = ("gsr", "ta", "inside", "kinematic_validity")
+PERCENT_METRICS = ("gsr", "ta", "ta_paper", "inside", "kinematic_validity")
 
 
 def default_ontology_path() -> Path:
@@ -68,12 +75,12 @@ class TaskTable:
     """Task -> ordered target regions and how to pick among them."""
 
     tasks: dict[str, dict]
-    source: str = "DESIGN §4 (built-in)"
+    source: str = "docs/design.md §4 (built-in)"
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> "TaskTable":
         """Read an ontology JSON (``{"tasks": {name: {"targets": [...], "mode": ...}}}``,
-        or ``{name: [regions...]}``); the default file, else DESIGN §4's table."""
+        or ``{name: [regions...]}``); the default file, else docs/design.md §4's table."""
         p = Path(path) if path is not None else default_ontology_path()
         if not p.is_file():
             if path is not None:
@@ -124,6 +131,32 @@ def task_aligned(touched: Sequence[str | None], targets: Sequence[str]) -> bool:
     if not targets or len(touched) != 2:
         return False
     return all(r is not None and r in targets for r in touched)
+
+
+#: How far (m) each finger is pushed past the width it closed to when the hand mesh is
+#: tested against the target faces: closed fingers rest *on* the surface, and a contact
+#: that the simulator resolved to zero depth must still count as touching.
+PAPER_TA_SQUEEZE = 0.002
+
+
+def gripper_meets_regions(hand, pose: np.ndarray, width: float, obj, targets: Sequence[str],
+                          squeeze: float = PAPER_TA_SQUEEZE) -> bool:
+    """TA as the paper defines it: the gripper mesh at the grasp pose intersects the
+    ground-truth target faces. ``pose (4, 4)`` grasp centre in the object frame, ``width``
+    the opening the fingers closed to (m), ``obj`` the ``LabelledObject`` whose face labels
+    are the ground truth, ``hand`` a ``model.gripper.PandaHand``. Unlike ``task_aligned``
+    it counts any part of the hand on any target face, even with the other finger, or the
+    palm, elsewhere."""
+    if not targets:
+        return False
+    w = max(float(width) - 2.0 * squeeze, 0.0)
+    for region in targets:
+        if region not in obj.regions:
+            continue
+        if bool(hand.collides_with_mesh(np.asarray(pose, dtype=np.float64), obj.region_mesh(region),
+                                        width=w, surface_samples=256)[0]):
+            return True
+    return False
 
 
 #: How far outside the hull (m) a grasp centre still counts as inside (see INSIDE above).
@@ -181,7 +214,7 @@ def pair_key(row: dict) -> tuple[str, str]:
 
 
 def pair_table(rows: Sequence[dict]) -> dict[tuple[str, str], dict]:
-    """Per (object, task) pair of one method: every metric of DESIGN §7.
+    """Per (object, task) pair of one method: every metric of docs/design.md §7.
 
     Each value: ``gsr``, ``ta``, ``inside``, ``kinematic_validity`` in percent over the
     pair's trials (``ta`` NaN where the object has no target region); ``pose_mse`` (m²)
@@ -206,6 +239,10 @@ def pair_table(rows: Sequence[dict]) -> dict[tuple[str, str], dict]:
             "successes": int(succ.sum()),
             "gsr": 100.0 * succ.mean(),
             "ta": 100.0 * np.mean([x["task_aligned"] for x in f]) if has_target else math.nan,
+            # Rows of older runs have no paper-definition TA: NaN, left out of the means.
+            "ta_paper": (100.0 * np.mean([bool(x["task_aligned_paper"]) for x in f])
+                         if has_target and all("task_aligned_paper" in x for x in f)
+                         else math.nan),
             "inside": 100.0 * np.mean([x["inside"] for x in f]),
             "kinematic_validity": 100.0 * np.mean([x["kinematic_valid"] for x in f]),
         }

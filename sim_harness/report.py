@@ -262,20 +262,29 @@ def _markdown(folders, methods, S, tables, tests, ref, by, runs, tasks) -> str:
     main = [m for m in methods if _base(m) in MAIN_METHODS] or methods
     L.append("## Table 3: baselines\n")
     L.append(
-        "| method | trials | GSR (%) | pose MSE (m²) | TA (%) | INSIDE (%) | kin. validity (%) |"
+        "| method | trials | GSR (%) | pose MSE (m²) | TA (%) | TA, paper's def. (%) "
+        "| INSIDE (%) | kin. validity (%) |"
     )
-    L.append("|---|---|---|---|---|---|---|")
+    L.append("|---|---|---|---|---|---|---|---|")
     for m in main:
         s = S[m]
         L.append(
             f"| {label(m)} | {s['trials']} "
             f"| {_fmt(s['gsr'], s['gsr_std'])} ({_paper(m, 'gsr')}) "
             f"| {_fmt(s['pose_mse'], s['pose_mse_std'], sci=True)} ({_paper(m, 'pose_mse')}) "
-            f"| {_fmt(s['ta'], s['ta_std'])} ({_paper(m, 'ta')}) "
+            f"| {_fmt(s['ta'], s['ta_std'])} "
+            f"| {_fmt(s.get('ta_paper', math.nan), s.get('ta_paper_std', math.nan))} "
+            f"({_paper(m, 'ta')}) "
             f"| {_fmt(s['inside'], s['inside_std'])} ({_paper(m, 'inside')}) "
             f"| {_fmt(s['kinematic_validity'], s['kinematic_validity_std'])} |"
         )
     L.append("")
+    L.append(
+        "TA is ours (both fingers' dominant contact regions are targets); *TA, paper's def.* "
+        "is the paper's (the gripper mesh at the executed grasp intersects a target face), "
+        "so the paper's figures in parentheses sit beside the column they were measured "
+        "by.\n"
+    )
     if any(not math.isfinite(S[m]["pose_mse"]) for m in main):
         L.append(
             "Pose MSE is n/a for a method without successful trials that have a ground "

@@ -1,4 +1,4 @@
-"""One trial of the protocol (DESIGN §7), as one JSON-serialisable row.
+"""One trial of the protocol (docs/design.md §7), as one JSON-serialisable row.
 
 1. A fresh simulation: table, robot (parked out of view), the object at a seeded random
    position and yaw on the table, left to settle.
@@ -36,7 +36,14 @@ from model.data.regions import REGIONS
 from model.data.views import object_target
 from model.geometry import pose_to_matrix
 
-from .metrics import TaskTable, inside_hull, pose_sq_error, target_distance, task_aligned
+from .metrics import (
+    TaskTable,
+    gripper_meets_regions,
+    inside_hull,
+    pose_sq_error,
+    target_distance,
+    task_aligned,
+)
 from .objects import HarnessObject
 from .panda import ControlConfig, Reach, make_robot
 from .scene import ROBOT_BASE, TABLE_TOP, Scene, SceneConfig, pose7_from_matrix
@@ -204,6 +211,14 @@ class TrialRunner:
         self.tasks = TaskTable.load(self.cfg.ontology)
         self._objects: dict[str, HarnessObject] = {}
         self.robot = None
+
+    def _hand(self):
+        """The Panda hand's collision meshes (for the paper-definition TA), made once."""
+        if getattr(self, "_panda_hand", None) is None:
+            from model.gripper import PandaHand
+
+            self._panda_hand = PandaHand()
+        return self._panda_hand
 
     def close(self) -> None:
         self.scene.close()
@@ -491,11 +506,17 @@ class TrialRunner:
         top = row.get("top")
         gt = hobj.gt
         executed = row.get("chosen") is not None
+        paper_ta = False
+        if executed and ex:
+            pose_obj = inv @ pose_to_matrix(np.asarray(row["chosen"]["pose_world"]))
+            paper_ta = gripper_meets_regions(self._hand(), pose_obj, ex["closing"]["width"],
+                                             hobj.obj, targets)
         return {
             "targets": targets,
             "executed": executed,
             "success": bool(ex["success"]) if ex else False,
             "task_aligned": task_aligned(touched, targets) if ex else False,
+            "task_aligned_paper": bool(paper_ta),
             "target_fraction": _r(np.mean([r in targets for r in regions]), 4) if regions else None,
             "inside": inside_hull(centre, hobj.hull) if centre is not None else False,
             "kinematic_valid": bool(top["valid"]) if top else False,

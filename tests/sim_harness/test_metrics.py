@@ -159,3 +159,30 @@ def test_pairs_without_a_target_region_have_no_ta():
     t = pair_table(rows)[("bottle", "drink")]
     assert t["gsr"] == 100.0 and math.isnan(t["ta"])
     assert math.isnan(summarize(rows)["ta"])
+
+
+def test_paper_ta_is_the_gripper_mesh_meeting_target_faces(cylinder_folder):
+    """The paper's TA on a hand-made pair: the 5 cm cylinder (rim = its top 1 cm) and the
+    Panda hand approaching from the side, closed to the cylinder's width at two heights."""
+    from model.data.mesh import LabelledObject
+    from model.geometry import grasp_frame
+    from model.gripper import PandaHand
+    from sim_harness.metrics import gripper_meets_regions
+
+    obj, hand = LabelledObject.load(cylinder_folder), PandaHand()
+
+    def pose(z):
+        t = np.eye(4)
+        t[:3, :3] = grasp_frame(np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+        t[:3, 3] = [0.0, 0.0, z]
+        return t
+
+    width = 0.05  # the cylinder's diameter: the fingers rest on its wall
+    # Pads at the rim band: they meet rim faces; mid-wall: body faces only.
+    assert gripper_meets_regions(hand, pose(0.095), width, obj, ["rim"])
+    assert not gripper_meets_regions(hand, pose(0.05), width, obj, ["rim"])
+    assert gripper_meets_regions(hand, pose(0.05), width, obj, ["body"])
+    # Open wider than the object, the fingers meet nothing.
+    assert not gripper_meets_regions(hand, pose(0.05), 0.075, obj, ["body"])
+    # No target region: never aligned.
+    assert not gripper_meets_regions(hand, pose(0.095), width, obj, [])
