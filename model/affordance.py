@@ -1,4 +1,4 @@
-"""The attention-DGCNN affordance module (DESIGN §5.3, paper eqs. 11-13).
+"""The attention-DGCNN affordance module (docs/design.md §5.3, paper eqs. 11-13).
 
 ::
 

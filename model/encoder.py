@@ -1,4 +1,4 @@
-"""PointNet++ encoder (DESIGN §5.1): set abstraction down to ``f_global``, feature
+"""PointNet++ encoder (docs/design.md §5.1): set abstraction down to ``f_global``, feature
 propagation back up to every input point (``F_point``).
 
 All tensors are channels-last: points ``(B, N, 3)``, features ``(B, N, C)``. The

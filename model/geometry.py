@@ -1,6 +1,6 @@
 """Rotations, poses and grasp-frame conventions shared by every part of the project.
 
-Conventions (DESIGN §2):
+Conventions (docs/design.md §2):
 - A pose is ``[x, y, z, qw, qx, qy, qz]``: scalar-first unit quaternion with ``qw >= 0``.
   scipy's ``Rotation.as_quat()`` is scalar-LAST; always go through these helpers.
 - Grasp frame: ``+z`` approach (palm towards object), ``+x`` closing direction,

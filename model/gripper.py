@@ -1,6 +1,6 @@
 """The Franka Panda parallel-jaw hand as collision geometry in the grasp-centre frame.
 
-Frames (DESIGN §2): the grasp frame has ``+z`` approach, ``+x`` closing, ``y = z × x`` and
+Frames (docs/design.md §2): the grasp frame has ``+z`` approach, ``+x`` closing, ``y = z × x`` and
 its origin at the grasp centre (midpoint of the open finger pads). The geometry comes
 from the collision meshes of the Panda URDF in ``pybullet_data``
 (``franka_panda/meshes/collision/hand.obj``, ``finger.obj``).

@@ -1,4 +1,4 @@
-"""Tasks defined over affordance regions by a data file (DESIGN §4).
+"""Tasks defined over affordance regions by a data file (docs/design.md §4).
 
 The ontology maps each task to an ordered list of target regions. The per-task
 affordance map is ``A_T(p) = sum of P(region | p)`` over the task's targets; a user can
@@ -15,7 +15,7 @@ File format (``model/ontology.json`` is the default)::
      "refine_defaults": {"threshold": 0.5}}
 
 ``refine`` / ``refine_defaults`` hold parameters of the deterministic refinement
-(:class:`model.refine.RefineParams`, DESIGN §5.4): per task, the dataclass defaults are
+(:class:`model.refine.RefineParams`, docs/design.md §5.4): per task, the dataclass defaults are
 overridden by ``refine_defaults`` and then by the task's own ``refine``
 (:meth:`Ontology.refine_params`).
 

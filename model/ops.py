@@ -32,7 +32,7 @@ __all__ = [
 
 
 # --------------------------------------------------------------------------------------
-# farthest point sampling (DESIGN §2, paper eq. 4)
+# farthest point sampling (docs/design.md §2, paper eq. 4)
 # --------------------------------------------------------------------------------------
 def farthest_point_sample(
     xyz: torch.Tensor, m: int, start_idx: int | torch.Tensor = 0, backend: str = "auto"

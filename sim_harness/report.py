@@ -1,5 +1,5 @@
 """The benchmark report: from one or more result folders (``trials.jsonl``), the paper's
-Tables 3-6 with our numbers beside the paper's (DESIGN §7), paired t-tests with
+Tables 3-6 with our numbers beside the paper's (docs/design.md §7), paired t-tests with
 Holm-Bonferroni, a failure breakdown, Markdown + PNG plots + ``summary.json``.
 
 ``summary.json`` maps every method name to at least ``trials``, ``gsr``, ``ta``,
@@ -24,7 +24,7 @@ from .metrics import PRECISION_THRESHOLDS, metric_values, pair_table, summarize
 from .runner import RUNS_FILE, latest_rows, read_rows
 from .stats import format_p, paired_tests
 
-#: The paper's numbers (DESIGN §7). Missing entries are printed as "—".
+#: The paper's numbers (docs/design.md §7). Missing entries are printed as "—".
 PAPER = {
     "igsf": {"gsr": 95.1, "pose_mse": 0.018, "ta": 91.2, "inside": 100.0},
     "task_agnostic": {"gsr": 92.4, "pose_mse": 0.045, "ta": 12.0, "inside": 100.0},
@@ -219,7 +219,7 @@ def _markdown(folders, methods, S, tables, tests, ref, by, runs, tasks) -> str:
         "All numbers are means ± std over object-task pairs (each pair's value is the "
         "percent over its trials, or over its successful trials for pose MSE and "
         "precision). The paper's figures are in parentheses where it reports them "
-        '(DESIGN §7); "—" = not reported.\n'
+        '(docs/design.md §7); "—" = not reported.\n'
     )
     L.append(
         "| method | robot | trials | pairs | errors | wall (s) | trials/min | median trial (s) |"

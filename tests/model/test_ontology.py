@@ -10,7 +10,7 @@ import torch
 from model.data.regions import REGIONS
 from model.ontology import Ontology
 
-# DESIGN §4, "target regions, in order of preference"
+# docs/design.md §4, "target regions, in order of preference"
 DESIGN_TABLE = {
     "pour": ("spout", "rim"),
     "handover": ("handle", "body"),

@@ -1,4 +1,4 @@
-"""DESIGN §7's metrics on hand-made cases and rows."""
+"""docs/design.md §7's metrics on hand-made cases and rows."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from sim_harness.metrics import (
 
 
 def test_task_table_reads_the_ontology_and_falls_back(tmp_path):
-    t = TaskTable.load()  # model/ontology.json, or DESIGN §4's table
+    t = TaskTable.load()  # model/ontology.json, or docs/design.md §4's table
     assert set(t.names) >= {"pour", "handover", "drink", "lift", "grasp"}
     # First present wins: a pitcher (spout and rim) pours at the spout, a mug at the rim.
     assert t.targets("pour", ["handle", "rim", "spout", "body", "base"]) == ["spout"]
