@@ -1,4 +1,4 @@
-"""Typed, validated configuration of the IGSF network (DESIGN §5).
+"""Typed, validated configuration of the IGSF network (docs/design.md §5).
 
 Every config is a dataclass checked in ``__post_init__``: a bad value raises
 ``ValueError`` naming the field, the value and what would be right. Configs round-trip
@@ -7,7 +7,7 @@ stored inside the weights file, so a checkpoint always rebuilds the network it c
 
 Named presets (:func:`get_config`):
 
-- ``paper``: the paper's Table 2 (DESIGN §5.1): N = 2048 points, four set-abstraction
+- ``paper``: the paper's Table 2 (docs/design.md §5.1): N = 2048 points, four set-abstraction
   layers with 512/256/128/64 centroids, radii 0.1/0.2/0.4/0.8 m, MLPs [64,64,128]
   [128,128,256] [256,256,512] [512,512,1024], ``f_global`` 1024, ``F_point`` 512.
 - ``compact``: the same structure at N = 1024 points: 256/128/64/32 centroids, 16
@@ -27,6 +27,12 @@ ablations and baselines:
 - ``-no-multitask``: the same network, but the affordance module learns on detached
   encoder features, so the region loss never shapes the shared encoder and the pose
   losses never shape the affordance module (the heads are trained "separately").
+
+A ``-contact`` suffix after any of these names (``compact-contact``,
+``compact-task-agnostic-contact``, ...) turns on the grasp field's contact stream
+(``use_contact_head``): per grasp, which region each finger will touch
+(:class:`model.grasp_field.ContactStream`), trained by the ``contact_ce`` loss term. Off
+in every other config, so their weights files hold no contact-stream tensors.
 """
 from __future__ import annotations
 
@@ -48,6 +54,7 @@ __all__ = [
     "VARIANTS",
     "get_config",
     "config_names",
+    "CONTACT_SUFFIX",
 ]
 
 NORMS = ("batch", "group", "none")
@@ -133,7 +140,7 @@ def _choice(obj: object, name: str, choices: tuple[str, ...]) -> None:
 # --------------------------------------------------------------------------------------
 @dataclass
 class EncoderConfig:
-    """PointNet++ encoder (DESIGN §5.1).
+    """PointNet++ encoder (docs/design.md §5.1).
 
     Layer ``l`` takes ``sa_centroids[l]`` centroids (farthest point sampling; each layer's
     centroids are a prefix of the previous layer's points), groups ``sa_nsample[l]``
@@ -193,7 +200,7 @@ class EncoderConfig:
 
 @dataclass
 class GraspFieldConfig:
-    """The implicit multi-stream grasp field (DESIGN §5.2, eqs. 8-10)."""
+    """The implicit multi-stream grasp field (docs/design.md §5.2, eqs. 8-10)."""
 
     #: hidden width of each stream (or of the shared trunk)
     hidden: int = 128
@@ -226,7 +233,7 @@ class GraspFieldConfig:
 
 @dataclass
 class AffordanceConfig:
-    """The attention-DGCNN affordance module (DESIGN §5.3, eqs. 11-13)."""
+    """The attention-DGCNN affordance module (docs/design.md §5.3, eqs. 11-13)."""
 
     #: neighbours of the k-NN graphs
     k: int = 20
@@ -277,10 +284,13 @@ class LossConfig:
     width_scale: float = 0.01
     #: BCE weight of the positive class of the stability labels
     stability_pos_weight: float = 1.0
+    #: cross-entropy of the contact stream's per-finger touched region (only for networks
+    #: with ``use_contact_head``)
+    contact_ce: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("translation", "rotation", "stability", "width", "region_ce",
-                     "region_dice"):
+                     "region_dice", "contact_ce"):
             _nonneg_float(self, name)
         for name in ("translation_scale", "width_scale", "stability_pos_weight"):
             _pos_float(self, name)
@@ -299,6 +309,9 @@ class IGSFConfig:
     #: False = the "w/o multi-task loss" ablation: the affordance module sees detached
     #: encoder features, so the pose and region losses do not share gradients
     multitask: bool = True
+    #: True = the grasp field's contact stream: per grasp, the region each finger will
+    #: touch (``IGSFOutput.contact_logits``); the ``-contact`` configs
+    use_contact_head: bool = False
     #: preset / variant name, for model cards and logs
     variant: str = "compact"
 
@@ -312,6 +325,7 @@ class IGSFConfig:
                 _fail(self, name, v, f"a {cls.__name__}")
         _bool(self, "use_affordance")
         _bool(self, "multitask")
+        _bool(self, "use_contact_head")
         if not isinstance(self.variant, str) or not self.variant.strip():
             _fail(self, "variant", self.variant, "a non-empty name")
         if self.affordance.attention_keys > self.encoder.sa_centroids[0]:
@@ -424,20 +438,28 @@ VARIANTS = {
 }
 
 
+#: Appended to any preset or variant name: the same network with the contact stream.
+CONTACT_SUFFIX = "-contact"
+
+
 def config_names() -> list[str]:
     """Every name :func:`get_config` accepts."""
-    return [p + v for p in PRESETS for v in VARIANTS]
+    base = [p + v for p in PRESETS for v in VARIANTS]
+    return base + [n + CONTACT_SUFFIX for n in base]
 
 
 def get_config(name: str) -> IGSFConfig:
     """A fresh copy of a named preset (``paper``, ``compact``, ``compact-no-attention``,
-    ...; see :func:`config_names`). Unknown names raise ``ValueError`` listing the
-    known ones."""
+    ``compact-contact``, ...; see :func:`config_names`). Unknown names raise
+    ``ValueError`` listing the known ones."""
+    contact = isinstance(name, str) and name.endswith(CONTACT_SUFFIX)
+    base = name[:-len(CONTACT_SUFFIX)] if contact else name
     for preset, make in PRESETS.items():
         for suffix, apply in VARIANTS.items():
-            if name == preset + suffix:
+            if base == preset + suffix:
                 cfg = make()
                 apply(cfg)
+                cfg.use_contact_head = contact
                 cfg.variant = name
                 return cfg
     raise ValueError(f"unknown config {name!r}; known configs: {', '.join(config_names())}")

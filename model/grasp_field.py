@@ -1,4 +1,4 @@
-"""The implicit multi-stream grasp field (DESIGN §5.2, paper eqs. 8-10).
+"""The implicit multi-stream grasp field (docs/design.md §5.2, paper eqs. 8-10).
 
 A continuous function of a query point ``q`` conditioned on the cloud::
 
@@ -15,19 +15,43 @@ shared trunk with a single output layer (the paper's "w/o multi-stream" ablation
 The quaternion is only normalised here (wxyz, either sign): the canonical ``qw >= 0``
 sign is applied downstream, so the output stays differentiable and the loss is
 sign-invariant anyway.
+
+The optional contact stream (:class:`ContactStream`, ``IGSFConfig.use_contact_head``)
+predicts, for a grasp pose, which region each of its two fingers will touch: per finger
+a distribution over the regions of ``REGIONS`` plus "none" (``CONTACT_CLASSES`` logits,
+``NO_CONTACT`` last). It is a function of the grasp pose, not of the query point: each
+finger's expected contact ``c_f = t ± (w/2)·x`` (finger 0 on ``+x``, as the labels'
+``touched_regions``) reads the cloud's point features there, so the same stream scores
+the grasps the field predicts, grasps moved by the refinement, or any other pose.
+:func:`contact_target_probability` turns its logits into the probability that both
+fingers land on a task's target regions.
 """
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
 
 from .config import GraspFieldConfig
+from .data.regions import REGION_INDEX, REGIONS
 from .geometry import MAX_OPENING
+from .ops import three_nn_interpolate
 
-__all__ = ["positional_encoding", "ConditionedMLP", "GraspField"]
+__all__ = ["positional_encoding", "ConditionedMLP", "GraspField", "ContactStream",
+           "CONTACT_CLASSES", "NO_CONTACT", "quat_axes", "finger_points",
+           "contact_target_probability"]
+
+#: Classes of the contact stream per finger: the regions of ``REGIONS``, then "none".
+CONTACT_CLASSES = len(REGIONS) + 1
+#: The contact stream's class for a finger that touches nothing (label ``NO_REGION``).
+NO_CONTACT = len(REGIONS)
+#: Distances from a finger's expected contact to the cloud are fed in these units (m),
+#: clipped at ``_GAP_CLIP`` of them.
+_GAP_SCALE = 0.01
+_GAP_CLIP = 5.0
 
 
 def positional_encoding(q: torch.Tensor, freqs: tuple[float, ...]) -> torch.Tensor:
@@ -81,9 +105,13 @@ class GraspField(nn.Module):
     ``offsets (B, Q, 3)`` metres, ``grasp_centres (B, Q, 3) = queries + offsets``,
     ``quats (B, Q, 4)`` unit wxyz (either sign), ``stability_logits (B, Q)``,
     ``widths (B, Q)`` metres in ``(0, MAX_OPENING)``.
+
+    With ``contact=True`` it also holds the :class:`ContactStream` as ``contact``, which
+    the network runs on grasp poses (:meth:`model.igsf.IGSF.forward`); ``None`` otherwise.
     """
 
-    def __init__(self, cfg: GraspFieldConfig, global_dim: int, point_dim: int):
+    def __init__(self, cfg: GraspFieldConfig, global_dim: int, point_dim: int,
+                 contact: bool = False):
         super().__init__()
         self.cfg = cfg
         local_dim = point_dim + cfg.posenc_dim
@@ -95,6 +123,10 @@ class GraspField(nn.Module):
         else:
             self.trunk = ConditionedMLP(global_dim, local_dim, h, nl, 9)
         self._init_heads()
+        # Built after the pose streams, so that they draw the same initial weights with
+        # and without it. Its inputs (features at the fingers, the pose) differ from the
+        # other streams', so it is a stream of its own in the single-stream variant too.
+        self.contact = ContactStream(cfg, global_dim, point_dim) if contact else None
 
     def _init_heads(self) -> None:
         # Start near "no offset, half-open jaws, identity-ish rotation, p = 0.5": small
@@ -127,3 +159,126 @@ class GraspField(nn.Module):
             "stability_logits": s,
             "widths": torch.sigmoid(tw[..., 3]) * MAX_OPENING,
         }
+
+
+# ------------------------------------------------------------------------ contact stream
+def quat_axes(quats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The closing axis ``x`` and the approach axis ``z`` (columns 0 and 2 of the
+    rotation) of wxyz quaternions ``(..., 4)`` (normalised here; either sign):
+    ``(..., 3)`` each."""
+    q = F.normalize(quats, dim=-1, eps=1e-8)
+    w, x, y, z = q.unbind(-1)
+    ax = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], -1)
+    az = torch.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], -1)
+    return ax, az
+
+
+def finger_points(centres: torch.Tensor, quats: torch.Tensor,
+                  widths: torch.Tensor) -> torch.Tensor:
+    """Each finger's expected contact, ``t ± (w/2)·x``: ``(..., 2, 3)``, finger 0 on the
+    grasp's ``+x`` (the finger order of the labels' ``touched_regions``)."""
+    ax, _ = quat_axes(quats)
+    half = (0.5 * widths).unsqueeze(-1) * ax
+    return torch.stack([centres + half, centres - half], -2)
+
+
+class ContactStream(nn.Module):
+    """Per-finger touched region of grasp poses.
+
+    Finger ``f`` with expected contact ``c_f`` (:func:`finger_points`) and the other
+    finger's ``c_o`` is described by::
+
+        [F(c_f), γ(c_f), gap(c_f), F(c_o), γ(c_o), gap(c_o), F(t), γ(t), z, -s_f x, w/w_max]
+
+    ``F(·)`` is the point feature interpolated from the 3 nearest cloud points, ``gap``
+    the distance to the nearest cloud point (in cm, clipped at 5: a finger far from every
+    observed point likely touches nothing, or a side the camera did not see), ``z`` the
+    approach axis, ``-s_f x`` the finger's closing direction (``s_0 = +1``, ``s_1 = -1``)
+    and ``w`` the jaw opening. One :class:`ConditionedMLP` (conditioned on ``f_global``)
+    maps it to ``CONTACT_CLASSES`` logits, the same weights for both fingers: the grasp
+    turned by 180° about its approach axis (the same grasp for a parallel jaw) gets its
+    two fingers' logits swapped, exactly.
+
+    Shapes: ``f_global (B, G)``, ``points (B, N, 3)``, ``feats (B, N, C)``, ``centres
+    (B, Q, 3)``, ``quats (B, Q, 4)``, ``widths (B, Q)`` -> ``(B, Q, 2, CONTACT_CLASSES)``.
+    """
+
+    def __init__(self, cfg: GraspFieldConfig, global_dim: int, point_dim: int):
+        super().__init__()
+        self.cfg = cfg
+        site = point_dim + cfg.posenc_dim
+        in_dim = 3 * site + 2 + 3 + 3 + 1
+        self.mlp = ConditionedMLP(global_dim, in_dim, cfg.hidden, cfg.num_layers,
+                                  CONTACT_CLASSES)
+        nn.init.normal_(self.mlp.out.weight, std=1e-2)
+        nn.init.zeros_(self.mlp.out.bias)
+
+    def forward(self, f_global: torch.Tensor, points: torch.Tensor, feats: torch.Tensor,
+                centres: torch.Tensor, quats: torch.Tensor,
+                widths: torch.Tensor) -> torch.Tensor:
+        b, q = centres.shape[:2]
+        ax, az = quat_axes(quats)
+        fingers = finger_points(centres, quats, widths)  # (B, Q, 2, 3)
+        sites = torch.cat([fingers.reshape(b, 2 * q, 3), centres], 1)  # (B, 3Q, 3)
+        local = three_nn_interpolate(sites, points, feats)
+        enc = torch.cat([local, positional_encoding(sites, self.cfg.posenc_freqs)], -1)
+        with torch.no_grad():
+            gap = torch.cdist(fingers.reshape(b, 2 * q, 3), points).amin(-1)
+            gap = (gap / _GAP_SCALE).clamp(max=_GAP_CLIP).reshape(b, q, 2, 1)
+        site_f = enc[:, :2 * q].reshape(b, q, 2, -1)
+        site_c = enc[:, 2 * q:]
+        own = torch.cat([site_f, gap], -1)  # (B, Q, 2, D + 1)
+        other = own.flip(2)
+        sign = own.new_tensor([1.0, -1.0]).view(1, 1, 2, 1)
+        inward = -sign * ax.unsqueeze(2)
+        common = torch.cat([site_c, az, (widths / MAX_OPENING).unsqueeze(-1)], -1)
+        x = torch.cat([own, other, common.unsqueeze(2).expand(b, q, 2, -1), inward], -1)
+        return self.mlp(f_global, x.reshape(b, 2 * q, -1)).reshape(b, q, 2, CONTACT_CLASSES)
+
+
+def _target_indices(target_regions) -> list[int]:
+    out = []
+    for r in target_regions:
+        if isinstance(r, str):
+            if r not in REGION_INDEX:
+                raise ValueError(f"unknown region {r!r}; known regions: {', '.join(REGIONS)}")
+            out.append(REGION_INDEX[r])
+        else:
+            i = int(r)
+            if not 0 <= i < len(REGIONS):
+                raise ValueError(f"region index {i} is not in [0, {len(REGIONS)})")
+            out.append(i)
+    return sorted(set(out))
+
+
+def contact_target_probability(logits, target_regions):
+    """``P_contact``: the probability that both fingers land on target regions.
+
+    Parameters
+    ----------
+    logits : ``(..., 2, CONTACT_CLASSES)`` contact-stream logits (``IGSFOutput.
+        contact_logits``, e.g. one cloud's ``(Q, 2, 6)``), a torch tensor or a NumPy array
+    target_regions : the task's target regions on this object: names from ``REGIONS``
+        (``Ontology.select_targets(task, present)``) or region indices
+
+    Returns
+    -------
+    ``(...,)``, e.g. ``(Q,)``: ``Π_f Σ_{r ∈ targets} softmax(logits)[..., f, r]``, the
+    product over the two fingers of each finger's probability of touching a target ("none"
+    is never a target); zeros for an empty target set. Same type as ``logits`` (NumPy
+    arrays in float64).
+    """
+    idx = _target_indices(target_regions)
+    if isinstance(logits, torch.Tensor):
+        if logits.shape[-2:] != (2, CONTACT_CLASSES):
+            raise ValueError(f"logits must have shape (..., 2, {CONTACT_CLASSES}), got "
+                             f"{tuple(logits.shape)}")
+        p = logits.float().softmax(-1)[..., idx].sum(-1)
+        return p.prod(-1)
+    a = np.asarray(logits, dtype=np.float64)
+    if a.shape[-2:] != (2, CONTACT_CLASSES):
+        raise ValueError(f"logits must have shape (..., 2, {CONTACT_CLASSES}), got {a.shape}")
+    a = a - a.max(-1, keepdims=True)
+    e = np.exp(a)
+    p = (e[..., idx].sum(-1) / e.sum(-1))
+    return p.prod(-1)

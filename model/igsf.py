@@ -1,5 +1,5 @@
 """The IGSF network: PointNet++ encoder + implicit grasp field + affordance module
-(DESIGN §5.1-5.3), built from an :class:`~model.config.IGSFConfig`.
+(docs/design.md §5.1-5.3), built from an :class:`~model.config.IGSFConfig`.
 
 Weights are stored as safetensors with the config JSON in the file's metadata, so
 ``IGSF.load_weights(path)`` rebuilds exactly the network that was saved (no pickle).
@@ -17,10 +17,11 @@ from torch import nn
 from .affordance import AffordanceModule
 from .config import IGSFConfig, get_config
 from .encoder import PointNet2Encoder
-from .grasp_field import GraspField
+from .grasp_field import GraspField, contact_target_probability
 from .ops import farthest_point_sample, gather_points, three_nn_interpolate
 
-__all__ = ["IGSF", "IGSFOutput", "read_weights_config", "WEIGHTS_FORMAT"]
+__all__ = ["IGSF", "IGSFOutput", "GraspPoses", "read_weights_config", "WEIGHTS_FORMAT",
+           "contact_target_probability"]
 
 WEIGHTS_FORMAT = "igsf-weights-v1"
 
@@ -56,6 +57,15 @@ class IGSFOutput:
     widths : (B, Q) predicted jaw opening, metres, in ``(0, 0.08)``
     region_logits : (B, N, R) per-point region logits, ``None`` for task-agnostic models
     f_global : (B, C_global) global shape feature
+    contact_logits : (B, Q, 2, R + 1) with the contact stream (``use_contact_head``): per
+        grasp and finger (finger 0 on the grasp's ``+x``), logits over the regions and
+        "none" (last) of the region that finger will touch; ``None`` without the stream.
+        They are the predicted grasps' unless :meth:`IGSF.forward` was given
+        ``contact_poses``. :func:`~model.grasp_field.contact_target_probability` turns
+        them into ``P_contact``.
+    point_feats : (B, N, C_point) the encoder's per-point features, kept with the contact
+        stream only, so that :meth:`IGSF.score_contacts` can score other poses of the
+        same clouds without encoding them again; ``None`` otherwise
     """
 
     query_points: torch.Tensor
@@ -67,6 +77,8 @@ class IGSFOutput:
     widths: torch.Tensor
     region_logits: torch.Tensor | None
     f_global: torch.Tensor
+    contact_logits: torch.Tensor | None = None
+    point_feats: torch.Tensor | None = None
 
     @property
     def stability(self) -> torch.Tensor:
@@ -78,8 +90,36 @@ class IGSFOutput:
         """(B, N, R) ``P(region | point)`` (softmax of the logits), or ``None``."""
         return None if self.region_logits is None else self.region_logits.softmax(-1)
 
+    @property
+    def contact_probs(self) -> torch.Tensor | None:
+        """(B, Q, 2, R + 1) per-finger touched-region probabilities, or ``None``."""
+        return None if self.contact_logits is None else self.contact_logits.softmax(-1)
+
     def to_dict(self) -> dict[str, torch.Tensor | None]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        """The fields by name; without the contact stream, exactly the fields of a network
+        built before it existed (its two fields are left out)."""
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        for name in ("contact_logits", "point_feats"):
+            if d[name] is None:
+                del d[name]
+        return d
+
+
+@dataclass
+class GraspPoses:
+    """Grasp poses in a network's input frame (the centred cloud), one per query.
+
+    centres : (B, Q, 3) grasp centres, metres
+    quats : (B, Q, 4) wxyz (either sign; normalised where used)
+    widths : (B, Q) jaw openings at contact, metres
+    mask : (B, Q) bool, where these poses stand in for the predicted ones
+        (:meth:`IGSF.forward`'s ``contact_poses``); ``None`` = everywhere
+    """
+
+    centres: torch.Tensor
+    quats: torch.Tensor
+    widths: torch.Tensor
+    mask: torch.Tensor | None = None
 
 
 class IGSF(nn.Module):
@@ -95,7 +135,8 @@ class IGSF(nn.Module):
         self.cfg = cfg
         enc = cfg.encoder
         self.encoder = PointNet2Encoder(enc)
-        self.grasp_field = GraspField(cfg.grasp_field, enc.global_dim, enc.point_dim)
+        self.grasp_field = GraspField(cfg.grasp_field, enc.global_dim, enc.point_dim,
+                                      contact=cfg.use_contact_head)
         self.affordance = (AffordanceModule(cfg.affordance, enc.point_dim)
                            if cfg.use_affordance else None)
 
@@ -107,6 +148,7 @@ class IGSF(nn.Module):
         query_idx: torch.Tensor | None = None,
         num_queries: int | None = None,
         fps_ordered: bool = False,
+        contact_poses: GraspPoses | None = None,
     ) -> IGSFOutput:
         """Run the network.
 
@@ -125,6 +167,11 @@ class IGSF(nn.Module):
         fps_ordered : the cloud is already in FPS order from its first point (as the
             planner's FPS downsampling leaves it); FPS is then skipped, with the same
             result
+        contact_poses : with the contact stream, the grasps (one per query) whose
+            contacts to predict where ``contact_poses.mask`` is set, instead of the
+            predicted grasps (training feeds the labelled grasps); ignored without the
+            stream. The predicted poses enter the stream detached: the contact loss
+            shapes the encoder and the stream, never the pose streams.
 
         Returns
         -------
@@ -165,6 +212,14 @@ class IGSF(nn.Module):
         if self.affordance is not None:
             aff_in = feats if self.cfg.multitask else feats.detach()
             region_logits = self.affordance(points, aff_in, enc.fps_idx)
+        contact = {}
+        if self.grasp_field.contact is not None:
+            poses = GraspPoses(g["grasp_centres"].detach(), g["quats"].detach(),
+                               g["widths"].detach())
+            if contact_poses is not None:
+                poses = _blend(poses, contact_poses)
+            contact = {"contact_logits": self._contacts(enc.f_global, points, feats, poses),
+                       "point_feats": feats}
         return IGSFOutput(
             query_points=queries,
             query_idx=query_idx,
@@ -175,7 +230,33 @@ class IGSF(nn.Module):
             widths=g["widths"],
             region_logits=region_logits,
             f_global=enc.f_global,
+            **contact,
         )
+
+    # ---- contact stream --------------------------------------------------------------
+    def _contacts(self, f_global, points, feats, poses: GraspPoses) -> torch.Tensor:
+        return self.grasp_field.contact(f_global, points, feats,
+                                        poses.centres.to(points.dtype),
+                                        poses.quats.to(points.dtype),
+                                        poses.widths.to(points.dtype))
+
+    def score_contacts(self, points: torch.Tensor, poses: GraspPoses,
+                       output: IGSFOutput | None = None,
+                       fps_ordered: bool = False) -> torch.Tensor:
+        """Contact-stream logits ``(B, K, 2, R + 1)`` of any ``K`` grasps per cloud
+        (``poses``, the network's input frame; its ``mask`` is ignored), e.g. grasps the
+        refinement moved. ``output``, the forward pass of the same ``points``, saves
+        encoding them again (its ``point_feats`` and ``f_global``). Raises
+        ``ValueError`` for a network without the stream."""
+        if self.grasp_field.contact is None:
+            raise ValueError(f"config {self.cfg.variant!r} has no contact stream "
+                             "(use_contact_head is off)")
+        if output is not None and output.point_feats is not None:
+            feats, f_global = output.point_feats, output.f_global
+        else:
+            enc = self.encoder(points, fps_ordered=fps_ordered)
+            feats, f_global = enc.point_feats, enc.f_global
+        return self._contacts(f_global, points, feats, poses)
 
     # ---- bookkeeping -----------------------------------------------------------------
     @property
@@ -243,6 +324,17 @@ class IGSF(nn.Module):
         if isinstance(owner, type):
             return owner.from_weights(path, map_location=map_location)
         return owner._load_weights_into(path)
+
+
+def _blend(predicted: GraspPoses, given: GraspPoses) -> GraspPoses:
+    """``given`` where its mask is set (everywhere without one), else ``predicted``."""
+    if given.mask is None:
+        return GraspPoses(given.centres, given.quats, given.widths)
+    m = given.mask.to(torch.bool)
+    return GraspPoses(
+        torch.where(m.unsqueeze(-1), given.centres.to(predicted.centres), predicted.centres),
+        torch.where(m.unsqueeze(-1), given.quats.to(predicted.quats), predicted.quats),
+        torch.where(m, given.widths.to(predicted.widths), predicted.widths))
 
 
 def read_weights_config(path: str | Path) -> IGSFConfig:

@@ -6,12 +6,17 @@
   ``translation_scale`` (quadratic below ~1 cm, linear above).
 - ``L_rot``: ``1 - max(|<q, q*>|, |<q, q* ⊗ (0,0,0,1)>|)``, positives only. ``|·|``
   makes it invariant to ``q -> -q``; the second term is the target turned 180° about its
-  approach axis (``R* Rz(π)``), the parallel-jaw symmetry (DESIGN §2). It equals
+  approach axis (``R* Rz(π)``), the parallel-jaw symmetry (docs/design.md §2). It equals
   ``1 - cos(θ/2)`` for the smaller geodesic angle ``θ`` of the two twins.
 - ``L_width``: Smooth-L1 on the jaw opening, positives only.
 - ``L_stab``: BCE on the stability logit over labelled queries (positive or negative).
 - ``L_CE + L_Dice``: per-point region cross-entropy plus soft Dice, ignoring points
   labelled ``NO_REGION``.
+- ``L_contact`` (networks with the contact stream, weight ``contact_ce``): cross-entropy
+  of each finger's touched region (``NO_REGION`` is the stream's "none" class), over the
+  positive queries whose grasp's label records where its fingers touched
+  (``grasp_touched_valid``). The stream is fed that labelled grasp's pose
+  (:func:`contact_teacher_poses`), so it learns where the fingers of a given grasp land.
 
 Targets are per input point, as the dataset stores them; the query targets are
 gathered at ``output.query_idx``.
@@ -25,14 +30,18 @@ from torch.nn import functional as F
 
 from .config import LossConfig
 from .data.regions import NO_REGION
-from .igsf import IGSFOutput
+from .grasp_field import NO_CONTACT
+from .igsf import GraspPoses, IGSFOutput
 from .ops import gather_points
 
 __all__ = ["quat_multiply", "flip_about_approach", "rotation_loss", "dice_loss",
-           "igsf_loss", "TARGET_KEYS"]
+           "igsf_loss", "contact_loss", "contact_teacher_poses", "TARGET_KEYS",
+           "CONTACT_TARGET_KEYS"]
 
 #: Per-point target tensors the loss reads (B batch, N points)
 TARGET_KEYS = ("grasp_pos", "grasp_neg", "grasp_offset", "grasp_quat", "grasp_width", "regions")
+#: Per-point targets of the contact stream (B, N, 2) and (B, N), read when present
+CONTACT_TARGET_KEYS = ("grasp_touched", "grasp_touched_valid")
 
 
 def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -123,6 +132,50 @@ def _nearest_member(out, targets, idx, pos, off_t, rot, width_t):
             torch.where(has, torch.gather(width, 2, best)[..., 0], width_t))
 
 
+def _gather_rows(t: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``t (B, N, ...)`` at ``idx (B, Q)`` -> ``(B, Q, ...)``."""
+    t = t.to(idx.device)
+    b, q = idx.shape
+    tail = t.shape[2:]
+    ix = idx.reshape(b, q, *([1] * len(tail))).expand(b, q, *tail)
+    return torch.gather(t, 1, ix)
+
+
+def contact_teacher_poses(targets: Mapping[str, torch.Tensor], points: torch.Tensor,
+                          query_idx: torch.Tensor) -> GraspPoses:
+    """The labelled grasp of each query (``grasp_offset``, ``grasp_quat``,
+    ``grasp_width`` at ``query_idx``; the centre is the point plus its offset), to feed
+    the contact stream in training (``IGSF.forward(..., contact_poses=...)``). Its mask
+    is set at the positive queries whose label records touched regions."""
+    idx = query_idx.long()
+    pts = _gather_rows(points, idx)
+    mask = _gather_rows(targets["grasp_pos"].float(), idx) > 0.5
+    if "grasp_touched_valid" in targets:
+        mask &= _gather_rows(targets["grasp_touched_valid"].float(), idx) > 0.5
+    else:
+        mask &= False
+    return GraspPoses(
+        centres=pts + _gather_rows(targets["grasp_offset"].to(pts.dtype), idx),
+        quats=_gather_rows(targets["grasp_quat"].to(pts.dtype), idx),
+        widths=_gather_rows(targets["grasp_width"].to(pts.dtype), idx),
+        mask=mask)
+
+
+def contact_loss(logits: torch.Tensor, touched: torch.Tensor,
+                 valid: torch.Tensor) -> torch.Tensor:
+    """Mean cross-entropy of the per-finger touched region over the valid grasps.
+
+    ``logits (..., 2, R + 1)``, ``touched (..., 2)`` region index per finger or
+    ``NO_REGION`` (the "none" class), ``valid (...)`` bool -> scalar (0 with no gradient
+    when nothing is valid)."""
+    t = touched.to(logits.device).long()
+    t = torch.where(t == NO_REGION, torch.full_like(t, NO_CONTACT), t)
+    v = valid.to(logits.device).bool()
+    if not bool(v.any()):
+        return logits.sum() * 0.0
+    return F.cross_entropy(logits[v].reshape(-1, logits.shape[-1]), t[v].reshape(-1))
+
+
 def igsf_loss(out: IGSFOutput, targets: Mapping[str, torch.Tensor],
               cfg: LossConfig | None = None) -> dict[str, torch.Tensor]:
     """Eq. 17.
@@ -140,14 +193,19 @@ def igsf_loss(out: IGSFOutput, targets: Mapping[str, torch.Tensor],
         ``grasp_set_offset (B, N, K, 3)``, ``grasp_set_quat (B, N, K, 4)``,
         ``grasp_set_width (B, N, K)``: each positive query is then scored against the
         member nearest its predicted rotation (translation and width follow that member),
-        so the rotation regresses one mode instead of the mean of several
+        so the rotation regresses one mode instead of the mean of several;
+        for a network with the contact stream, ``grasp_touched (B, N, 2)`` long, the
+        region each finger of the point's grasp touched (``NO_REGION`` for none), and
+        ``grasp_touched_valid (B, N)`` 0/1, where that is recorded
     cfg : weights and scales (default :class:`LossConfig`)
 
     Returns
     -------
     dict of scalar tensors: ``translation``, ``rotation``, ``width``, ``stability``,
-    ``region_ce``, ``region_dice`` (unweighted components) and ``total`` (weighted sum).
-    Components without labels in the batch are 0 (and carry no gradient).
+    ``region_ce``, ``region_dice`` (unweighted components), with the contact stream also
+    ``contact_ce``, and ``total`` (weighted sum). Components without labels in the batch
+    are 0 (and carry no gradient). ``contact_ce`` is scored on ``out.contact_logits`` as
+    they are: train by feeding the labelled poses (:func:`contact_teacher_poses`).
     """
     cfg = cfg or LossConfig()
     if out.query_idx is None:
@@ -210,5 +268,16 @@ def igsf_loss(out: IGSFOutput, targets: Mapping[str, torch.Tensor],
 
     total = (cfg.translation * l_trans + cfg.rotation * l_rot + cfg.width * l_width
              + cfg.stability * l_stab + cfg.region_ce * l_ce + cfg.region_dice * l_dice)
-    return {"translation": l_trans, "rotation": l_rot, "width": l_width,
-            "stability": l_stab, "region_ce": l_ce, "region_dice": l_dice, "total": total}
+    losses = {"translation": l_trans, "rotation": l_rot, "width": l_width,
+              "stability": l_stab, "region_ce": l_ce, "region_dice": l_dice}
+    if out.contact_logits is not None:
+        if all(k in targets for k in CONTACT_TARGET_KEYS):
+            valid = pos & (at_queries(targets["grasp_touched_valid"].float()) > 0.5)
+            touched = _gather_rows(targets["grasp_touched"], idx)
+            l_contact = contact_loss(out.contact_logits, touched, valid)
+        else:
+            l_contact = out.contact_logits.sum() * 0.0
+        losses["contact_ce"] = l_contact
+        total = total + cfg.contact_ce * l_contact
+    losses["total"] = total
+    return losses

@@ -5,6 +5,10 @@
     torchrun --nproc-per-node 4 -m model.train ...      # several GPUs (DDP)
 
 Adam (lr 1e-4, batch 32 by default), the losses of eq. 17, the design's augmentations.
+A ``-contact`` config (``compact-contact``) also trains the grasp field's contact stream,
+fed the labelled grasp of each positive query; ``--init-from`` may then name weights
+without the stream (the shipped ``compact``): everything else starts from them, the
+stream from its initialisation.
 Checkpoints every ``--ckpt-every`` steps to ``OUT/checkpoint.pt`` and resumes from it
 (``--resume``, on by default); per-interval train losses and per-evaluation validation
 metrics go to ``OUT/log.jsonl``; the last validation report to ``OUT/val.json``; the
@@ -26,8 +30,8 @@ import torch
 from torch.utils.data import DataLoader
 
 from .config import get_config
-from .igsf import IGSF
-from .losses import igsf_loss
+from .igsf import IGSF, read_weights_config
+from .losses import contact_teacher_poses, igsf_loss
 
 
 @dataclass
@@ -201,7 +205,9 @@ def train(tc: TrainConfig) -> dict:
                 batch["grasp_neg"] = 1.0 - batch["grasp_pos"]
             qidx = sample_queries(batch["grasp_pos"].cpu(), tc.queries, tc.positive_share,
                                   gen).to(device)
-            pred = model(batch["points"], query_idx=qidx)
+            teacher = (contact_teacher_poses(batch, batch["points"], qidx)
+                       if cfg.use_contact_head else None)
+            pred = model(batch["points"], query_idx=qidx, contact_poses=teacher)
             losses = igsf_loss(pred, batch, cfg.loss)
             opt.zero_grad(set_to_none=True)
             losses["total"].backward()
@@ -250,11 +256,40 @@ def _param_groups(net, tc: TrainConfig) -> list[dict]:
             {"params": list(rot.parameters()), "lr_scale": tc.rotation_lr_scale}]
 
 
+#: Parameters that a warm start may find missing from its weights: the contact stream,
+#: new to a network whose weights were trained without it.
+_NEW_STREAM_PREFIX = "grasp_field.contact."
+
+
 def _init_weights(net, path: str, device) -> None:
+    """Load ``path`` into ``net``. The file must hold the same network, except that a
+    network with the contact stream accepts weights without it (the stream keeps its
+    initialisation); anything else raises ``ValueError``."""
     if str(path).endswith(".safetensors"):
-        net.load_weights(path)  # refuses a file of another config
+        from safetensors.torch import load_file
+
+        stored = read_weights_config(path)
+        if not (net.cfg.use_contact_head and not stored.use_contact_head):
+            net.load_weights(path)  # refuses a file of another config
+            return
+        if _structure(stored) != _structure(net.cfg):
+            raise ValueError(f"{path}: stored config (variant {stored.variant!r}) differs from "
+                             f"this network's (variant {net.cfg.variant!r}) beyond the "
+                             "contact stream")
+        state = load_file(str(path), device=str(device))
     else:
-        net.load_state_dict(torch.load(path, map_location=device, weights_only=True)["model"])
+        state = torch.load(path, map_location=device, weights_only=True)["model"]
+    missing, unexpected = net.load_state_dict(state, strict=False)
+    bad = [k for k in missing if not k.startswith(_NEW_STREAM_PREFIX)]
+    if (missing and not net.cfg.use_contact_head) or bad or unexpected:
+        raise ValueError(f"{path} does not fit config {net.cfg.variant!r}: missing "
+                         f"{bad or missing}, unexpected {list(unexpected)}")
+
+
+def _structure(cfg) -> dict:
+    """The parts of a config that shape the tensors, other than the contact stream."""
+    d = cfg.to_dict()
+    return {k: v for k, v in d.items() if k not in ("variant", "loss", "use_contact_head")}
 
 
 def _save_ckpt(path: Path, net, opt, step: int, elapsed: float) -> None:

@@ -18,6 +18,12 @@ moved so that its own contact nearest the point lands on the point (a member who
 lies 1 cm down a wall must not teach a deeper grasp); the loss takes the member nearest to
 the prediction.
 
+For the grasp field's contact stream, each positive also carries where the fingers of
+its grasp (the nearest one, slot 0 of the set) touched: ``grasp_touched``, the labels'
+``grasps/igsf/touched_regions`` (finger 0 on the grasp's ``+x``, ``NO_REGION`` for a
+finger that touched nothing), and ``grasp_touched_valid``, 0 where the label file does not
+record them (files labelled before the shared success rule, real ACRONYM files).
+
 The assignment depends only on the data, so it is computed once per object and cached
 in ``<object folder>/targets.npz`` (rebuilt when ``views.npz`` or ``grasps.h5``
 change, or for another radius: one radius per folder at a time, so datasets with
@@ -53,6 +59,7 @@ from torch.utils.data import Dataset
 from ..geometry import MAX_OPENING, matrix_to_quat, quat_to_matrix
 from .acronym import GRASPS_FILE, read_acronym_h5
 from .mesh import LabelledObject, is_object_folder
+from .regions import NO_REGION
 from .sampling import farthest_point_sampling, random_sampling
 from .views import VIEWS_FILE
 
@@ -168,6 +175,21 @@ def assign_targets(
         d, _ = cKDTree(flat[failed]).query(pts, k=1, distance_upper_bound=radius)
         negative = np.isfinite(d) & (grasp < 0)
     return grasp, negative, grasp_set, np.where(grasp_set >= 0, set_finger, 0)
+
+
+def _stable_touched(folder: Path, n_stable: int) -> tuple[np.ndarray, bool]:
+    """The labels' per-finger touched regions of the stable-grasp table (the stable
+    grasps in file order, as :func:`build_targets` keeps them): ``(S, 2) int64`` and
+    whether the file records them (else all ``NO_REGION``)."""
+    gs = read_acronym_h5(folder / GRASPS_FILE)
+    none = np.full((n_stable, 2), NO_REGION, dtype=np.int64)
+    if gs.touched_regions is None:
+        return none, False
+    touched = np.asarray(gs.touched_regions, dtype=np.int64)[np.nonzero(gs.success)[0]]
+    if touched.shape != (n_stable, 2):
+        raise ValueError(f"{folder / GRASPS_FILE}: touched_regions of {len(touched)} stable "
+                         f"grasps, the cached targets hold {n_stable}; rebuild {TARGETS_FILE}")
+    return touched, True
 
 
 def _fingerprint(folder: Path) -> str:
@@ -342,6 +364,10 @@ class GraspViewDataset(Dataset):
     ``grasp_set_width (N, K)`` float32: the same targets for every stable grasp with a
     contact within ``SET_RADIUS`` (``K = TARGET_SET``, nearest first; slot 0 is the grasp
     above), each offset taken from that member's contact (the member moved to the point);
+    ``grasp_touched (N, 2) int64`` the region each finger of the positive's grasp
+    (the one above) touched, finger 0 on the grasp's ``+x``, ``NO_REGION`` (-1) for none
+    and everywhere else; ``grasp_touched_valid (N,) float32`` 1 for the positives whose
+    label file records touched regions;
     ``indices (N,) int64`` the view's points the item holds; ``object_index``,
     ``view_index`` () int64.
     """
@@ -424,6 +450,8 @@ class GraspViewDataset(Dataset):
                                                       "negative", "centre", "quat", "width",
                                                       "contact")})
             data["rot"] = quat_to_matrix(data["quat"]).reshape(-1, 3, 3)
+            data["touched"], data["touched_known"] = _stable_touched(folder,
+                                                                     len(data["centre"]))
             self._cache[k] = data
         return data
 
@@ -478,6 +506,10 @@ class GraspViewDataset(Dataset):
             set_quat[sv] = matrix_to_quat(rot @ d["rot"][gs_])
             set_width[sv] = d["width"][gs_]
 
+        touched = np.full((n, 2), NO_REGION, dtype=np.int64)
+        touched[pos] = d["touched"][g]
+        touched_valid = pos & d["touched_known"]
+
         centroid = p.mean(axis=0)
         points = (p - centroid) @ rot.T
         offset = offset @ rot.T
@@ -498,6 +530,8 @@ class GraspViewDataset(Dataset):
             "grasp_set_offset": f32(set_offset),
             "grasp_set_quat": f32(set_quat),
             "grasp_set_width": f32(set_width),
+            "grasp_touched": torch.from_numpy(touched),
+            "grasp_touched_valid": f32(touched_valid),
             "indices": torch.from_numpy(idx.astype(np.int64)),
             "object_index": torch.tensor(k, dtype=torch.int64),
             "view_index": torch.tensor(v, dtype=torch.int64),

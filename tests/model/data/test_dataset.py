@@ -57,6 +57,15 @@ def body_grasps(m, rng):
     return t, contacts, ok
 
 
+def touched_of(m):
+    """Per-finger touched regions that name their grasp: ``[i % 5, (i // 5) % 5]``, with
+    every seventh grasp's finger 1 touching nothing."""
+    i = np.arange(m)
+    t = np.stack([i % 5, (i // 5) % 5], 1)
+    t[i % 7 == 0, 1] = -1
+    return t.astype(np.int8)
+
+
 @pytest.fixture(scope="module")
 def data_root(tmp_path_factory):
     root = tmp_path_factory.mktemp("objects")
@@ -67,7 +76,8 @@ def data_root(tmp_path_factory):
         folder = obj.save(root / obj.name)
         save_views(folder, render_views(obj, 3, seed=k))
         centres, contacts, ok = body_grasps(300, rng)
-        extras = {"contacts": contacts, "widths": np.full(300, 2 * R)} if with_contacts else None
+        extras = {"contacts": contacts, "widths": np.full(300, 2 * R),
+                  "touched_regions": touched_of(300)} if with_contacts else None
         write_acronym_h5(folder / "grasps.h5", centre_to_base(centres), ok, object_file=obj.name,
                          mass=obj.mass, friction=obj.friction, extras=extras)
     (root / "not_an_object").mkdir()
@@ -99,6 +109,7 @@ def test_items_have_the_documented_shapes(plain):
         "grasp_set_offset": ((N, K, 3), torch.float32),
         "grasp_set_quat": ((N, K, 4), torch.float32),
         "grasp_set_width": ((N, K), torch.float32),
+        "grasp_touched": ((N, 2), torch.int64), "grasp_touched_valid": ((N,), torch.float32),
         "indices": ((N,), torch.int64), "object_index": ((), torch.int64),
         "view_index": ((), torch.int64),
     }
@@ -152,6 +163,38 @@ def test_points_are_centred_and_targets_point_at_grasp_centres(plain, data_root)
         rq = quat_to_matrix(item["grasp_set_quat"].double().numpy()[sv])
         err = np.abs(rq[:, None] - centres[None, :, :3, :3]).reshape(len(rq), len(centres), -1)
         assert err.max(axis=2).min(axis=1).max() < 1e-5  # each member is one of the grasps
+
+
+@pytest.mark.parametrize("augment", [False, True])
+def test_touched_regions_are_those_of_the_positives_grasp(data_root, augment):
+    from model.data.acronym import read_acronym_h5
+
+    ds = GraspViewDataset(data_root, N, augment=augment, progress=False)
+    for i in range(len(ds)):
+        item = ds[i]
+        folder = ds.folders[int(item["object_index"])]
+        pos = item["grasp_pos"].numpy() > 0
+        valid = item["grasp_touched_valid"].numpy() > 0
+        touched = item["grasp_touched"].numpy()
+        assert not valid[~pos].any() and (touched[~pos] == -1).all()
+        gs = read_acronym_h5(folder / "grasps.h5")
+        if gs.touched_regions is None:  # mug_0001's file predates touched regions
+            assert not valid.any() and (touched == -1).all()
+            continue
+        assert valid[pos].all()
+        # the touched regions of the grasp whose centre the positive points at
+        rot = item["rotation"].double().numpy()
+        p = item["points"].double().numpy()
+        centre = (p[pos] + item["grasp_offset"].double().numpy()[pos]) @ rot + item[
+            "centroid"].numpy()
+        r = rot.T @ quat_to_matrix(item["grasp_quat"].double().numpy()[pos])
+        stable = np.nonzero(gs.success)[0]
+        g = gs.centres[stable]
+        d = (np.linalg.norm(centre[:, None] - g[None, :, :3, 3], axis=2)
+             + np.abs(r[:, None] - g[None, :, :3, :3]).reshape(len(r), len(g), -1).max(2))
+        j = stable[d.argmin(axis=1)]
+        assert d.min(axis=1).max() < 1e-4
+        np.testing.assert_array_equal(touched[pos], touched_of(len(gs))[j])
 
 
 def test_positives_sit_on_contacts_of_stable_grasps(plain):
