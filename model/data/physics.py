@@ -197,8 +197,10 @@ class SimConfig:
     grip_force: float = 20.0        # N per finger: the stock URDF's effort (real hand: 70 N)
     close_speed: float = 0.2        # m/s per finger
     close_time: float = 0.25
-    lift_height: float = 0.05
-    lift_time: float = 0.2
+    #: The harness's lift, so that the success rule's relative rise (95 %) allows the same
+    #: 5 mm of slip in the labels as in the benchmark.
+    lift_height: float = 0.1
+    lift_time: float = 0.3
     shake_time: float = 0.4
     shake_freq: float = 3.0         # Hz
     shake_translation: float = 0.025  # m amplitude (peak ~0.9 g at 3 Hz)
