@@ -25,12 +25,21 @@ def evaluate_network(net, dataset, *, max_views: int = 200, device="cpu",
     """Region IoU (per region and mean), stability AP at the FPS queries (positives:
     a stable contact within the dataset's radius; every other query is a negative), and
     grasp coverage: the share of ground-truth stable grasp centres seen in the view that
-    have a predicted positive (S ≥ 0.5) within 2 cm."""
+    have a predicted positive (S ≥ 0.5) within 2 cm.
+
+    With the contact stream, at the positive FPS queries whose labels record touched
+    regions, the stream fed each query's labelled grasp (as in training):
+    ``contact_finger_accuracy`` (a finger's most probable class is the region it
+    touched, "none" included), ``contact_pair_accuracy`` (both fingers right) and
+    ``contact_grasps`` (how many grasps were judged)."""
+    from .losses import contact_teacher_poses
+
     net.eval()
     idx = _spread(len(dataset), max_views)
     r = len(REGIONS)
     inter, union = np.zeros(r), np.zeros(r)
     scores, labels, covs = [], [], []
+    finger_ok, pair_ok = [], []
     for s in range(0, len(idx), batch_size):
         items = [dataset[int(i)] for i in idx[s:s + batch_size]]
         batch = {k: torch.stack([it[k] for it in items]).to(device) for k in items[0]}
@@ -43,6 +52,17 @@ def evaluate_network(net, dataset, *, max_views: int = 200, device="cpu",
                 inter[c] += np.logical_and(p, t).sum()
                 union[c] += np.logical_or(p, t).sum()
         qi = out.query_idx
+        if out.contact_logits is not None and "grasp_touched_valid" in batch:
+            teacher = contact_teacher_poses(batch, batch["points"], qi)
+            logits = net.score_contacts(batch["points"], teacher, output=out)
+            m = teacher.mask
+            if bool(m.any()):
+                want = torch.gather(batch["grasp_touched"], 1,
+                                    qi.unsqueeze(-1).expand(-1, -1, 2))[m]
+                want = torch.where(want < 0, torch.full_like(want, r), want)
+                right = (logits[m].argmax(-1) == want).cpu().numpy()
+                finger_ok.append(right.ravel())
+                pair_ok.append(right.all(-1))
         pos_q = torch.gather(batch["grasp_pos"], 1, qi).cpu().numpy() > 0.5
         stab = out.stability.cpu().numpy()
         scores.append(stab.ravel())
@@ -66,6 +86,12 @@ def evaluate_network(net, dataset, *, max_views: int = 200, device="cpu",
     report["stability_ap"] = average_precision(np.concatenate(scores), np.concatenate(labels))
     report["stability_positive_share"] = float(np.concatenate(labels).mean())
     report["grasp_coverage"] = float(np.mean(covs)) if covs else float("nan")
+    if getattr(net.cfg, "use_contact_head", False):
+        fingers = np.concatenate(finger_ok) if finger_ok else np.zeros(0, bool)
+        pairs = np.concatenate(pair_ok) if pair_ok else np.zeros(0, bool)
+        report["contact_finger_accuracy"] = float(fingers.mean()) if len(fingers) else float("nan")
+        report["contact_pair_accuracy"] = float(pairs.mean()) if len(pairs) else float("nan")
+        report["contact_grasps"] = int(len(pairs))
     return report
 
 
@@ -73,6 +99,81 @@ def _as_poses(centres: np.ndarray) -> np.ndarray:
     t = np.tile(np.eye(4), (len(centres), 1, 1))
     t[:, :3, 3] = centres
     return t
+
+
+#: The neighbourhood in which a labelled grasp judges a planned one (top-1 precision
+#: and the label-judged shares): translation (m) and rotation (degrees, either twin).
+MATCH_DIST = 0.02
+MATCH_ANGLE_DEG = 20.0
+
+
+def follows_shared_rule(gs) -> bool:
+    """Whether a :class:`~model.data.acronym.GraspSet`'s ``object_in_gripper`` is the
+    shared success rule's "held and lifted level" (files labelled under it record
+    ``held`` and ``turn_deg`` beside it; older files' ``object_in_gripper`` meant held
+    after the lift and shake, however far the object swung)."""
+    return "held" in gs.extras and "turn_deg" in gs.extras
+
+
+def nearest_labelled(top: np.ndarray, centres: np.ndarray) -> int | None:
+    """Index of the labelled grasp (``centres (M, 4, 4)``, stable or not) nearest the
+    grasp ``top (4, 4)`` among those within ``MATCH_DIST`` and ``MATCH_ANGLE_DEG`` (the
+    neighbourhood of the top-1 precision), nearest by ``d / MATCH_DIST + θ /
+    MATCH_ANGLE_DEG``; ``None`` when none lies that near."""
+    from .geometry import rotation_angle_between
+
+    ok = np.nonzero(pose_match(top[None], centres, MATCH_DIST, MATCH_ANGLE_DEG)[0])[0]
+    if len(ok) == 0:
+        return None
+    d = np.linalg.norm(centres[ok, :3, 3] - top[:3, 3], axis=1)
+    ang = np.rad2deg(rotation_angle_between(np.broadcast_to(top[:3, :3], (len(ok), 3, 3)),
+                                            centres[ok, :3, :3]))
+    return int(ok[np.argmin(d / MATCH_DIST + ang / MATCH_ANGLE_DEG)])
+
+
+def judge_top_grasp(top: np.ndarray | None, centres: np.ndarray, success: np.ndarray,
+                    touched: np.ndarray | None, targets, *,
+                    shared_rule: bool = True) -> dict:
+    """What the labels of one object say of a plan's top grasp.
+
+    Parameters
+    ----------
+    top : (4, 4) the top grasp (grasp-centre pose, object frame), ``None`` for no plan
+    centres : (M, 4, 4) the labelled grasps; success : (M,) their ``object_in_gripper``
+    touched : (M, 2) their per-finger touched regions (``-1`` none), ``None`` when the
+        labels do not record them
+    targets : the task's target regions on this object (names or indices)
+    shared_rule : ``success`` is the shared rule's "held and lifted level"
+        (:func:`follows_shared_rule`)
+
+    Returns
+    -------
+    ``hit``: a stable labelled grasp lies within the neighbourhood (top-1 precision);
+    ``labelled``: any labelled grasp does (``None`` without a plan); ``lifted_level``:
+    the nearest labelled grasp (:func:`nearest_labelled`) lifted the object level
+    (``None`` when ``success`` is not the shared rule); ``aligned_contact``: it did, and
+    both of its fingers touched target regions, the harness's task alignment
+    (``sim_harness/metrics.py::task_aligned``) read from the labels (``None`` without
+    ``touched``). A plan with no grasp, or whose top grasp no label lies near, scores 0
+    on each.
+    """
+    idx = {REGIONS.index(t) if isinstance(t, str) else int(t) for t in targets}
+    lifted = 0.0 if shared_rule else None
+    contact = 0.0 if touched is not None else None
+    if top is None:
+        return {"hit": 0.0, "labelled": None, "lifted_level": lifted,
+                "aligned_contact": contact}
+    ok = np.asarray(success, dtype=bool)
+    out = {"hit": float(pose_match(top[None], centres[ok], MATCH_DIST, MATCH_ANGLE_DEG).any()),
+           "labelled": float(pose_match(top[None], centres, MATCH_DIST, MATCH_ANGLE_DEG).any())}
+    j = nearest_labelled(top, centres)
+    if j is not None:
+        if shared_rule:
+            lifted = float(ok[j])
+        if touched is not None:
+            contact = float(ok[j] and bool(idx) and all(int(r) in idx for r in touched[j]))
+    out["lifted_level"], out["aligned_contact"] = lifted, contact
+    return out
 
 
 def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
@@ -106,17 +207,31 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
     - ``feasible_share``: returned grasps flagged collision-free and inside (the planner's
       own checks), and ``mesh_collision_free_share``: the same grasps checked against the
       object's true mesh with the real hand geometry;
-    - with ``verify``, ``top1_held`` (and per task, ``top1_held_per_task``): the share of
-      top grasps that hold the object in the very PyBullet check that made the labels
-      (a floating Panda hand closes, lifts and shakes; ``model.data.physics``). It judges
-      the grasp itself rather than its distance to a sampled label, so it does not
-      depend on how densely the labels cover the object's stable grasps.
+    - ``top1_lifted_level``: the share of top grasps whose nearest labelled grasp
+      (within 2 cm and 20°, :func:`nearest_labelled`) lifted the object level, the
+      shared success rule (``model/data/success.py``); only over objects labelled under
+      that rule;
+    - ``top1_contact_task_alignment[task]`` (and ``_mean``): the share of top grasps whose
+      nearest labelled grasp lifted the object level *and* touched a target region of
+      the task with each finger (the labels' ``touched_regions``): the harness's task
+      alignment, read from the labels; only over objects whose labels record touched
+      regions. ``top1_task_alignment_ceiling`` is its ceiling;
+    - with ``verify``, the top grasp itself in the very PyBullet check that made the
+      labels (a floating Panda hand closes, lifts and shakes; ``model.data.physics``),
+      which does not depend on how densely the labels cover the object:
+      ``top1_held`` (and ``top1_held_per_task``): both fingers still on the object after
+      the lift and shake (what the labels' ``object_in_gripper`` meant before the shared
+      rule); ``top1_lifted_level_verified``: held and lifted level by the shared rule;
+      ``top1_contact_task_alignment_verified[task]``: lifted level with each finger on a
+      target region.
 
     ``plans``, when a list, receives one dict per plan (object, category, seed, view, task,
-    ``hit``, ``aligned``, ``aligned_visible``, ``held`` with ``verify``, else None,
-    ``labelled`` (a labelled candidate lies near the top grasp; None without one) and
-    ``pose``, the top grasp ``[x, y, z, qw, qx, qy, qz]`` in the object frame): the rows
-    that :func:`paired_comparison` pairs across two evaluations.
+    ``hit``, ``aligned``, ``aligned_visible``, ``lifted_level`` and ``aligned_contact``
+    (None where the labels cannot say), ``held``, ``lifted_level_verified`` and
+    ``aligned_contact_verified`` with ``verify``, else None, ``labelled`` (a labelled
+    candidate lies near the top grasp; None without one) and ``pose``, the top grasp
+    ``[x, y, z, qw, qx, qy, qz]`` in the object frame): the rows that
+    :func:`paired_comparison` pairs across two evaluations.
     """
     from tqdm import tqdm
 
@@ -137,6 +252,7 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
         gs = read_acronym_h5(folder / "grasps.h5")
         labelled = gs.centres
         stable = labelled[gs.success]
+        shared_rule = follows_shared_rule(gs)
         present = obj.regions
         if gs.touched_regions is not None:
             touched = gs.touched_regions[gs.success]
@@ -153,21 +269,32 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
             for task in tasks:
                 reachable.append(float(len(stable) > 0))
                 out = planner.plan(v.points, task, num_grasps=5)
+                targets = onto.select_targets(task, present)
                 row = {"object": folder.name, "category": obj.category, "seed": obj.seed,
                        "view": vi,
                        "task": task, "hit": 0.0, "aligned": 0.0, "aligned_visible": 0.0,
-                       "held": 0.0 if verify else None, "labelled": None, "pose": None}
+                       "held": 0.0 if verify else None, "labelled": None, "pose": None,
+                       **{k: v for k, v in judge_top_grasp(
+                           None, labelled, gs.success, gs.touched_regions, targets,
+                           shared_rule=shared_rule).items() if k not in ("hit", "labelled")},
+                       "lifted_level_verified": 0.0 if verify else None,
+                       "aligned_contact_verified": 0.0 if verify else None}
                 rows.append(row)
                 if len(out) == 0:
                     continue
                 poses = pose_to_matrix(out.poses)
                 top = poses[0]
                 row["pose"] = [round(float(x), 6) for x in out.poses[0]]
-                row["hit"] = float(pose_match(top[None], stable, 0.02, 20.0).any())
-                row["labelled"] = float(pose_match(top[None], labelled, 0.02, 20.0).any())
+                row.update(judge_top_grasp(top, labelled, gs.success, gs.touched_regions,
+                                           targets, shared_rule=shared_rule))
                 if verify:
                     res = verify_grasps(obj, pieces, top[None], seed=0)
-                    row["held"] = float(res.object_in_gripper[0])
+                    lifted = bool(res.object_in_gripper[0])
+                    row["held"] = float(res.held[0] if res.held is not None else lifted)
+                    row["lifted_level_verified"] = float(lifted)
+                    row["aligned_contact_verified"] = float(lifted and all(
+                        int(r) >= 0 and REGIONS[int(r)] in targets
+                        for r in res.touched_regions[0]))
                 between = planner.hand.points_between_fingers(top, v.points,
                                                               width=max(out.widths[0], 0.01))
                 ok = ok_vis = 0.0
@@ -189,8 +316,13 @@ def evaluate_planner(planner, folders, *, views_per_object: int = 2, tasks=None,
     per_task_vis = {t: share("aligned_visible", "task", t) for t in tasks}
     extra: dict = {}
     if verify:
+        verified = {t: share("aligned_contact_verified", "task", t) for t in tasks}
         extra = {"top1_held": share("held"),
-                 "top1_held_per_task": {t: share("held", "task", t) for t in tasks}}
+                 "top1_held_per_task": {t: share("held", "task", t) for t in tasks},
+                 "top1_lifted_level_verified": share("lifted_level_verified"),
+                 "top1_contact_task_alignment_verified": verified,
+                 "top1_contact_task_alignment_verified_mean":
+                     float(np.nanmean(list(verified.values())))}
     return {
         **top1_label_metrics(rows),
         "top1_precision_ceiling": float(np.mean(reachable)) if reachable else float("nan"),
@@ -212,13 +344,18 @@ def top1_label_metrics(rows: list[dict]) -> dict:
     ``top1_precision`` overall and per category (in the rows' order),
     ``top1_unlabelled_share`` (no labelled candidate near the top grasp, over the plans
     that returned one) and ``top1_precision_labelled`` (precision over the others). NaN
-    where a share has no plans."""
+    where a share has no plans.
+
+    Where rows carry them (not None), also ``top1_lifted_level`` (the mean of
+    ``lifted_level``) and ``top1_contact_task_alignment`` per task (in the rows' order)
+    with its ``_mean`` over tasks (:func:`judge_top_grasp`); rows without them (older
+    labels) add no keys, so their summaries stay as they were."""
     def mean(values) -> float:
         values = list(values)
         return float(np.mean(values)) if values else float("nan")
 
     answered = [r for r in rows if r.get("labelled") is not None]
-    return {
+    out = {
         "top1_precision": mean(r["hit"] for r in rows),
         "top1_precision_per_category": {
             c: mean(r["hit"] for r in rows if r["category"] == c)
@@ -226,21 +363,37 @@ def top1_label_metrics(rows: list[dict]) -> dict:
         "top1_unlabelled_share": mean(not r["labelled"] for r in answered),
         "top1_precision_labelled": mean(r["hit"] for r in answered if r["labelled"]),
     }
+    lifted = [r["lifted_level"] for r in rows if r.get("lifted_level") is not None]
+    if lifted:
+        out["top1_lifted_level"] = mean(lifted)
+    contact = [r for r in rows if r.get("aligned_contact") is not None]
+    if contact:
+        per_task = {t: mean(r["aligned_contact"] for r in contact if r["task"] == t)
+                    for t in dict.fromkeys(r["task"] for r in contact)}
+        out["top1_contact_task_alignment"] = per_task
+        out["top1_contact_task_alignment_mean"] = float(np.nanmean(list(per_task.values())))
+    return out
 
 
-def rejudge_plans(rows: list[dict], folders) -> list[dict]:
-    """The plan rows of :func:`evaluate_planner` with ``hit`` and ``labelled`` judged
-    again against the labels (``grasps.h5``) of other object folders: the same objects
-    labelled more densely, say (``igsf-data labels --candidates``). Rows are matched to
-    folders by object name; the other fields are kept. Raises ``ValueError`` when a
-    row's object has no folder, or a folder holds another object (its seed differs)."""
+def rejudge_plans(rows: list[dict], folders, ontology=None) -> list[dict]:
+    """The plan rows of :func:`evaluate_planner` with ``hit``, ``labelled``,
+    ``lifted_level`` and ``aligned_contact`` judged again (:func:`judge_top_grasp`)
+    against the labels (``grasps.h5``) of other object folders: the same objects
+    labelled more densely, say (``igsf-data labels --candidates``), or under the shared
+    success rule. The task targets come from ``ontology`` (default: the default
+    ontology file, as the planner's and the harness's). Rows are matched to folders by
+    object name; the other fields are kept. Raises ``ValueError`` when a row's object has
+    no folder, or a folder holds another object (its seed differs)."""
     import json
 
     from .data.acronym import read_acronym_h5
+    from .data.mesh import LabelledObject
     from .geometry import pose_to_matrix
+    from .ontology import Ontology
 
+    onto = ontology or Ontology.load()
     by_name = {f.name: f for f in map(Path, folders)}
-    labels: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    labels: dict[str, tuple] = {}
     out = []
     for r in rows:
         name = r["object"]
@@ -252,24 +405,32 @@ def rejudge_plans(rows: list[dict], folders) -> list[dict]:
             if r.get("seed") is not None and seed != r["seed"]:
                 raise ValueError(f"{folder} holds another {name} (seed {seed}, not {r['seed']})")
             gs = read_acronym_h5(folder / "grasps.h5")
-            labels[name] = (gs.centres, gs.success)
-        centres, success = labels[name]
+            labels[name] = (gs.centres, gs.success, gs.touched_regions,
+                            follows_shared_rule(gs), LabelledObject.load(folder).regions)
+        centres, success, touched, shared_rule, present = labels[name]
         row = dict(r)
-        if r.get("pose") is not None:
-            top = pose_to_matrix(np.asarray(r["pose"], dtype=np.float64))[None]
-            row["hit"] = float(pose_match(top, centres[success], 0.02, 20.0).any())
-            row["labelled"] = float(pose_match(top, centres, 0.02, 20.0).any())
+        top = (pose_to_matrix(np.asarray(r["pose"], dtype=np.float64))
+               if r.get("pose") is not None else None)
+        judged = judge_top_grasp(top, centres, success, touched,
+                                 onto.select_targets(r["task"], present),
+                                 shared_rule=shared_rule)
+        if top is None:  # no plan: hit and labelled stay as they were
+            judged = {k: v for k, v in judged.items() if k not in ("hit", "labelled")}
+        row.update(judged)
         out.append(row)
     return out
 
 
 def paired_comparison(rows_a: list[dict], rows_b: list[dict],
-                      keys=("hit", "held", "aligned", "aligned_visible")) -> dict:
+                      keys=("hit", "held", "aligned", "aligned_visible", "lifted_level",
+                            "aligned_contact", "lifted_level_verified",
+                            "aligned_contact_verified")) -> dict:
     """Pair two evaluations' per-plan rows (same object, view and task) and compare each
     0/1 outcome: the means, the discordant pairs (``a_only``: a succeeds where b fails;
     ``b_only``) and the exact two-sided McNemar p-value (a binomial test on the
-    discordant pairs; 1.0 when there are none). A key absent from either side (``held``
-    without ``--verify``) is skipped.
+    discordant pairs; 1.0 when there are none). A key absent from either side, or None
+    in a row (``held`` without ``--verify``, ``aligned_contact`` on labels without
+    touched regions) is skipped.
 
     Raises ``ValueError`` when the two evaluations did not plan the same views."""
     from scipy.stats import binomtest
@@ -340,7 +501,28 @@ def main(argv=None) -> int:
     p.add_argument("--compare", type=Path, nargs=2, metavar=("A", "B"), default=None,
                    help="instead of evaluating: pair two --plans-out files (same views) and "
                         "print each outcome's discordant plans and McNemar p-value")
+    p.add_argument("--rejudge", type=Path, default=None, metavar="PLANS",
+                   help="instead of evaluating: judge the rows of a --plans-out file again "
+                        "against the labels under --data (the same objects relabelled) and "
+                        "print their label metrics (top1_precision, top1_lifted_level, "
+                        "top1_contact_task_alignment); --plans-out writes the rejudged rows")
     a = p.parse_args(argv)
+    if a.rejudge:
+        try:
+            rows = rejudge_plans(_read_plans(a.rejudge), object_folders(a.data))
+        except (OSError, ValueError, KeyError) as exc:
+            print(f"igsf-eval: cannot rejudge: {exc}")
+            return 2
+        if a.plans_out:
+            a.plans_out.parent.mkdir(parents=True, exist_ok=True)
+            a.plans_out.write_text("".join(json.dumps(r) + "\n" for r in rows))
+        text = json.dumps({"plans": len(rows), "labels": str(a.data),
+                           **top1_label_metrics(rows)}, indent=2)
+        if a.out:
+            a.out.parent.mkdir(parents=True, exist_ok=True)
+            a.out.write_text(text + "\n")
+        print(text)
+        return 0
     if a.compare:
         try:
             cmp = paired_comparison(_read_plans(a.compare[0]), _read_plans(a.compare[1]))
@@ -392,6 +574,8 @@ def main(argv=None) -> int:
         flat.update({f"top1_task_alignment_{t}": v
                      for t, v in report["top1_task_alignment"].items()})
         flat.update({f"top1_held_{t}": v for t, v in report.get("top1_held_per_task", {}).items()})
+        for key in ("top1_contact_task_alignment", "top1_contact_task_alignment_verified"):
+            flat.update({f"{key}_{t}": v for t, v in report.get(key, {}).items()})
         flat.update({f"top1_precision_{c}": v
                      for c, v in report["top1_precision_per_category"].items()})
         flat.update({f"top1_task_alignment_visible_{t}": v
