@@ -298,3 +298,31 @@ def test_a_contact_network_warm_starts_from_the_shipped_weights():
     assert all(torch.equal(v, state[k]) for k, v in stream.items())
     with pytest.raises(ValueError, match="differs"):
         _init_weights(IGSF(get_config("compact-no-attention-contact")), str(SHIPPED), "cpu")
+
+
+# ---- training on a tiny generated set ------------------------------------------------
+@pytest.mark.slow
+def test_contact_loss_falls_on_a_tiny_generated_set(tiny_data):
+    """Two procedurally generated objects labelled by the real pipeline (40 candidates
+    each, ``tiny_data``): a few dozen Adam steps on their views lower the contact loss."""
+    from model.data.dataset import GraspViewDataset
+    from model.train import sample_queries
+
+    ds = GraspViewDataset(tiny_data, 512, augment=False, progress=False)
+    batch = torch.utils.data.default_collate([ds[i] for i in range(len(ds))])
+    assert batch["grasp_touched_valid"].sum() >= 8, "too few labelled contacts to fit"
+    torch.manual_seed(0)
+    net = IGSF(tiny_config(use_contact_head=True)).train()
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    qidx = sample_queries(batch["grasp_pos"], 32, 1.0, torch.Generator().manual_seed(0))
+    history = []
+    for _ in range(30):
+        teacher = contact_teacher_poses(batch, batch["points"], qidx)
+        losses = igsf_loss(net(batch["points"], query_idx=qidx, contact_poses=teacher),
+                           batch, net.cfg.loss)
+        opt.zero_grad()
+        losses["total"].backward()
+        opt.step()
+        history.append(float(losses["contact_ce"].detach()))
+    assert history[0] > 0.5 * np.log(CONTACT_CLASSES)
+    assert np.mean(history[-5:]) < 0.5 * history[0], history

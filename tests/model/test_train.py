@@ -119,3 +119,26 @@ def test_cli_refuses_missing_or_unlabelled_data_before_training(tiny_data, tmp_p
         assert main(base + args) == 2, args
         assert msg in capsys.readouterr().out, args
     assert not (tmp_path / "run").exists()  # refused before anything was written
+
+
+@pytest.mark.slow
+def test_a_contact_config_trains_its_stream_and_exports_it(tiny_data, tmp_path):
+    from model.igsf import IGSF
+
+    out = tmp_path / "contact"
+    tc = TrainConfig(config="compact-contact", data=[str(tiny_data)], val=str(tiny_data),
+                     out=str(out), name="tiny_contact", steps=2, batch_size=2, queries=32,
+                     log_every=1, ckpt_every=10, eval_every=100, val_views=2, threads=1,
+                     workers=0)
+    report = train(tc)
+    rows = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    train_rows = [r for r in rows if "train_total" in r]
+    assert len(train_rows) == 2 and all(r["train_contact_ce"] > 0 for r in train_rows)
+    assert "contact_pair_accuracy" in report
+    net = IGSF.load_weights(out / "tiny_contact.safetensors")
+    assert net.cfg.use_contact_head and net.grasp_field.contact is not None
+    assert read_card(out / "tiny_contact.safetensors")["config_name"] == "compact-contact"
+    # the planner serves it (its ranking does not read the stream yet)
+    planner = Planner.from_weights(out / "tiny_contact.safetensors")
+    cloud = np.random.default_rng(0).normal(size=(500, 3)).astype(np.float32) * 0.03
+    assert planner.plan(cloud, "lift", mode="random").poses.shape == (10, 7)
