@@ -1,0 +1,89 @@
+from google.protobuf.internal import containers as _containers
+from google.protobuf import descriptor as _descriptor
+from google.protobuf import message as _message
+from collections.abc import Iterable as _Iterable, Mapping as _Mapping
+from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
+
+DESCRIPTOR: _descriptor.FileDescriptor
+
+class PlanRequest(_message.Message):
+    __slots__ = ("points_f32", "task", "num_grasps", "refine", "return_affordance", "model", "mode")
+    POINTS_F32_FIELD_NUMBER: _ClassVar[int]
+    TASK_FIELD_NUMBER: _ClassVar[int]
+    NUM_GRASPS_FIELD_NUMBER: _ClassVar[int]
+    REFINE_FIELD_NUMBER: _ClassVar[int]
+    RETURN_AFFORDANCE_FIELD_NUMBER: _ClassVar[int]
+    MODEL_FIELD_NUMBER: _ClassVar[int]
+    MODE_FIELD_NUMBER: _ClassVar[int]
+    points_f32: bytes
+    task: str
+    num_grasps: int
+    refine: bool
+    return_affordance: bool
+    model: str
+    mode: str
+    def __init__(self, points_f32: _Optional[bytes] = ..., task: _Optional[str] = ..., num_grasps: _Optional[int] = ..., refine: _Optional[bool] = ..., return_affordance: _Optional[bool] = ..., model: _Optional[str] = ..., mode: _Optional[str] = ...) -> None: ...
+
+class Grasp(_message.Message):
+    __slots__ = ("pose", "width", "stability", "affordance", "score", "refined", "collision_free", "inside", "base_transform", "contact_angle")
+    POSE_FIELD_NUMBER: _ClassVar[int]
+    WIDTH_FIELD_NUMBER: _ClassVar[int]
+    STABILITY_FIELD_NUMBER: _ClassVar[int]
+    AFFORDANCE_FIELD_NUMBER: _ClassVar[int]
+    SCORE_FIELD_NUMBER: _ClassVar[int]
+    REFINED_FIELD_NUMBER: _ClassVar[int]
+    COLLISION_FREE_FIELD_NUMBER: _ClassVar[int]
+    INSIDE_FIELD_NUMBER: _ClassVar[int]
+    BASE_TRANSFORM_FIELD_NUMBER: _ClassVar[int]
+    CONTACT_ANGLE_FIELD_NUMBER: _ClassVar[int]
+    pose: _containers.RepeatedScalarFieldContainer[float]
+    width: float
+    stability: float
+    affordance: float
+    score: float
+    refined: bool
+    collision_free: bool
+    inside: bool
+    base_transform: _containers.RepeatedScalarFieldContainer[float]
+    contact_angle: float
+    def __init__(self, pose: _Optional[_Iterable[float]] = ..., width: _Optional[float] = ..., stability: _Optional[float] = ..., affordance: _Optional[float] = ..., score: _Optional[float] = ..., refined: _Optional[bool] = ..., collision_free: _Optional[bool] = ..., inside: _Optional[bool] = ..., base_transform: _Optional[_Iterable[float]] = ..., contact_angle: _Optional[float] = ...) -> None: ...
+
+class ModelInfo(_message.Message):
+    __slots__ = ("name", "version", "sha256")
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    SHA256_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    version: str
+    sha256: str
+    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., sha256: _Optional[str] = ...) -> None: ...
+
+class Timing(_message.Message):
+    __slots__ = ("preprocess_ms", "inference_ms", "refine_ms", "total_ms")
+    PREPROCESS_MS_FIELD_NUMBER: _ClassVar[int]
+    INFERENCE_MS_FIELD_NUMBER: _ClassVar[int]
+    REFINE_MS_FIELD_NUMBER: _ClassVar[int]
+    TOTAL_MS_FIELD_NUMBER: _ClassVar[int]
+    preprocess_ms: float
+    inference_ms: float
+    refine_ms: float
+    total_ms: float
+    def __init__(self, preprocess_ms: _Optional[float] = ..., inference_ms: _Optional[float] = ..., refine_ms: _Optional[float] = ..., total_ms: _Optional[float] = ...) -> None: ...
+
+class PlanResponse(_message.Message):
+    __slots__ = ("grasps", "task", "model", "timing", "affordance_points_f32", "task_map_f32", "reason")
+    GRASPS_FIELD_NUMBER: _ClassVar[int]
+    TASK_FIELD_NUMBER: _ClassVar[int]
+    MODEL_FIELD_NUMBER: _ClassVar[int]
+    TIMING_FIELD_NUMBER: _ClassVar[int]
+    AFFORDANCE_POINTS_F32_FIELD_NUMBER: _ClassVar[int]
+    TASK_MAP_F32_FIELD_NUMBER: _ClassVar[int]
+    REASON_FIELD_NUMBER: _ClassVar[int]
+    grasps: _containers.RepeatedCompositeFieldContainer[Grasp]
+    task: str
+    model: ModelInfo
+    timing: Timing
+    affordance_points_f32: bytes
+    task_map_f32: bytes
+    reason: str
+    def __init__(self, grasps: _Optional[_Iterable[_Union[Grasp, _Mapping]]] = ..., task: _Optional[str] = ..., model: _Optional[_Union[ModelInfo, _Mapping]] = ..., timing: _Optional[_Union[Timing, _Mapping]] = ..., affordance_points_f32: _Optional[bytes] = ..., task_map_f32: _Optional[bytes] = ..., reason: _Optional[str] = ...) -> None: ...
