@@ -1,6 +1,8 @@
-"""A small client for the IGSF grasp service. Depends on httpx, numpy and pydantic only."""
+"""A small client for the IGSF grasp service. Depends on httpx, numpy, pydantic and the
+``contract`` package only (never torch, the service or the model)."""
+from contract.schemas import Grasp, GraspRequest, GraspResponse
+
 from .http import AsyncGraspClient, GraspClient, GraspServiceError, PlanResult
-from .schemas import Grasp, GraspRequest, GraspResponse
 
 __all__ = ["AsyncGraspClient", "GraspClient", "GraspServiceError", "PlanResult", "Grasp",
            "GraspRequest", "GraspResponse"]

@@ -24,6 +24,8 @@ from typing import Optional, Sequence
 
 import httpx
 
+from contract.limits import DEFAULT_NUM_GRASPS, MAX_GRASPS, MIN_GRASPS
+
 from .http import GraspClient, GraspServiceError, PlanResult
 from .io import load_cloud
 
@@ -65,8 +67,9 @@ def _num_grasps(text: str) -> int:
         v = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if not 1 <= v <= 100:
-        raise argparse.ArgumentTypeError(f"{v} is out of range; give 1 to 100")
+    if not MIN_GRASPS <= v <= MAX_GRASPS:
+        raise argparse.ArgumentTypeError(f"{v} is out of range; give {MIN_GRASPS} to "
+                                         f"{MAX_GRASPS}")
     return v
 
 
@@ -85,8 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("cloud", type=Path, metavar="CLOUD",
                       help="point cloud file: .ply, .pcd, .npy, .xyz, .txt, .csv")
     plan.add_argument("--task", required=True, help="task name (see `igsf-client tasks`)")
-    plan.add_argument("-n", "--num-grasps", type=_num_grasps, default=10, metavar="N",
-                      help="grasps to return, 1-100 (default 10)")
+    plan.add_argument("-n", "--num-grasps", type=_num_grasps, default=DEFAULT_NUM_GRASPS,
+                      metavar="N", help=f"grasps to return, {MIN_GRASPS}-{MAX_GRASPS} "
+                                        f"(default {DEFAULT_NUM_GRASPS})")
     plan.add_argument("--no-refine", action="store_true", help="skip the refinement")
     plan.add_argument("--mode", help="planner mode: igsf (default), stability_only, "
                       "affordance_only, random")

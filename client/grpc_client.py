@@ -1,4 +1,4 @@
-"""A gRPC client of the IGSF planner (``service/proto/igsf.proto``), returning the same
+"""A gRPC client of the IGSF planner (``contract/proto/igsf.proto``), returning the same
 ``PlanResult`` as the HTTP clients.
 
     from client.grpc_client import GrpcGraspClient
@@ -7,8 +7,8 @@
         result.poses          # (K, 7) float64, [x, y, z, qw, qx, qy, qz], cloud frame
         c.health()            # "SERVING"
 
-Needs the ``serve`` extra (grpcio, grpcio-health-checking) and the generated stubs in
-``service/proto``; both are imported when a client is made, never by ``import client``,
+Needs the ``serve`` extra (grpcio, grpcio-health-checking) for the generated stubs in
+``contract/proto``; they are imported when a client is made, never by ``import client``,
 so the HTTP client keeps working without them.
 
 Differences from HTTP: the wire carries float32, so values match the HTTP answer to
@@ -25,8 +25,11 @@ from typing import Any, Optional
 
 import numpy as np
 
+from contract.limits import MAX_GRASPS, MIN_GRASPS
+from contract.schemas import AffordanceMap, Grasp, GraspResponse, ModelInfo, Timing
+from contract.wire import points_from_bytes, points_to_bytes
+
 from .http import GraspServiceError, PlanResult
-from .schemas import AffordanceMap, Grasp, GraspResponse, ModelInfo, Timing
 
 # Status names rather than grpc.StatusCode members: grpc is imported lazily.
 HTTP_STATUS = {
@@ -50,11 +53,11 @@ def _imports():
         import grpc
         from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-        from service.proto import igsf_pb2, igsf_pb2_grpc
+        from contract.proto import igsf_pb2, igsf_pb2_grpc
     except ImportError as exc:
         raise ImportError(
-            f"the gRPC client needs grpcio, grpcio-health-checking and the IGSF stubs "
-            f"(service/proto): install the serve extra, `pip install -e .[serve]` ({exc})"
+            f"the gRPC client needs grpcio and grpcio-health-checking for the IGSF stubs "
+            f"(contract/proto): install the serve extra, `pip install -e .[serve]` ({exc})"
         ) from exc
     return grpc, health_pb2, health_pb2_grpc, igsf_pb2, igsf_pb2_grpc
 
@@ -118,11 +121,11 @@ class GrpcGraspClient:
         pts = np.asarray(points, dtype=np.float32)
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise ValueError(f"points must have shape (M, 3), got {pts.shape}")
-        if num_grasps < 1:
+        if num_grasps < MIN_GRASPS:
             # 0 would mean "the default" on the proto wire; refuse it like HTTP does.
-            raise ValueError(f"num_grasps must be 1-100, got {num_grasps}")
+            raise ValueError(f"num_grasps must be {MIN_GRASPS}-{MAX_GRASPS}, got {num_grasps}")
         req = self._pb2.PlanRequest(
-            points_f32=np.ascontiguousarray(pts, dtype="<f4").tobytes(), task=task,
+            points_f32=points_to_bytes(pts), task=task,
             num_grasps=int(num_grasps), refine=bool(refine),
             return_affordance=bool(return_affordance), model=model or "", mode=mode or "")
         return PlanResult(response_from_proto(self._call(self._planner.Plan, req)))
@@ -148,7 +151,7 @@ def response_from_proto(msg: Any) -> GraspResponse:
     ]
     affordance = None
     if msg.affordance_points_f32 or msg.task_map_f32:
-        pts = np.frombuffer(msg.affordance_points_f32, dtype="<f4").reshape(-1, 3)
+        pts = points_from_bytes(msg.affordance_points_f32)
         task_map = np.frombuffer(msg.task_map_f32, dtype="<f4")
         affordance = AffordanceMap(points=pts.astype(np.float64).tolist(),
                                    task=task_map.astype(np.float64).tolist(), regions={})

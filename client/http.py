@@ -19,7 +19,8 @@ from typing import Any, Optional
 import httpx
 import numpy as np
 
-from .schemas import GraspRequest, GraspResponse
+from contract.schemas import GraspResponse
+from contract.wire import points_to_b64
 
 
 class GraspServiceError(RuntimeError):
@@ -88,7 +89,7 @@ def _request_body(points: np.ndarray, task: str, *, b64: bool, **fields: Any) ->
         raise ValueError(f"points must have shape (M, 3), got {pts.shape}")
     body: dict[str, Any] = {"task": task}
     if b64:
-        body["points_b64"] = GraspRequest.encode_points(pts)
+        body["points_b64"] = points_to_b64(pts)
     else:
         body["points"] = pts.tolist()
     body.update({k: v for k, v in fields.items() if v is not None})
