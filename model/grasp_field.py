@@ -20,9 +20,10 @@ The optional contact stream (:class:`ContactStream`, ``IGSFConfig.use_contact_he
 predicts, for a grasp pose, which region each of its two fingers will touch: per finger
 a distribution over the regions of ``REGIONS`` plus "none" (``CONTACT_CLASSES`` logits,
 ``NO_CONTACT`` last). It is a function of the grasp pose, not of the query point: each
-finger's expected contact ``c_f = t ± (w/2)·x`` (finger 0 on ``+x``, as the labels'
-``touched_regions``) reads the cloud's point features there, so the same stream scores
-the grasps the field predicts, grasps moved by the refinement, or any other pose.
+finger's pad around its expected contact ``c_f = t ± (w/2)·x`` (finger 0 on ``+x``, as
+the labels' ``touched_regions``) reads the cloud's point features there, so the same
+stream scores the grasps the field predicts, grasps moved by the refinement, or any
+other pose.
 :func:`contact_target_probability` turns its logits into the probability that both
 fingers land on a task's target regions.
 """
@@ -37,8 +38,8 @@ from torch.nn import functional as F
 
 from .config import GraspFieldConfig
 from .data.regions import REGION_INDEX, REGIONS
-from .geometry import MAX_OPENING
-from .ops import three_nn_interpolate
+from .geometry import MAX_OPENING, PAD_LENGTH
+from .ops import _rank_distance, _smallest_k, gather_points
 
 __all__ = ["positional_encoding", "ConditionedMLP", "GraspField", "ContactStream",
            "CONTACT_CLASSES", "NO_CONTACT", "quat_axes", "finger_points",
@@ -185,29 +186,39 @@ def finger_points(centres: torch.Tensor, quats: torch.Tensor,
 class ContactStream(nn.Module):
     """Per-finger touched region of grasp poses.
 
-    Finger ``f`` with expected contact ``c_f`` (:func:`finger_points`) and the other
-    finger's ``c_o`` is described by::
+    Each finger's pad is sampled at three sites along the approach axis ``z``: its
+    expected contact ``c_f`` (:func:`finger_points`) and ``c_f ± (PAD_LENGTH/2)·z``, the
+    pad's two ends. Finger ``f`` (the other finger ``o``) is described by::
 
-        [F(c_f), γ(c_f), gap(c_f), F(c_o), γ(c_o), gap(c_o), F(t), γ(t), z, -s_f x, w/w_max]
+        [P_f, P_o, F(t), γ(t), z, w/w_max, -s_f x],   P = [F(p), γ(p), gap(p)] per pad site p
 
-    ``F(·)`` is the point feature interpolated from the 3 nearest cloud points, ``gap``
-    the distance to the nearest cloud point (in cm, clipped at 5: a finger far from every
-    observed point likely touches nothing, or a side the camera did not see), ``z`` the
-    approach axis, ``-s_f x`` the finger's closing direction (``s_0 = +1``, ``s_1 = -1``)
-    and ``w`` the jaw opening. One :class:`ConditionedMLP` (conditioned on ``f_global``)
-    maps it to ``CONTACT_CLASSES`` logits, the same weights for both fingers: the grasp
-    turned by 180° about its approach axis (the same grasp for a parallel jaw) gets its
-    two fingers' logits swapped, exactly.
+    ``F(·)`` is the point feature interpolated from the 3 nearest cloud points, ``γ`` the
+    positional encoding, ``gap`` the distance to the nearest cloud point (in cm, clipped
+    at 5: a pad end far from every observed point hangs in the air, or over a side the
+    camera did not see), ``t`` the grasp centre, ``-s_f x`` the finger's closing direction
+    (``s_0 = +1``, ``s_1 = -1``) and ``w`` the jaw opening. The pad's ends matter because
+    the labels' touched region is the one carrying most of the pad's contact force: a
+    pad across a region boundary (a rim grasp reaching down onto the body, a pad across
+    handle and body) touches the region that presses hardest, not the one at its middle.
+
+    One :class:`ConditionedMLP` (conditioned on ``f_global``) maps the description to
+    ``CONTACT_CLASSES`` logits, with the same weights for both fingers: the grasp turned
+    by 180° about its approach axis (the same grasp for a parallel jaw) gets its two
+    fingers' logits swapped, exactly.
 
     Shapes: ``f_global (B, G)``, ``points (B, N, 3)``, ``feats (B, N, C)``, ``centres
     (B, Q, 3)``, ``quats (B, Q, 4)``, ``widths (B, Q)`` -> ``(B, Q, 2, CONTACT_CLASSES)``.
     """
 
+    #: pad sites per finger, in units of half the pad length along ``z``
+    PAD_SITES = (-1.0, 0.0, 1.0)
+
     def __init__(self, cfg: GraspFieldConfig, global_dim: int, point_dim: int):
         super().__init__()
         self.cfg = cfg
         site = point_dim + cfg.posenc_dim
-        in_dim = 3 * site + 2 + 3 + 3 + 1
+        pad = len(self.PAD_SITES) * (site + 1)
+        in_dim = 2 * pad + site + 3 + 1 + 3
         self.mlp = ConditionedMLP(global_dim, in_dim, cfg.hidden, cfg.num_layers,
                                   CONTACT_CLASSES)
         nn.init.normal_(self.mlp.out.weight, std=1e-2)
@@ -217,23 +228,41 @@ class ContactStream(nn.Module):
                 centres: torch.Tensor, quats: torch.Tensor,
                 widths: torch.Tensor) -> torch.Tensor:
         b, q = centres.shape[:2]
+        k = len(self.PAD_SITES)
         ax, az = quat_axes(quats)
         fingers = finger_points(centres, quats, widths)  # (B, Q, 2, 3)
-        sites = torch.cat([fingers.reshape(b, 2 * q, 3), centres], 1)  # (B, 3Q, 3)
-        local = three_nn_interpolate(sites, points, feats)
+        along = az.new_tensor(self.PAD_SITES).view(1, 1, 1, k, 1) * (0.5 * PAD_LENGTH)
+        pads = fingers.unsqueeze(3) + along * az[:, :, None, None, :]  # (B, Q, 2, k, 3)
+        pads = pads.reshape(b, 2 * k * q, 3)
+        sites = torch.cat([pads, centres], 1)  # (B, (2k + 1) Q, 3)
+        local, nearest = _interpolate(sites, points, feats)
         enc = torch.cat([local, positional_encoding(sites, self.cfg.posenc_freqs)], -1)
-        with torch.no_grad():
-            gap = torch.cdist(fingers.reshape(b, 2 * q, 3), points).amin(-1)
-            gap = (gap / _GAP_SCALE).clamp(max=_GAP_CLIP).reshape(b, q, 2, 1)
-        site_f = enc[:, :2 * q].reshape(b, q, 2, -1)
-        site_c = enc[:, 2 * q:]
-        own = torch.cat([site_f, gap], -1)  # (B, Q, 2, D + 1)
+        gap = nearest[:, :2 * k * q] / _GAP_SCALE
+        gap = gap.clamp(max=_GAP_CLIP).reshape(b, q, 2, k, 1)
+        own = torch.cat([enc[:, :2 * k * q].reshape(b, q, 2, k, -1), gap], -1)
+        own = own.reshape(b, q, 2, -1)  # (B, Q, 2, k (D + 1))
         other = own.flip(2)
         sign = own.new_tensor([1.0, -1.0]).view(1, 1, 2, 1)
         inward = -sign * ax.unsqueeze(2)
-        common = torch.cat([site_c, az, (widths / MAX_OPENING).unsqueeze(-1)], -1)
+        common = torch.cat([enc[:, 2 * k * q:], az, (widths / MAX_OPENING).unsqueeze(-1)], -1)
         x = torch.cat([own, other, common.unsqueeze(2).expand(b, q, 2, -1), inward], -1)
         return self.mlp(f_global, x.reshape(b, 2 * q, -1)).reshape(b, q, 2, CONTACT_CLASSES)
+
+
+def _interpolate(sites: torch.Tensor, points: torch.Tensor, feats: torch.Tensor,
+                 eps: float = 1e-8) -> tuple[torch.Tensor, torch.Tensor]:
+    """``ops.three_nn_interpolate`` (inverse-distance weights over the 3 nearest cloud
+    points) that also returns each site's distance to its nearest point, from the same
+    neighbour search: ``sites (B, M, 3)`` -> ``(B, M, C)``, ``(B, M)`` (no gradient)."""
+    k = min(3, points.shape[1])
+    with torch.no_grad():
+        q, kx = sites.detach(), points.detach()
+        _, idx = _smallest_k(_rank_distance(q, kx), k, sorted=False)
+        dist = torch.linalg.vector_norm(gather_points(kx, idx) - q.unsqueeze(2), dim=-1)
+        w = 1.0 / (dist + eps)
+        w = w / w.sum(-1, keepdim=True)
+    nb = gather_points(feats, idx)  # (B, M, k, C)
+    return (nb * w.unsqueeze(-1).to(nb.dtype)).sum(2), dist.amin(-1)
 
 
 def _target_indices(target_regions) -> list[int]:

@@ -149,6 +149,7 @@ class IGSF(nn.Module):
         num_queries: int | None = None,
         fps_ordered: bool = False,
         contact_poses: GraspPoses | None = None,
+        with_contacts: bool = True,
     ) -> IGSFOutput:
         """Run the network.
 
@@ -172,6 +173,9 @@ class IGSF(nn.Module):
             predicted grasps (training feeds the labelled grasps); ignored without the
             stream. The predicted poses enter the stream detached: the contact loss
             shapes the encoder and the stream, never the pose streams.
+        with_contacts : False skips the contact stream in this pass (``contact_logits``
+            is ``None``, ``point_feats`` still kept), e.g. to score only the candidates a
+            caller keeps, afterwards, with :meth:`score_contacts`
 
         Returns
         -------
@@ -218,7 +222,8 @@ class IGSF(nn.Module):
                                g["widths"].detach())
             if contact_poses is not None:
                 poses = _blend(poses, contact_poses)
-            contact = {"contact_logits": self._contacts(enc.f_global, points, feats, poses),
+            contact = {"contact_logits": (self._contacts(enc.f_global, points, feats, poses)
+                                          if with_contacts else None),
                        "point_feats": feats}
         return IGSFOutput(
             query_points=queries,

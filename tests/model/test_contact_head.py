@@ -115,6 +115,10 @@ def test_fingers_swap_under_the_parallel_jaw_flip_and_score_contacts_matches():
         negated = net.score_contacts(x, GraspPoses(out.grasp_centres, -out.quats, out.widths),
                                      output=out)
     assert torch.allclose(again, out.contact_logits, atol=1e-6)
+    with torch.no_grad():
+        later = net(x, num_queries=16, with_contacts=False)
+        assert later.contact_logits is None and later.point_feats is not None
+        assert torch.equal(net.score_contacts(x, poses, output=later), again)
     assert torch.allclose(encoded, out.contact_logits, atol=1e-5)
     assert torch.allclose(flipped, out.contact_logits.flip(2), atol=1e-5)
     assert torch.allclose(negated, out.contact_logits, atol=1e-5)
