@@ -49,19 +49,21 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from model.weights import WeightsError, check_weights
 
-    named = dict(settings.models)
-    if settings.random_init is None:
-        named[settings.default_model] = settings.weights
-    for name, path in named.items():  # card and sha256 before any worker starts
+    from .hosted import hosted_weights, planner_settings
+
+    for name, path in hosted_weights(settings).items():  # card and sha256 before any worker
         try:
             card = check_weights(path)
-        except WeightsError as exc:
+            planner = planner_settings(card)
+        except (WeightsError, ValueError) as exc:
             print(f"igsf serve: model {name!r}: {exc}", file=sys.stderr)
             return 2
         n = card.get("config", {}).get("encoder", {}).get("num_points")
-        if settings.num_queries is not None and n is not None and settings.num_queries > n:
-            print(f"igsf serve: num_queries {settings.num_queries} is more than model "
-                  f"{name!r} sees ({n} points per cloud)", file=sys.stderr)
+        queries = planner.get("num_queries")
+        if queries is not None and n is not None and queries > n:
+            print(f"igsf serve: num_queries {queries} is more than model {name!r} sees "
+                  f"({n} points per cloud; its card's \"planner\" section sets it)",
+                  file=sys.stderr)
             return 2
     app = create_app(settings)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,

@@ -1,7 +1,9 @@
-"""What HTTP and gRPC share: validation, auth, batching and the planner call.
+"""What HTTP and gRPC share: auth, readiness, batching and the planner call.
 
-``PlanService.plan`` takes the shared ``GraspRequest`` schema and returns the shared
-``GraspResponse``; both transports map ``ApiError.status`` onto their own codes.
+Requests reach :meth:`PlanService.plan` already validated at the edge (the models of
+:attr:`PlanService.request_model` / :attr:`PlanService.options_model`, built from the
+server's :class:`contract.limits.ServerLimits`); each transport turns the returned
+:class:`Planned` into its own answer and maps ``ApiError.status`` onto its own codes.
 """
 from __future__ import annotations
 
@@ -10,13 +12,17 @@ import functools
 import hmac
 import logging
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from client.schemas import AffordanceMap, Grasp, GraspRequest, GraspResponse, ModelInfo, Timing
+from contract.limits import DEFAULT_MODE, ServerLimits
+from contract.schemas import GraspOptions, GraspRequest
 
 from .batching import MicroBatcher, QueueFull
+from .errors import ApiError
+from .hosted import load_planners, server_limits
 from .metrics import Metrics
 from .settings import Settings
 from .workers import WorkerPool, WorkersRestarting
@@ -24,42 +30,45 @@ from .workers import WorkerPool, WorkersRestarting
 log = logging.getLogger("igsf.service")
 
 
-class ApiError(Exception):
-    """A client-caused failure: HTTP status, readable detail, extra headers."""
+@dataclass(frozen=True)
+class Planned:
+    """One planned request, before either transport encodes it.
 
-    def __init__(self, status: int, detail: str, headers: dict | None = None):
-        super().__init__(detail)
-        self.status, self.detail, self.headers = status, detail, headers or {}
+    output : the planner's ``PlanOutput`` (numpy arrays in the cloud's frame)
+    task : the task planned for
+    model : ``{"name", "version", "sha256"}`` of the model that planned
+    return_affordance : whether the answer carries the per-point maps
+    total_ms : time from the request's arrival at the service to the plan's end
+    """
 
-
-def load_planners(settings: Settings) -> dict[str, Any]:
-    """The default model plus every named model of the settings, loaded once."""
-    from model.planner import Planner
-
-    kw = dict(device=settings.device, ontology=settings.ontology)
-    for name in ("num_queries", "lam", "antipodal_weight"):  # unset: the planner's own
-        if getattr(settings, name) is not None:
-            kw[name] = getattr(settings, name)
-    if settings.random_init:
-        default = Planner.random_init(settings.random_init, **kw)
-    else:
-        default = Planner.from_weights(settings.weights, **kw)
-    planners = {settings.default_model: default}
-    for name, path in settings.models.items():
-        planners[name] = Planner.from_weights(path, **kw)
-    return planners
+    output: Any
+    task: str
+    model: dict
+    return_affordance: bool
+    total_ms: float
 
 
 class PlanService:
     """``planners`` (name → Planner) plan in this process; with ``planners=None`` the
-    models are loaded in a :class:`WorkerPool` of ``settings.workers`` processes."""
+    models are loaded at :meth:`start`, in a :class:`WorkerPool` of ``settings.workers``
+    processes (``worker_mode="process"``) or in this process (``"thread"``).
 
-    def __init__(self, settings: Settings, planners: dict[str, Any] | None, metrics: Metrics):
+    ``limits`` (default: :func:`service.hosted.server_limits`) say what the edge accepts;
+    :attr:`request_model` and :attr:`options_model` are the contract's models limited to
+    them."""
+
+    def __init__(self, settings: Settings, planners: dict[str, Any] | None, metrics: Metrics,
+                 limits: ServerLimits | None = None):
         self.settings = settings
-        self.planners: dict[str, Any] = planners or {}
-        self.pool: WorkerPool | None = None if planners is not None else WorkerPool(
-            settings, settings.workers)
+        self.planners: dict[str, Any] = dict(planners or {})
+        self._load_here = planners is None and settings.worker_mode == "thread"
+        self.pool: WorkerPool | None = (
+            WorkerPool(settings, settings.workers)
+            if planners is None and settings.worker_mode == "process" else None)
         self.metrics = metrics
+        self.limits = limits or server_limits(settings, planners)
+        self.request_model: type[GraspRequest] = GraspRequest.for_server(self.limits)
+        self.options_model: type[GraspOptions] = GraspOptions.for_server(self.limits)
         self.batchers: dict[str, MicroBatcher] = {}
         self.ready = False
 
@@ -68,6 +77,12 @@ class PlanService:
         if self.pool is not None:  # load and warm in the worker processes
             self.planners = await loop.run_in_executor(None, self.pool.start)
         else:
+            if self.settings.torch_threads:
+                import torch
+
+                torch.set_num_threads(self.settings.torch_threads)
+            if self._load_here:
+                self.planners = await loop.run_in_executor(None, load_planners, self.settings)
             for planner in self.planners.values():
                 if hasattr(planner, "warmup"):
                     await loop.run_in_executor(None, planner.warmup)
@@ -105,34 +120,18 @@ class PlanService:
 
     @property
     def default(self) -> Any:
-        return self.planners[self.settings.default_model]
+        return self.planners[self.limits.default_model]
 
-    async def plan(self, req: GraspRequest) -> GraspResponse:
+    async def plan(self, opts: GraspOptions, cloud: np.ndarray) -> Planned:
+        """Plan for ``cloud (M, 3) float32`` with the validated options ``opts``."""
         t_start = time.perf_counter()
         self.require_ready()
-        name = req.model or self.settings.default_model
-        if name not in self.planners:
-            raise ApiError(422, f"model: unknown model {name!r}; hosted models: "
-                                f"{', '.join(sorted(self.planners))}")
-        planner = self.planners[name]
-        try:
-            cloud = req.cloud()
-        except ValueError as exc:
-            raise ApiError(422, f"points: {exc}") from None
-        if len(cloud) > self.settings.max_points:
-            raise ApiError(422, f"points: the cloud has {len(cloud)} points, the limit is "
-                                f"{self.settings.max_points}")
-        if req.task not in planner.tasks:
-            raise ApiError(422, f"task: unknown task {req.task!r}; known tasks: "
-                                f"{', '.join(planner.tasks)}")
-        mode = req.mode or "igsf"
-        if mode not in planner.modes:
-            raise ApiError(422, f"mode: unknown mode {mode!r}; modes of model {name!r}: "
-                                f"{', '.join(planner.modes)}")
+        name = opts.model or self.limits.default_model
         from model.plan_types import PlanItem
 
-        item = PlanItem(points=cloud, task=req.task, num_grasps=req.num_grasps,
-                        refine=req.refine, mode=mode, return_affordance=req.return_affordance)
+        item = PlanItem(points=cloud, task=opts.task, num_grasps=opts.num_grasps,
+                        refine=opts.refine, mode=opts.mode or DEFAULT_MODE,
+                        return_affordance=opts.return_affordance)
         batcher = self.batchers[name]
         self.metrics.queue_depth.set(batcher.depth)
         try:
@@ -145,39 +144,12 @@ class PlanService:
         except ValueError as exc:  # the planner refused this input
             raise ApiError(422, str(exc)) from None
         except Exception as exc:  # a planner bug: logged here, one line for the client
-            log.exception("planning failed (model %s, task %s, %d points)", name, req.task,
+            log.exception("planning failed (model %s, task %s, %d points)", name, opts.task,
                           len(cloud))
             raise ApiError(500, f"planning failed: {type(exc).__name__}: {exc}") from None
         finally:
             self.metrics.queue_depth.set(batcher.depth)
-        resp = to_response(out, planner, req, (time.perf_counter() - t_start) * 1000.0)
-        self.metrics.grasps.inc(len(resp.grasps))
-        return resp
-
-
-def to_response(out: Any, planner: Any, req: GraspRequest, total_ms: float) -> GraspResponse:
-    """Planner output (numpy arrays) → the wire schema."""
-    grasps = [
-        Grasp(pose=[float(v) for v in out.poses[i]], width=float(out.widths[i]),
-              stability=float(out.stability[i]), affordance=float(out.affordance[i]),
-              score=float(out.scores[i]), refined=bool(out.refined[i]),
-              contact_angle=float(out.contact_angles[i]),
-              collision_free=bool(out.collision_free[i]), inside=bool(out.inside[i]),
-              base_transform=np.asarray(out.base_transforms[i], dtype=float).tolist())
-        for i in range(len(out.poses))
-    ]
-    aff = None
-    if req.return_affordance and out.points is not None and out.task_map is not None:
-        regions = {}
-        if out.region_probs is not None:
-            regions = {r: np.round(out.region_probs[:, j].astype(float), 5).tolist()
-                       for j, r in enumerate(out.region_names)}
-        aff = AffordanceMap(points=np.round(out.points.astype(float), 6).tolist(),
-                            task=np.round(out.task_map.astype(float), 5).tolist(),
-                            regions=regions)
-    t = out.timings
-    return GraspResponse(
-        grasps=grasps, affordance=aff, task=req.task, model=ModelInfo(**planner.info),
-        timing_ms=Timing(preprocess=t.get("preprocess", 0.0), inference=t.get("inference", 0.0),
-                         refine=t.get("refine", 0.0), total=total_ms),
-        reason=out.reason)
+        self.metrics.grasps.inc(len(out.poses))
+        return Planned(output=out, task=opts.task, model=dict(self.planners[name].info),
+                       return_affordance=opts.return_affordance,
+                       total_ms=(time.perf_counter() - t_start) * 1000.0)

@@ -1,5 +1,10 @@
-"""The planner over gRPC (``service/proto/igsf.proto``), on the same event loop, batcher
+"""The planner over gRPC (``contract/proto/igsf.proto``), on the same event loop, batcher
 and validation as HTTP, plus the standard ``grpc.health.v1`` service.
+
+The cloud arrives as raw little-endian float32 bytes and becomes an ``(M, 3)`` array
+directly (``contract.wire``); the other fields are validated by the same contract model
+as HTTP's (``PlanService.options_model``). The answer is encoded from the planner's
+arrays, float32 on the wire.
 
 Status codes: 422 → INVALID_ARGUMENT, 401 → UNAUTHENTICATED, 503 → RESOURCE_EXHAUSTED
 (or UNAVAILABLE while starting), 504 → DEADLINE_EXCEEDED. Send the API key as the
@@ -13,10 +18,14 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_health.v1._async import HealthServicer
 from pydantic import ValidationError
 
-from client.schemas import GraspRequest
+from contract.limits import DEFAULT_NUM_GRASPS
+from contract.proto import igsf_pb2, igsf_pb2_grpc
+from contract.schemas import GraspOptions
+from contract.wire import CloudError, check_cloud, points_from_bytes
 
-from .core import ApiError, PlanService
-from .proto import igsf_pb2, igsf_pb2_grpc
+from .core import Planned, PlanService
+from .errors import ApiError, validation_error
+from .responses import affordance_arrays
 
 SERVICE_NAME = "igsf.v1.GraspPlanner"
 _CODES = {
@@ -28,16 +37,15 @@ _CODES = {
 }
 
 
-def request_from_proto(msg: igsf_pb2.PlanRequest) -> GraspRequest:
-    """The shared schema from a proto request; raises ApiError(422) with the reason."""
-    if len(msg.points_f32) % 12:
-        raise ApiError(422, f"points_f32: {len(msg.points_f32)} bytes is not a multiple of 12 "
-                            "(3 little-endian float32 per point)")
+def request_from_proto(msg: igsf_pb2.PlanRequest,
+                       svc: PlanService) -> tuple[GraspOptions, np.ndarray]:
+    """The validated options and the ``(M, 3) float32`` cloud of a proto request; raises
+    ``ApiError(422)`` naming the field. Proto defaults: ``num_grasps`` 0 and unset
+    ``refine`` / ``return_affordance`` mean the contract's defaults, "" model or mode
+    the server's."""
     fields = {
-        "points_b64": GraspRequest.encode_points(
-            np.frombuffer(msg.points_f32, dtype="<f4").reshape(-1, 3)),
         "task": msg.task,
-        "num_grasps": msg.num_grasps or 10,
+        "num_grasps": msg.num_grasps or DEFAULT_NUM_GRASPS,
         "refine": msg.refine if msg.HasField("refine") else True,
         "return_affordance": (msg.return_affordance if msg.HasField("return_affordance")
                               else True),
@@ -45,28 +53,38 @@ def request_from_proto(msg: igsf_pb2.PlanRequest) -> GraspRequest:
         "mode": msg.mode or None,
     }
     try:
-        return GraspRequest(**fields)
+        opts = svc.options_model(**fields)
     except ValidationError as exc:
-        detail = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
-        raise ApiError(422, detail) from None
+        raise validation_error(exc) from None
+    try:
+        cloud = check_cloud(points_from_bytes(msg.points_f32), svc.limits.max_points)
+    except CloudError as exc:
+        raise ApiError(422, f"points_f32: {exc}") from None
+    return opts, cloud
 
 
-def response_to_proto(resp) -> igsf_pb2.PlanResponse:
-    out = igsf_pb2.PlanResponse(task=resp.task, reason=resp.reason or "")
-    for g in resp.grasps:
-        out.grasps.add(pose=g.pose, width=g.width, stability=g.stability,
-                       affordance=g.affordance, score=g.score, refined=g.refined,
-                       collision_free=g.collision_free, inside=g.inside,
-                       contact_angle=g.contact_angle,
-                       base_transform=np.asarray(g.base_transform).ravel().tolist())
-    out.model.CopyFrom(igsf_pb2.ModelInfo(**resp.model.model_dump()))
-    t = resp.timing_ms
-    out.timing.CopyFrom(igsf_pb2.Timing(preprocess_ms=t.preprocess, inference_ms=t.inference,
-                                        refine_ms=t.refine, total_ms=t.total))
-    if resp.affordance is not None:
-        out.affordance_points_f32 = np.asarray(resp.affordance.points, "<f4").tobytes()
-        out.task_map_f32 = np.asarray(resp.affordance.task, "<f4").tobytes()
-    return out
+def response_to_proto(planned: Planned) -> igsf_pb2.PlanResponse:
+    """The planner's arrays as a proto answer: grasps best first, float32 fields."""
+    out = planned.output
+    msg = igsf_pb2.PlanResponse(task=planned.task, reason=out.reason or "",
+                                model=igsf_pb2.ModelInfo(**planned.model))
+    poses = np.asarray(out.poses, dtype=np.float64)
+    transforms = np.asarray(out.base_transforms, dtype=np.float64).reshape(-1, 16)
+    for i in range(len(poses)):
+        msg.grasps.add(pose=poses[i], width=float(out.widths[i]),
+                       stability=float(out.stability[i]), affordance=float(out.affordance[i]),
+                       score=float(out.scores[i]), refined=bool(out.refined[i]),
+                       collision_free=bool(out.collision_free[i]), inside=bool(out.inside[i]),
+                       contact_angle=float(out.contact_angles[i]), base_transform=transforms[i])
+    t = out.timings
+    msg.timing.CopyFrom(igsf_pb2.Timing(
+        preprocess_ms=t.get("preprocess", 0.0), inference_ms=t.get("inference", 0.0),
+        refine_ms=t.get("refine", 0.0), total_ms=planned.total_ms))
+    maps = affordance_arrays(planned)
+    if maps is not None:  # per-region maps do not travel over gRPC
+        msg.affordance_points_f32 = np.ascontiguousarray(maps[0], dtype="<f4").tobytes()
+        msg.task_map_f32 = np.ascontiguousarray(maps[1], dtype="<f4").tobytes()
+    return msg
 
 
 class GraspPlannerServicer(igsf_pb2_grpc.GraspPlannerServicer):
@@ -77,13 +95,14 @@ class GraspPlannerServicer(igsf_pb2_grpc.GraspPlannerServicer):
         try:
             meta = dict(context.invocation_metadata() or ())
             self.svc.check_key(meta.get("x-api-key"))
-            resp = await self.svc.plan(request_from_proto(request))
+            opts, cloud = request_from_proto(request, self.svc)
+            planned = await self.svc.plan(opts, cloud)
         except ApiError as exc:
             code = _CODES.get(exc.status, grpc.StatusCode.INTERNAL)
             if exc.status == 503 and not self.svc.ready:
                 code = grpc.StatusCode.UNAVAILABLE
             await context.abort(code, exc.detail)
-        return response_to_proto(resp)
+        return response_to_proto(planned)
 
 
 async def start_grpc(svc: PlanService, host: str, port: int) -> grpc.aio.Server:

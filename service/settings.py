@@ -1,19 +1,32 @@
 """Service settings, read from ``IGSF_*`` environment variables (or a ``.env`` file).
 
+They size and place the service: weights and hosted models, device, workers, batching,
+limits, auth, ports. How a model plans is not among them: that is the ``"planner"``
+section of its weights card (``service/hosted.py``).
+
 Tests override them by calling ``create_app(Settings(...))`` or by clearing the cache of
 ``get_settings()``.
 """
 from __future__ import annotations
 
+import os
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from contract.limits import DEFAULT_MAX_POINTS, MIN_POINTS
 
 DEFAULT_WEIGHTS = (Path(__file__).resolve().parent.parent / "model" / "weights"
                    / "igsf_compact.safetensors")
+
+
+#: Variables that once set the planner of every hosted model -> their key in a card's
+#: "planner" section.
+MOVED_TO_CARD = {"IGSF_LAM": "lam", "IGSF_ANTIPODAL_WEIGHT": "antipodal_weight",
+                 "IGSF_NUM_QUERIES": "num_queries"}
 
 
 class Settings(BaseSettings):
@@ -28,22 +41,6 @@ class Settings(BaseSettings):
     random_init: str | None = Field(
         default=None, description="Serve a randomly initialised config (tests/demos only).")
     device: Literal["cpu", "cuda", "auto"] = "auto"
-    num_queries: int | None = Field(
-        default=None, ge=1,
-        description="Grasp-field queries per cloud for every hosted model (at most its "
-                    "points); default: the weights' card, else the training count. More "
-                    "queries rank more candidates: slower, slightly more precise "
-                    "(benchmarks/results/planner_queries.md).")
-    lam: float | None = Field(
-        default=None, ge=0.0, allow_inf_nan=False,
-        description="λ, the weight of the task affordance in the igsf ranking S + λA − γθ "
-                    "for every hosted model; default: the planner's.")
-    antipodal_weight: float | None = Field(
-        default=None, ge=0.0, allow_inf_nan=False,
-        description="γ per degree of contact angle in the igsf ranking S + λA − γθ for every "
-                    "hosted model; default: the planner's, 0 (the paper's S + λA); 0.01 with "
-                    "λ = 1.5 raises label precision and Panda-trial GSR and lowers the label "
-                    "physics' hold rate (benchmarks/results/planner_contact.md).")
     torch_threads: int = Field(
         default=0, ge=0,
         description="PyTorch threads per planner; 0 = 1 per worker process, or PyTorch's "
@@ -52,7 +49,8 @@ class Settings(BaseSettings):
     port: int = Field(default=8000, ge=0, le=65535)
     grpc_port: int = Field(default=50051, ge=0, le=65535, description="0 disables gRPC.")
     api_key: str | None = Field(default=None, description="Require x-api-key when set.")
-    max_points: int = Field(default=200_000, ge=64)
+    max_points: int = Field(default=DEFAULT_MAX_POINTS, ge=MIN_POINTS,
+                            description="The most points a cloud may have.")
     max_body_bytes: int = Field(default=32 * 1024 * 1024, ge=1024)
     max_queue: int = Field(default=64, ge=1)
     max_batch: int = Field(default=8, ge=1)
@@ -72,6 +70,18 @@ class Settings(BaseSettings):
     @classmethod
     def _empty_key_is_none(cls, v: str | None) -> str | None:
         return v or None
+
+    @model_validator(mode="after")
+    def _no_planner_settings(self) -> "Settings":
+        """The planner settings that were server-wide variables are refused, not ignored:
+        a service would otherwise plan with other settings than its operator meant."""
+        for var, key in MOVED_TO_CARD.items():
+            if var in os.environ:
+                raise ValueError(
+                    f"{var} is no longer a service setting: a model's planner settings "
+                    f"come from its weights card (\"planner\": {{\"{key}\": ...}} in the "
+                    f"JSON beside the .safetensors); unset {var}")
+        return self
 
 
 @lru_cache

@@ -1,12 +1,11 @@
 """Planner worker processes: the hosted models run in ``IGSF_WORKERS`` processes of
 their own, so that two requests plan on two cores at once.
 
-Threads cannot do that here: the planner's Python loops (farthest point sampling,
-refinement) hold the GIL, and two planner threads on this 2-core machine plan no faster
-than one (10.2 vs 10.4 plans/s on 20k-point clouds), while two processes plan 24 a
-second. Each process loads every hosted model once, limits PyTorch and BLAS to one
-thread (more threads per process only fight each other) and warms up before the
-service reports ready. The service's own process does HTTP, gRPC, validation and
+Threads cannot do that: the planner's Python loops (farthest point sampling,
+refinement) hold the GIL, so two planner threads plan about as fast as one, while two
+processes plan about twice as fast. Each process loads every hosted model once, limits
+PyTorch and BLAS to one thread (more threads per process only fight each other) and
+warms up before the service reports ready. The service's own process does HTTP, gRPC, validation and
 batching and never imports torch.
 
 A worker that dies (killed, out of memory) breaks the pool; the next call answers with
@@ -61,7 +60,7 @@ def _init_worker(settings_json: str, parent: int) -> None:
         threadpool_limits(limits=1)
         import torch
 
-        from .core import load_planners
+        from .hosted import load_planners
         from .settings import Settings
 
         settings = Settings.model_validate_json(settings_json)

@@ -1,7 +1,7 @@
 // The IGSF web viewer (served at /viewer). No framework, no network beyond this service:
 // plotly.min.js comes from the service itself (the Python plotly package's bundle).
 //
-// Conventions (DESIGN §2): a pose is [x, y, z, qw, qx, qy, qz], metres, scalar-first
+// Conventions (docs/design.md §2): a pose is [x, y, z, qw, qx, qy, qz], metres, scalar-first
 // quaternion, in the frame of the cloud sent; grasp frame +z = approach, +x = closing;
 // the hand base sits HAND_DEPTH behind the grasp centre along z.
 //

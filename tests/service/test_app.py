@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from client.schemas import GraspRequest, GraspResponse
+from contract import GraspRequest, GraspResponse
 from service.app import create_app
 
 
@@ -134,7 +134,7 @@ def test_info_endpoints(client):
     assert tasks["pour"] == ["spout", "rim"] and tasks["handover"] == ["handle", "body"]
     models = client.get("/v1/models").json()
     assert models["default"] == "igsf" and "igsf" in models["models"]
-    assert client.get("/v1/model").status_code == 200
+    assert client.get("/v1/model").status_code == 404  # the hidden alias of /v1/models is gone
 
 
 def test_metrics_count_requests(client, mug_cloud):

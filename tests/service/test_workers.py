@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from client.schemas import GraspRequest
+from contract import GraspRequest
 from service.app import create_app
 from service.settings import Settings
 
@@ -83,7 +83,7 @@ def test_the_service_process_never_imports_torch():
         import sys
         import numpy as np
         from fastapi.testclient import TestClient
-        from client.schemas import GraspRequest
+        from contract import GraspRequest
         from service.app import create_app
         from service.settings import Settings
         s = Settings(random_init="compact", grpc_port=0, worker_mode="process", workers=1)
