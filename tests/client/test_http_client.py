@@ -91,5 +91,6 @@ def test_client_package_never_imports_torch():
     import subprocess
     import sys
 
-    code = "import sys, client, client.http, client.schemas; sys.exit('torch' in sys.modules)"
+    code = ("import sys, client, client.http, client.schemas, contract.schemas, contract.wire; "
+            "sys.exit('torch' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from client.schemas import GraspRequest
+from contract.schemas import GraspRequest
 
 
 def cloud(n=100, seed=0):
