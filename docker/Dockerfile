@@ -36,8 +36,9 @@ COPY pyproject.toml constraints.txt README.md ./
 # is rebuilt only when the pins change; the editable install maps model/, service/, ...
 # to /app, where the later stages put the real code.
 RUN --mount=type=cache,target=/root/.cache/pip \
-    mkdir -p model service client sim_harness \
-    && touch model/__init__.py service/__init__.py client/__init__.py sim_harness/__init__.py \
+    mkdir -p model service client contract sim_harness \
+    && touch model/__init__.py service/__init__.py client/__init__.py contract/__init__.py \
+       sim_harness/__init__.py \
     && python -m pip install --upgrade pip \
     && python -m pip install --extra-index-url "${TORCH_INDEX}" -c constraints.txt -e '.[serve]'
 
@@ -53,8 +54,9 @@ COPY --from=harness-builder /opt/venv /opt/venv
 COPY model/ model/
 COPY service/ service/
 COPY client/ client/
+COPY contract/ contract/
 COPY sim_harness/ sim_harness/
-RUN python -m compileall -q model service client sim_harness \
+RUN python -m compileall -q model service client contract sim_harness \
     && mkdir -p /objects /results \
     && chown igsf:igsf /objects /results
 ENV IGSF_TEST_OBJECTS=/objects
@@ -67,10 +69,11 @@ COPY --from=builder /opt/venv /opt/venv
 COPY model/ model/
 COPY service/ service/
 COPY client/ client/
+COPY contract/ contract/
 COPY examples/ examples/
 # The weights are served from /app/model/weights/igsf_compact.safetensors (the default of
 # IGSF_WEIGHTS); a build without them would give an image that stops at start.
-RUN python -m compileall -q model service client \
+RUN python -m compileall -q model service client contract \
     && for f in igsf_compact.safetensors igsf_compact.json; do \
          test -f "model/weights/$f" || { echo "model/weights/$f is missing" >&2; exit 1; }; \
        done

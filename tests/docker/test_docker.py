@@ -411,6 +411,23 @@ def test_every_copied_path_exists_and_is_sent(dockerfile):
                         f"{rel} (COPY at {dockerfile.path.name}:{ins.line}) is in .dockerignore"
 
 
+def test_the_images_carry_every_package_the_service_imports(dockerfile):
+    """The builder's stand-in packages are pyproject's, and every runtime stage copies the
+    packages ``igsf serve`` imports (the harness also its own)."""
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
+    include = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "packages"]["find"]["include"]
+    packages = {p.rstrip("*") for p in include}
+    builder = " ".join(i.args for i in dockerfile.stage("builder").all("RUN"))
+    for pkg in packages:
+        assert f"{pkg}/__init__.py" in builder, f"the builder stage makes no {pkg}/ stand-in"
+    for stage in runtime_stages(dockerfile):
+        copied = {copy_sources(i)[1][0].rstrip("/") for i in stage.all("COPY")
+                  if "from" not in copy_sources(i)[0]}
+        need = packages - {"sim_harness"} if stage.name == "service" else packages
+        assert need <= copied, f"{stage.name}: does not copy {sorted(need - copied)}"
+
+
 def test_shipped_weights_are_there_for_the_image():
     # The images copy model/ and refuse to build without these (the RUN check in the
     # service stage), so they are what the image serves by default.
