@@ -6,14 +6,14 @@ quaternion, ``qw >= 0``) in the frame of the cloud the client sent; ``base_trans
 the 4x4 hand-base (ACRONYM) transform of the same grasp.
 
 Validation happens here, once, at the service's edge. :class:`GraspRequest` checks what
-needs no server (types, ranges, the cloud's encoding, size and values);
-:meth:`GraspRequest.for_server` gives the same model limited to what one server hosts
-(its tasks, models, their modes, its point limit). Both state in their JSON schema exactly
-what they accept, so that a schema-valid request is never refused.
+needs no server (strict types, ranges, the cloud's encoding, size and values);
+``GraspRequest.for_server(limits)`` is the same model limited to what one server hosts
+(its tasks, models and their modes, its point limit), and ``GraspOptions.for_server``
+the same for gRPC, whose cloud comes as bytes. Each states in its JSON schema exactly
+what it accepts, so that a schema-valid request is never refused.
 """
 from __future__ import annotations
 
-import base64
 from typing import Any, ClassVar, Optional
 
 import numpy as np
@@ -23,16 +23,15 @@ from pydantic import (
 from pydantic.json_schema import SkipJsonSchema
 
 from .limits import (
-    BYTES_PER_POINT, DEFAULT_NUM_GRASPS, MAX_COORD, MAX_GRASPS, MIN_GRASPS, MIN_POINTS,
-    MODES, ServerLimits,
+    DEFAULT_NUM_GRASPS, MAX_COORD, MAX_GRASPS, MIN_GRASPS, MIN_POINTS, MODES, ServerLimits,
 )
-from .wire import CloudError, b64_points_pattern, check_cloud, points_from_b64, points_from_rows
+from .wire import (
+    B64_CHARS_PER_POINT, CloudError, b64_points_pattern, check_cloud, points_from_b64,
+    points_from_rows, points_to_b64,
+)
 
 __all__ = ["AffordanceMap", "ErrorResponse", "Grasp", "GraspOptions", "GraspRequest",
            "GraspResponse", "ModelInfo", "Timing"]
-
-_B64_CHARS_PER_POINT = BYTES_PER_POINT * 4 // 3
-
 
 def _example_cloud() -> np.ndarray:
     """96 points on a 6 cm x 6 cm x 10 cm box: a tiny valid cloud for the schema example."""
@@ -43,7 +42,7 @@ def _example_cloud() -> np.ndarray:
     return side.astype(np.float32)
 
 
-_EXAMPLE_B64 = base64.b64encode(np.ascontiguousarray(_example_cloud(), "<f4").tobytes()).decode()
+_EXAMPLE_B64 = points_to_b64(_example_cloud())
 
 
 def _server_schema(schema: dict[str, Any], cls: type) -> None:
@@ -57,7 +56,7 @@ def _server_schema(schema: dict[str, Any], cls: type) -> None:
     props["model"]["anyOf"][0]["enum"] = list(limits.models)
     if "points" in props:
         props["points"]["maxItems"] = limits.max_points
-        props["points_b64"]["maxLength"] = limits.max_points * _B64_CHARS_PER_POINT
+        props["points_b64"]["maxLength"] = limits.max_points * B64_CHARS_PER_POINT
     # A model without the affordance head offers fewer modes: say which, per model.
     rules = []
     for name, modes in limits.models.items():
@@ -65,8 +64,7 @@ def _server_schema(schema: dict[str, Any], cls: type) -> None:
             continue
         named = {"required": ["model"], "properties": {"model": {"const": name}}}
         if name == limits.default_model:  # no model, or null, means the default
-            named = {"anyOf": [named, {"not": {"required": ["model"]}},
-                               {"properties": {"model": {"type": "null"}}}]}
+            named = {"anyOf": [named, {"properties": {"model": {"type": "null"}}}]}
         rules.append({"if": named, "then": {"properties": {"mode": {
             "anyOf": [{"type": "string", "enum": list(modes)}, {"type": "null"}]}}}})
     if rules:
@@ -129,7 +127,7 @@ class GraspOptions(BaseModel):
 
     @field_validator("model")
     @classmethod
-    def _hosted_model(cls, model: Optional[str]) -> Optional[str]:
+    def _known_model(cls, model: Optional[str]) -> Optional[str]:
         if model is not None and cls._limits is not None and model not in cls._limits.models:
             raise ValueError(f"unknown model {model!r}; hosted models: "
                              f"{', '.join(sorted(cls._limits.models))}")
@@ -151,7 +149,7 @@ class GraspOptions(BaseModel):
         return mode
 
     @property
-    def model_name(self) -> Optional[str]:
+    def hosted_model(self) -> Optional[str]:
         """The hosted model this request names, the server's default when it names none
         (None outside a server's model)."""
         if self.model is not None or self._limits is None:
@@ -180,7 +178,7 @@ class GraspRequest(GraspOptions):
         description="Instead of `points`: base64 of little-endian float32, shape (M, 3): "
                     "16 characters a point, no padding; every coordinate finite and within "
                     f"±{MAX_COORD:g} m (the pattern states both).",
-        json_schema_extra={"minLength": MIN_POINTS * _B64_CHARS_PER_POINT,
+        json_schema_extra={"minLength": MIN_POINTS * B64_CHARS_PER_POINT,
                            "pattern": b64_points_pattern(MIN_POINTS),
                            "contentEncoding": "base64",
                            "contentMediaType": "application/octet-stream"},
@@ -221,8 +219,6 @@ class GraspRequest(GraspOptions):
     @staticmethod
     def encode_points(points: np.ndarray) -> str:
         """base64 of ``points (M, 3)`` as little-endian float32 (``points_b64``)."""
-        from .wire import points_to_b64
-
         return points_to_b64(np.asarray(points).reshape(-1, 3))
 
 

@@ -20,10 +20,13 @@ import numpy as np
 
 from .limits import BYTES_PER_POINT, MAX_COORD, MIN_POINTS
 
-__all__ = ["CloudError", "b64_points_pattern", "check_cloud", "points_from_b64",
-           "points_from_bytes", "points_from_rows", "points_to_b64", "points_to_bytes"]
+__all__ = ["B64_CHARS_PER_POINT", "CloudError", "b64_points_pattern", "check_cloud",
+           "points_from_b64", "points_from_bytes", "points_from_rows", "points_to_b64",
+           "points_to_bytes"]
 
 _LE_F32 = np.dtype("<f4")
+#: base64 characters per point: 12 bytes are four whole 3-byte quanta, so no padding.
+B64_CHARS_PER_POINT = BYTES_PER_POINT * 4 // 3
 
 
 class CloudError(ValueError):
@@ -101,7 +104,6 @@ def check_cloud(arr: np.ndarray, max_points: int | None = None) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- schema
 _B64 = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/"
-_CHARS_PER_POINT = BYTES_PER_POINT * 4 // 3  # 16: a point is whole base64 quanta
 
 
 def b64_points_pattern(min_points: int = MIN_POINTS) -> str:
@@ -129,9 +131,9 @@ def _point_regex(bound: float) -> str:
     state six bits per character gives a layered automaton of 17 layers; equivalent
     states are merged and the regex is written by splitting at the layer with the
     fewest states, which keeps it a few kilobytes."""
-    limit = struct.unpack("<I", struct.pack("<f", bound))[0] & 0x7FFFFFFF
     if not math.isfinite(bound) or bound < 0:
         raise ValueError(f"bound must be finite and >= 0, got {bound}")
+    limit = struct.unpack("<I", struct.pack("<f", bound))[0] & 0x7FFFFFFF
     lim_bits = [(limit >> (8 * (i // 8) + 7 - i % 8)) & 1 for i in range(32)]
 
     def step(state, bit_index: int, bit: int):
@@ -154,7 +156,7 @@ def _point_regex(bound: float) -> str:
     start = ("le", "eq")
     layers: list[dict] = []  # per character position: state -> {char: next state}
     frontier = {start}
-    for pos in range(_CHARS_PER_POINT):
+    for pos in range(B64_CHARS_PER_POINT):
         moves: dict = {}
         for s in sorted(frontier, key=repr):  # a fixed order: the same regex every run
             for ci, ch in enumerate(_B64):
@@ -170,9 +172,9 @@ def _point_regex(bound: float) -> str:
 
     # Backwards: drop states from which the point can no longer pass, and merge states of
     # a layer that lead to the same states on the same characters.
-    names: list[dict] = [{} for _ in range(_CHARS_PER_POINT + 1)]
+    names: list[dict] = [{} for _ in range(B64_CHARS_PER_POINT + 1)]
     names[-1] = {s: 0 for s in frontier}
-    for pos in range(_CHARS_PER_POINT - 1, -1, -1):
+    for pos in range(B64_CHARS_PER_POINT - 1, -1, -1):
         sigs: dict = {}
         for s, m in layers[pos].items():
             sig = frozenset((ch, names[pos + 1][t]) for ch, t in m.items()
@@ -202,7 +204,7 @@ def _point_regex(bound: float) -> str:
             return None
         return alts[0] if len(alts) == 1 else "(?:" + "|".join(alts) + ")"
 
-    regex = between(0, names[0][start], _CHARS_PER_POINT, 0)
+    regex = between(0, names[0][start], B64_CHARS_PER_POINT, 0)
     assert regex is not None
     return regex
 

@@ -126,7 +126,7 @@ class PlanService:
         """Plan for ``cloud (M, 3) float32`` with the validated options ``opts``."""
         t_start = time.perf_counter()
         self.require_ready()
-        name = opts.model or self.limits.default_model
+        name = opts.hosted_model or self.limits.default_model
         from model.plan_types import PlanItem
 
         item = PlanItem(points=cloud, task=opts.task, num_grasps=opts.num_grasps,

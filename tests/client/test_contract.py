@@ -83,9 +83,9 @@ def test_the_base64_pattern_counts_points():
 
 def test_a_server_model_limits_task_model_mode_and_size():
     pts = cloud().tolist()
-    assert Hosted(points=pts, task="lift", model="agnostic", mode="random").model_name == \
+    assert Hosted(points=pts, task="lift", model="agnostic", mode="random").hosted_model == \
         "agnostic"
-    assert Hosted(points=pts, task="lift").model_name == "igsf"
+    assert Hosted(points=pts, task="lift").hosted_model == "igsf"
     for kw, fragment in (({"task": "fly"}, "known tasks: pour, lift"),
                          ({"task": "pour", "model": "x"}, "hosted models: agnostic, igsf"),
                          ({"task": "pour", "model": "agnostic", "mode": "affordance_only"},

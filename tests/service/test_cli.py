@@ -99,9 +99,11 @@ def test_serve_refuses_more_queries_than_points(weights, tmp_path, capsys):
 
 
 def test_serve_refuses_an_unknown_planner_setting(weights, tmp_path, capsys):
+    from service.hosted import PLANNER_SETTINGS
+
     path = with_planner(weights, tmp_path, {"lambda": 2.0})
     assert main(["serve", "--weights", str(path), "--port", "0", "--grpc-port", "0"]) == 2
-    assert "unknown key(s) lambda; allowed: lam, antipodal_weight, num_queries" in \
+    assert f"unknown key(s) lambda; allowed: {', '.join(PLANNER_SETTINGS)}" in \
         capsys.readouterr().err
 
 
