@@ -20,9 +20,9 @@ from dataclasses import replace
 import numpy as np
 
 from .geometry import MAX_OPENING, grasp_frame, normalize, random_rotations
+from .gripper import PAD_HALF_DEPTH, PAD_HALF_LENGTH
 from .pipeline.types import Candidates, Recipe, Scene
 from .plan_types import PlanItem
-from .refine import task_region
 
 __all__ = ["BASELINES", "affordance_candidates", "random_candidates"]
 
@@ -52,34 +52,195 @@ def random_candidates(scene: Scene, item: PlanItem) -> Candidates:
 NO_AFFORDANCE_REASON = "no task-affordance region above the threshold"
 
 
+#: Affordance-only baseline: clusters of the task region used (the most mass first),
+#: surface points taken per cluster, and the radius (m) of the neighbourhood whose
+#: principal axes orient a grasp there.
+AFFORDANCE_REGIONS = 3
+AFFORDANCE_SEEDS = 16
+AFFORDANCE_RADIUS = 0.015
+#: When no point clears the task's threshold, the points at or above this quantile of
+#: the task map make the region instead.
+FALLBACK_QUANTILE = 0.9
+#: A part whose extent across (m) is at most this is thin (a handle, a rim band, a
+#: spout): the hand may close through it onto its unobserved far side.
+THIN_PART = 0.02
+#: The largest contact angle (degrees, :func:`model.contacts.contact_angles`) of a kept
+#: grasp: the pads must meet the observed surface roughly head-on.
+AFFORDANCE_MAX_CONTACT_DEG = 45.0
+#: The widest part (m) along the closing axis the hand is asked to close on.
+AFFORDANCE_MAX_SPAN = MAX_OPENING - 0.01
+#: A span along the closing axis below this (m) is one observed side, not two.
+ONE_SIDE_SPAN = 0.006
+#: How far (m) past the one observed side a grasp centre goes into the part.
+ONE_SIDE_DEPTH = 0.003
+
+
 def affordance_candidates(scene: Scene, item: PlanItem) -> Candidates:
-    """One grasp per principal axis of the task region's cluster, at its centroid:
-    approach from outside the object onto the centroid, closing along the axis."""
-    pts = scene.points
+    """Grasps from the task's affordance map alone, on the observed surface of the task
+    region (the affordance-only baseline; no stability, no refinement).
+
+    1. **Regions.** Threshold the task map and cluster it with DBSCAN as the refinement
+       does (the task's ``RefineParams``); take up to :data:`AFFORDANCE_REGIONS`
+       clusters, the most affordance mass first. When no point clears the threshold (an
+       object without the task's targets: a bottle has no rim to drink from), the
+       points in the top decile of the map (:data:`FALLBACK_QUANTILE`) are clustered
+       instead, so the baseline still answers.
+    2. **Surface points.** Per cluster up to :data:`AFFORDANCE_SEEDS` of its observed
+       points, spread by farthest-point sampling from its highest-affordance point.
+    3. **Local geometry.** At each point ``p``: the surface normal ``n`` (PCA over its 16
+       nearest cloud points, turned away from the cloud's centroid) and the principal
+       axes of the cluster's points within :data:`AFFORDANCE_RADIUS`: ``across`` (the
+       tangent direction of least extent: across a handle, up a rim band) and
+       ``along`` (``n × across``).
+    4. **Orientations.** Per point: approach ``−n`` (onto the surface) closing across
+       or along the part; and closing along ``n`` (through a wall, a rim or a handle)
+       approaching from above (``−up`` made orthogonal to ``n``) or along ``±across``
+       or ``±along`` (those not from below).
+    5. **Placement.** The cluster's points in the closing slab of each frame (within
+       the pads' depth, ``|y| ≤ 1 cm``) give the two surface hits, the extremes along the
+       closing axis; the centre is their midpoint, moved along the approach past the
+       first point met by half the part's span (at most a pad's half length, 1 cm). When
+       the hits are one observed side only (span < :data:`ONE_SIDE_SPAN`) the far pad's
+       contact is not seen: such a grasp is made only on a thin part (the region's
+       extent across, through ``p``, at most :data:`THIN_PART`: a handle, a rim band, a
+       spout), with the centre :data:`ONE_SIDE_DEPTH` past the observed side, toward the
+       cloud's centroid; a broad part's far side may lie beyond the fingers (a bottle's
+       body). A part wider than
+       :data:`AFFORDANCE_MAX_SPAN` along the closing axis gets no grasp in that frame.
+       The width is the span plus 1 cm.
+    6. **Contacts.** On a broad part (not thin) the far side of a grasp across it is not
+       observed; such a grasp is kept only when its pads meet the observed surface
+       head-on, contact angle at most :data:`AFFORDANCE_MAX_CONTACT_DEG`
+       (:func:`model.contacts.contact_angles`), unless none does.
+
+    ``A(G)`` of each grasp (the scene's, at that width) is its score; the planner's
+    feasibility filter then keeps the collision-free grasps inside the cloud's hull and
+    above the support, so the answer is executable. Deterministic: no randomness.
+    """
+    from .contacts import estimate_normals
+    from .refine import task_regions
+
+    pts = np.asarray(scene.points, dtype=np.float64)
     none = replace(Candidates.empty(), reason=NO_AFFORDANCE_REASON)
     if scene.task_map is None:
         return none
-    region = task_region(pts, scene.task_map, scene.refine_params)
-    if region is None:
+    regions = task_regions(scene.points, scene.task_map, scene.refine_params)
+    if not regions:  # the object lacks the task's targets: its most-affording points
+        low = float(np.quantile(scene.task_map, FALLBACK_QUANTILE))
+        params = replace(scene.refine_params, threshold=min(max(low, 1e-6), 0.999))
+        regions = task_regions(scene.points, scene.task_map, params)
+    if not regions:
         return none
-    c = region.centroid
-    approach = normalize(pts.mean(0) - c)
-    if np.linalg.norm(pts.mean(0) - c) < 1e-6:
-        approach = np.array([0.0, 0.0, -1.0])
-    local = pts[region.members] - c
-    _, _, vt = np.linalg.svd(local - local.mean(0), full_matrices=False)
-    poses = []
-    for axis in vt:
-        if abs(axis @ approach) > 0.9:
-            continue
-        t = np.eye(4)
-        t[:3, :3] = grasp_frame(approach, axis)
-        t[:3, 3] = c
-        poses.append(t)
-    poses = np.asarray(poses).reshape(-1, 4, 4)
-    w = np.full(len(poses), MAX_OPENING)
-    return Candidates(poses, w, np.zeros(len(poses)), scene.affordance(poses, w),
-                      reason=None if len(poses) else NO_AFFORDANCE_REASON)
+    centroid = pts.mean(0)
+    up = scene.constraints.up
+    tmap = np.asarray(scene.task_map, dtype=np.float64)
+    poses, widths, broad, through = [], [], [], []
+    for region in regions[:AFFORDANCE_REGIONS]:
+        members = region.members
+        seeds = _spread(pts[members], tmap[members], AFFORDANCE_SEEDS)
+        at = members[seeds]
+        normals = estimate_normals(pts, at=at)
+        normals *= np.where(np.einsum("ij,ij->i", normals, pts[at] - centroid) < 0,
+                            -1.0, 1.0)[:, None]
+        mpts = pts[members]
+        for p, n in zip(pts[at], normals, strict=True):
+            across, extent = _across(mpts, p, n)
+            is_thin = extent <= THIN_PART
+            for rot, pinch in _frames(n, across, up, scene.constraints.max_upward):
+                placed = _place(rot, p, mpts, centroid)
+                if placed is not None:
+                    poses.append(placed[0])
+                    widths.append(placed[1])
+                    broad.append(not is_thin)
+                    through.append(pinch)
+    if not poses:
+        return none
+    poses, w, broad = np.asarray(poses), np.asarray(widths), np.asarray(broad)
+    # On a broad part (a body) a grasp is unsure when it closes through the part (its
+    # far side is not observed and may lie beyond the fingers), or when its pads meet the
+    # observed surface at a slant (partway round the body, not at its silhouette): such
+    # grasps come after the rest.
+    slanted = scene.contact_angles(poses) > AFFORDANCE_MAX_CONTACT_DEG
+    tier = (broad & (np.asarray(through) | slanted)).astype(int)
+    return Candidates(poses, w, np.zeros(len(poses)), scene.affordance(poses, w), tier=tier)
+
+
+def _spread(pts: np.ndarray, aff: np.ndarray, k: int) -> np.ndarray:
+    """Indices of up to ``k`` of ``pts`` by farthest-point sampling, starting from the
+    point of highest affordance ``aff`` (the first one of ties)."""
+    chosen = [int(np.argmax(aff))]
+    dist = np.linalg.norm(pts - pts[chosen[0]], axis=1)
+    while len(chosen) < min(k, len(pts)):
+        i = int(np.argmax(dist))
+        if dist[i] <= 0:
+            break
+        chosen.append(i)
+        dist = np.minimum(dist, np.linalg.norm(pts - pts[i], axis=1))
+    return np.asarray(chosen)
+
+
+def _across(region_pts: np.ndarray, p: np.ndarray,
+            n: np.ndarray) -> tuple[np.ndarray, float]:
+    """The unit tangent at ``p`` (orthogonal to ``n``) along which the region's nearby
+    points extend least (the second principal axis of the neighbourhood, projected), and
+    the region's extent along it through ``p`` (m; over a 2 cm wide strip)."""
+    near = region_pts[np.linalg.norm(region_pts - p, axis=1) <= AFFORDANCE_RADIUS]
+    axis = None
+    if len(near) >= 5:
+        x = near - near.mean(0)
+        _, vecs = np.linalg.eigh(x.T @ x)  # ascending: [normal-ish, across, along]
+        for cand in (vecs[:, 1], vecs[:, 0]):
+            t = cand - (cand @ n) * n
+            if np.linalg.norm(t) > 0.3:
+                axis = t
+                break
+    if axis is None:  # too few points: any tangent
+        axis = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    axis = normalize(axis)
+    # the extent across: over the region's points on a strip through p along the axis
+    d = region_pts - p
+    strip = (np.abs(d @ np.cross(n, axis)) <= PAD_HALF_LENGTH) & (np.abs(d @ n) <= 0.02)
+    proj = d[strip] @ axis
+    return axis, float(proj.max() - proj.min()) if len(proj) else 0.0
+
+
+def _frames(n: np.ndarray, across: np.ndarray, up: np.ndarray,
+            max_upward: float) -> list[tuple[np.ndarray, bool]]:
+    """The candidate grasp rotations at a surface point (see step 4 above), each with
+    whether it closes through the part (along ``n``)."""
+    along = np.cross(n, across)
+    out = [(grasp_frame(-n, across), False), (grasp_frame(-n, along), False)]
+    down = -(up - (up @ n) * n)
+    if np.linalg.norm(down) > 0.3:
+        out.append((grasp_frame(down, n), True))
+    for t in (across, along, -across, -along):
+        if t @ up <= max_upward:  # the support check refuses grasps from below anyway
+            out.append((grasp_frame(t, n), True))
+    return out
+
+
+def _place(rot: np.ndarray, p: np.ndarray, region_pts: np.ndarray,
+           centroid: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """The grasp of rotation ``rot`` on the region near ``p`` (step 5 above): a ``(4, 4)``
+    pose and a width; None when the part is too wide along the closing axis."""
+    local = (region_pts - p) @ rot  # x closing, y, z approach
+    slab = ((np.abs(local[:, 1]) <= PAD_HALF_DEPTH) & (np.abs(local[:, 0]) <= MAX_OPENING / 2)
+            & (local[:, 2] >= -2 * PAD_HALF_LENGTH) & (local[:, 2] <= 3 * PAD_HALF_LENGTH))
+    hit = local[slab]
+    if len(hit) == 0:
+        return None
+    lo, hi = hit[:, 0].min(), hit[:, 0].max()
+    span = hi - lo
+    if span > AFFORDANCE_MAX_SPAN:
+        return None
+    x = (lo + hi) / 2
+    if span < ONE_SIDE_SPAN:  # one observed side: go into the part, toward the cloud
+        x += ONE_SIDE_DEPTH if rot[:, 0] @ (centroid - p) >= 0 else -ONE_SIDE_DEPTH
+    z = hit[:, 2].min() + min(PAD_HALF_LENGTH, span / 2 + 0.002)
+    t = np.eye(4)
+    t[:3, :3] = rot
+    t[:3, 3] = p + rot @ np.array([x, 0.0, z])
+    return t, float(np.clip(span + 0.01, 0.01, MAX_OPENING))
 
 
 def _by_stability(c: Candidates) -> np.ndarray:
@@ -87,7 +248,9 @@ def _by_stability(c: Candidates) -> np.ndarray:
 
 
 def _by_affordance(c: Candidates) -> np.ndarray:
-    return np.asarray(c.affordance, dtype=np.float64)
+    """``A(G)``, a later tier below every earlier one (``A`` lies in [0, 1])."""
+    a = np.asarray(c.affordance, dtype=np.float64)
+    return a if c.tier is None else a - 2.0 * c.tier
 
 
 def _as_drawn(c: Candidates) -> np.ndarray:

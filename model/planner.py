@@ -26,7 +26,7 @@ import torch
 
 from .baselines import BASELINES
 from .gripper import PandaHand
-from .pipeline import Recipe
+from .pipeline import NetworkOutput, Prepared, Recipe
 from .pipeline.candidates import make_scene, network_candidates
 from .pipeline.feasibility import select_feasible, select_unfiltered
 from .pipeline.network import run_network
@@ -194,14 +194,16 @@ class Planner:
         # 3.-7. per cloud
         for prep, net, i in zip(prepared, nets, live, strict=True):
             t0 = time.perf_counter()
-            res = self._plan_one(items[i], prep, net)
+            res = self.plan_stages(items[i], prep, net)
             res.timings = {"preprocess": prep.ms, "inference": t_inf,
                            "refine": (time.perf_counter() - t0) * 1000.0}
             results[i] = res
         return results
 
-    def _plan_one(self, item: PlanItem, prep, net) -> PlanOutput:
-        """Stages 3-7 for one cloud, as the item's mode (:data:`RECIPES`) fills them."""
+    def plan_stages(self, item: PlanItem, prep: Prepared, net: NetworkOutput) -> PlanOutput:
+        """Stages 3-7 for one cloud, as the item's mode (:data:`RECIPES`) fills them, from
+        its prepared points and network output (a test may pass its own, e.g. a
+        ground-truth affordance map as ``net.region_probs``). ``item`` must be valid."""
         recipe = RECIPES[item.mode]
         full = recipe is FULL
         # θ is measured for every candidate only when the full model ranks by it

@@ -68,28 +68,45 @@ class Region:
     mass: float
 
 
-def task_region(points: np.ndarray, task_map: np.ndarray, params: RefineParams) -> Region | None:
-    """Eq. 14 + DBSCAN: the densest-in-affordance cluster of ``points (N, 3)`` whose
-    ``task_map (N,)`` clears the threshold, or ``None`` when nothing does."""
+def _clusters(points: np.ndarray, task_map: np.ndarray,
+              params: RefineParams) -> list[np.ndarray]:
+    """Eq. 14 + DBSCAN: the point indices of each cluster of the points whose task map
+    clears the threshold, in DBSCAN's label order (noise left out)."""
     from sklearn.cluster import DBSCAN
 
     idx = np.nonzero(task_map >= params.threshold)[0]
     if len(idx) < params.min_samples:
-        return None
+        return []
     labels = DBSCAN(eps=params.eps, min_samples=params.min_samples).fit_predict(points[idx])
+    return [idx[labels == lab] for lab in np.unique(labels) if lab >= 0]
+
+
+def _region(points: np.ndarray, task_map: np.ndarray, members: np.ndarray) -> Region:
+    w = task_map[members].astype(np.float64)
+    centroid = (points[members] * w[:, None]).sum(0) / w.sum()
+    return Region(centroid=centroid, members=members, mass=float(task_map[members].sum()))
+
+
+def task_region(points: np.ndarray, task_map: np.ndarray, params: RefineParams) -> Region | None:
+    """The densest-in-affordance cluster of ``points (N, 3)`` whose ``task_map (N,)``
+    clears the threshold (:func:`task_regions`), or ``None`` when nothing does."""
     best, best_mass = None, -1.0
-    for lab in np.unique(labels):
-        if lab < 0:
-            continue
-        members = idx[labels == lab]
+    for members in _clusters(points, task_map, params):
         mass = float(task_map[members].sum())
         if mass > best_mass + 1e-9:  # ties keep the lower label: deterministic
             best, best_mass = members, mass
     if best is None:
         return None
-    w = task_map[best].astype(np.float64)
-    centroid = (points[best] * w[:, None]).sum(0) / w.sum()
-    return Region(centroid=centroid, members=best, mass=best_mass)
+    return _region(points, task_map, best)
+
+
+def task_regions(points: np.ndarray, task_map: np.ndarray,
+                 params: RefineParams) -> list[Region]:
+    """Every cluster of ``points (N, 3)`` whose ``task_map (N,)`` clears the threshold
+    (eq. 14, clustered with DBSCAN), the most affordance mass first (ties: DBSCAN's
+    order); empty when nothing clears it."""
+    regions = [_region(points, task_map, m) for m in _clusters(points, task_map, params)]
+    return sorted(regions, key=lambda r: -r.mass)  # stable: ties keep their order
 
 
 def bounded_step(t: np.ndarray, target: np.ndarray, eta: float) -> np.ndarray:

@@ -89,7 +89,9 @@ class Candidates:
     """candidates → ranking → refinement: grasps and what the ranking reads of them.
 
     ``contact_angles`` is None when the ranking does not use θ; ``scores`` is None until
-    the ranking stage sets it. ``reason`` says why there are few or none, when known.
+    the ranking stage sets it. ``tier`` is a baseline's own order of preference among
+    its candidates (lower first; None: one tier). ``reason`` says why there are few or
+    none, when known.
     """
 
     poses: np.ndarray                           # (K, 4, 4)
@@ -98,6 +100,7 @@ class Candidates:
     affordance: np.ndarray                      # (K,) A(G)
     contact_angles: Optional[np.ndarray] = None  # (K,) θ(G), degrees
     scores: Optional[np.ndarray] = None          # (K,) the ranking score
+    tier: Optional[np.ndarray] = None            # (K,) int
     reason: Optional[str] = None
 
     def __len__(self) -> int:
@@ -110,7 +113,8 @@ class Candidates:
 
         return replace(self, poses=self.poses[idx], widths=self.widths[idx],
                        stability=self.stability[idx], affordance=self.affordance[idx],
-                       contact_angles=pick(self.contact_angles), scores=pick(self.scores))
+                       contact_angles=pick(self.contact_angles), scores=pick(self.scores),
+                       tier=pick(self.tier))
 
     @staticmethod
     def empty() -> "Candidates":
@@ -149,7 +153,7 @@ class Checked:
 
         cands = Candidates(np.concatenate([c.poses for c in cs]), cat("widths"),
                            cat("stability"), cat("affordance"), cat("contact_angles"),
-                           cat("scores"), cs[0].reason)
+                           cat("scores"), cat("tier"), cs[0].reason)
         return Checked(cands, *(np.concatenate([getattr(p, f) for p in parts])
                                 for f in ("refined", "collision_free", "inside",
                                           "above_support")), reason=reason)
