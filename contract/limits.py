@@ -33,9 +33,10 @@ MIN_GRASPS = 1
 MAX_GRASPS = 100
 DEFAULT_NUM_GRASPS = 10
 
-#: Planner modes. ``igsf`` is the full model and the default; the others are the
+#: Planner modes. ``igsf`` is the full model and the default; ``igsf_paper`` the full
+#: model ranked by the paper's ``S + λA`` (the ranking ablation); the others are the
 #: paper's baselines, kept as a research setting (docs/design.md §5.6).
-MODES = ("igsf", "stability_only", "affordance_only", "random")
+MODES = ("igsf", "igsf_paper", "stability_only", "affordance_only", "random")
 DEFAULT_MODE = "igsf"
 #: Modes that need the network's affordance head; a task-agnostic model lacks them.
 AFFORDANCE_MODES = ("affordance_only",)

@@ -18,6 +18,12 @@ nearest neighbours, unsigned) against the closing axis give the side's angle, an
 grasp's angle is the mean over the sides that have points. A partial view often shows
 one side only; a grasp with nothing between its fingers gets 90°.
 
+:func:`contact_affordance` reads the task affordance map at the same first-touch bands:
+the mean ``A_T`` of each pad's band, and the smaller of the two sides that have points.
+``A(G)`` averages every point between the pads, so a grasp whose one pad lands on the
+handle and the other on the body still scores half; the contact affordance scores it
+as its worse finger, which is what the harness's task alignment asks of both.
+
 NumPy and SciPy only; no randomness.
 """
 from __future__ import annotations
@@ -26,7 +32,7 @@ import numpy as np
 
 from .geometry import MAX_OPENING
 
-__all__ = ["NO_CONTACT_DEG", "contact_angles", "estimate_normals"]
+__all__ = ["NO_CONTACT_DEG", "contact_affordance", "contact_angles", "estimate_normals"]
 
 #: The contact angle of a grasp with no cloud point between its fingers.
 NO_CONTACT_DEG = 90.0
@@ -91,3 +97,40 @@ def contact_angles(hand, poses: np.ndarray, points: np.ndarray,
         total += np.where(has, np.degrees(np.arccos(np.clip(mean_cos, 0.0, 1.0))), 0.0)
         sides += has
     return np.where(sides > 0, total / np.maximum(sides, 1), NO_CONTACT_DEG)
+
+
+def _first_touch_bands(hand, poses: np.ndarray, pts: np.ndarray, band: float):
+    """Per side of each grasp (``-x`` then ``+x``): ``(has (M,), touch (M, P))``, whether
+    that side has cloud points between the open fingers, and which of them lie within
+    ``band`` of the outermost one (where that pad touches first)."""
+    inside = np.atleast_2d(hand.points_between_fingers(poses, pts, width=MAX_OPENING))
+    axis = poses[:, :3, 0]
+    s = (pts @ axis.T).T - np.einsum("mi,mi->m", poses[:, :3, 3], axis)[:, None]  # (M, P)
+    out = []
+    for sign in (-1.0, 1.0):
+        d = np.where(inside & (sign * s > 0), sign * s, -np.inf)
+        far = d.max(axis=1)
+        has = np.isfinite(far)
+        out.append((has, d >= (far - band)[:, None]))
+    return out
+
+
+def contact_affordance(hand, poses: np.ndarray, points: np.ndarray, task_map: np.ndarray,
+                       band: float = 0.005) -> np.ndarray:
+    """``A_c(G)`` in [0, 1] ``(M,)`` of grasps ``poses (M, 4, 4)`` on the cloud ``points
+    (P, 3)`` with per-point task affordance ``task_map (P,)``: per finger the mean
+    ``A_T`` of the points its pad touches first, then the smaller over the sides that
+    have points (one side when the view shows only one); 0 with nothing between the
+    fingers."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    if len(poses) == 0:
+        return np.zeros(0)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    tm = np.asarray(task_map, dtype=np.float64).reshape(-1)
+    if tm.shape != (len(pts),):
+        raise ValueError(f"task_map {tm.shape} does not match points {pts.shape}")
+    worst = np.full(len(poses), np.inf)
+    for has, touch in _first_touch_bands(hand, poses, pts, band):
+        mean = (touch @ tm) / np.maximum(touch.sum(axis=1), 1)
+        worst = np.where(has, np.minimum(worst, mean), worst)
+    return np.where(np.isfinite(worst), worst, 0.0)

@@ -31,7 +31,7 @@ from .pipeline.candidates import make_scene, network_candidates
 from .pipeline.feasibility import select_feasible, select_unfiltered
 from .pipeline.network import run_network
 from .pipeline.preprocess import degenerate_reason, finite_rows, prepare
-from .pipeline.ranking import ANTIPODAL_WEIGHT, DEFAULT_LAM, full_scorer, rank
+from .pipeline.ranking import ANTIPODAL_WEIGHT, CONTACT_WEIGHT, DEFAULT_LAM, full_scorer, rank
 from .pipeline.refinement import refine_and_check
 from .pipeline.response import to_output
 from .plan_types import PlanItem, PlanOutput, empty_output
@@ -39,11 +39,16 @@ from .plan_types import PlanItem, PlanOutput, empty_output
 __all__ = ["ANTIPODAL_WEIGHT", "DEFAULT_LAM", "MAX_GRASPS", "MODES", "PlanItem",
            "PlanOutput", "Planner"]
 
-#: The full model: the network's candidates, ranked by ``S + λA − γθ``, refined.
-FULL = Recipe("igsf", "the full model: S + λA − γθ, refined toward the task region",
+#: The full model: the network's candidates, ranked by ``S + λA + μA_c − γθ``, refined.
+FULL = Recipe("igsf", "the full model: S + λA + μA_c − γθ, refined toward the task region",
               refine=True)
+#: The full model ranked as the paper ranks (``S + λA``: no contact affordance, no contact
+#: angle), for the paired ranking ablation.
+PAPER_RANKING = Recipe("igsf_paper", "the full model ranked by the paper's S + λA, refined",
+                       refine=True)
 #: Every mode, the full model first.
-RECIPES: dict[str, Recipe] = {FULL.name: FULL, **BASELINES}
+RECIPES: dict[str, Recipe] = {FULL.name: FULL, PAPER_RANKING.name: PAPER_RANKING,
+                              **BASELINES}
 MODES = tuple(RECIPES)
 
 #: The most grasps one request may ask for. The service refuses more at its edge with the
@@ -57,7 +62,8 @@ class Planner:
     def __init__(self, net, *, ontology=None, device: str = "cpu", info: Optional[dict] = None,
                  lam: float = DEFAULT_LAM, candidates_per_request: int = 32,
                  hand: Optional[PandaHand] = None, num_queries: Optional[int] = None,
-                 antipodal_weight: float = ANTIPODAL_WEIGHT):
+                 antipodal_weight: float = ANTIPODAL_WEIGHT,
+                 contact_weight: float = CONTACT_WEIGHT):
         from .ontology import Ontology
 
         if device == "auto":
@@ -78,6 +84,11 @@ class Planner:
                              f"gamma*theta) must be a finite number >= 0, got "
                              f"{antipodal_weight}")
         self.antipodal_weight = float(antipodal_weight)
+        if not (np.isfinite(contact_weight) and contact_weight >= 0):
+            raise ValueError(f"contact_weight (the weight of the contact affordance A_c in "
+                             f"S + lam*A + mu*A_c) must be a finite number >= 0, got "
+                             f"{contact_weight}")
+        self.contact_weight = float(contact_weight)
         self.candidates_per_request = candidates_per_request
         self.hand = hand or PandaHand()
         self.num_points = int(net.cfg.encoder.num_points)
@@ -208,12 +219,17 @@ class Planner:
         full = recipe is FULL
         # θ is measured for every candidate only when the full model ranks by it
         scene = make_scene(prep, net, item.task, ontology=self.ontology, hand=self.hand,
-                           up=item.up, with_normals=full and self.antipodal_weight > 0)
+                           up=item.up, with_normals=full and self.antipodal_weight > 0,
+                           rank_contacts=full and self.contact_weight > 0)
         # 3. candidates
         cands = (recipe.propose(scene, item) if recipe.propose is not None
                  else network_candidates(scene, net))
         # 4. ranking
-        score = recipe.score or full_scorer(self.lam, self.antipodal_weight)
+        if recipe is PAPER_RANKING:
+            score = full_scorer(self.lam, 0.0, 0.0)
+        else:
+            score = recipe.score or full_scorer(self.lam, self.antipodal_weight,
+                                                self.contact_weight)
         ranked = rank(cands, score)
         if not recipe.feasible_only:  # a baseline reported as drawn: flags, no filter
             return to_output(select_unfiltered(ranked, scene, item.num_grasps), scene, item)

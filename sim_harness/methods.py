@@ -10,7 +10,8 @@ The ablation names assume the service hosts the variants under these model names
 are trained with a shorter budget than the shipped default, so Table 6 compares the
 network ablations with ``igsf_ablation``: the full model trained with that same budget
 (hosted as ``ablation_full``). ``no_refine`` is the shipped default without refinement
-and compares with ``igsf``.
+and ``igsf_paper_ranking`` the shipped default ranked by the paper's ``S + λA`` (no
+contact affordance); both compare with ``igsf``.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ METHODS: dict[str, Method] = {
         _M("igsf_ablation", "ablation_full", "igsf", True, "IGSF, ablation budget"),
         _M("no_affordance", "task_agnostic", "igsf", True, "w/o affordance"),
         _M("no_refine", None, "igsf", False, "w/o refinement"),
+        _M("igsf_paper_ranking", None, "igsf_paper", True, "w/ the paper's ranking S + λA"),
         _M("no_attention", "no_attention", "igsf", True, "w/o attention"),
         _M("single_stream", "single_stream", "igsf", True, "w/o multi-stream"),
         _M("no_multitask", "no_multitask", "igsf", True, "w/o multi-task loss"),

@@ -24,9 +24,11 @@ def task_map(ontology, probs: Optional[np.ndarray], task: str) -> Optional[np.nd
 
 
 def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, hand,
-               up: Optional[np.ndarray] = None, with_normals: bool = False) -> Scene:
+               up: Optional[np.ndarray] = None, with_normals: bool = False,
+               rank_contacts: bool = False) -> Scene:
     """The scene of one cloud; ``with_normals`` estimates its surface normals (for a
-    ranking that weighs the contact angle)."""
+    ranking that weighs the contact angle), ``rank_contacts`` gives every candidate its
+    contact affordance (for a ranking that weighs it)."""
     from ..contacts import estimate_normals
     from ..refine import Constraints
 
@@ -35,7 +37,8 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
     return Scene(points=pts, centroid=prepared.centroid, task=task, task_map=tmap,
                  region_probs=net.region_probs, refine_params=ontology.refine_params(task),
                  constraints=Constraints(pts, hand, up=up),
-                 normals=estimate_normals(pts) if with_normals else None)
+                 normals=estimate_normals(pts) if with_normals else None,
+                 rank_contacts=rank_contacts)
 
 
 def network_candidates(scene: Scene, net: NetworkOutput) -> Candidates:
@@ -50,4 +53,6 @@ def network_candidates(scene: Scene, net: NetworkOutput) -> Candidates:
     return Candidates(poses=poses, widths=w, stability=net.stability,
                       affordance=scene.affordance(poses, w),
                       contact_angles=(scene.contact_angles(poses)
-                                      if scene.normals is not None else None))
+                                      if scene.normals is not None else None),
+                      contact_affordance=(scene.contact_affordance(poses)
+                                          if scene.rank_contacts else None))

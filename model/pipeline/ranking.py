@@ -1,9 +1,12 @@
 """Stage 4, ranking: one score per candidate, and the candidates best first.
 
-The full model's score is :func:`ranking_score`, ``S(G) + λ·A(G) − γ·θ(G)`` (paper eq. 5
-with the antipodal term of :mod:`model.contacts`). The refinement stage scores the
-grasps it moves again with the same function, after it has measured their ``A(G)`` (and
-``θ(G)``) anew, so every term here must be a function of the :class:`Candidates` record.
+The full model's score is :func:`ranking_score`, ``S(G) + λ·A(G) + μ·A_c(G) − γ·θ(G)``:
+paper eq. 5, the contact affordance ``A_c`` (the task affordance where each finger pad
+touches first, the worse of the two, so that a grasp straddling the target region and
+another scores low) and the antipodal term θ, both of :mod:`model.contacts`. The
+refinement stage scores the grasps it moves again with the same function, after it has
+measured their ``A(G)`` (and ``θ(G)``, ``A_c(G)``) anew, so every term here must be a
+function of the :class:`Candidates` record.
 """
 from __future__ import annotations
 
@@ -17,6 +20,12 @@ from .types import Candidates
 #: λ, the weight of the task affordance A in the full model's ranking.
 DEFAULT_LAM = 1.0
 
+#: μ, the weight of the contact affordance ``A_c`` (:func:`model.contacts.contact_affordance`:
+#: the task affordance where each pad touches first, the worse finger) in the full
+#: model's ranking. 0 here is the paper's ranking; the shipped card sets its own
+#: (``planner.contact_weight``).
+CONTACT_WEIGHT = 0.0
+
 #: γ, per degree of contact angle θ, in the full model's ranking. 0 by default (the
 #: paper's ``S + λA``); set per planner (``Planner(antipodal_weight=...)``). Its measured
 #: effect: docs/results.md.
@@ -25,19 +34,22 @@ ANTIPODAL_WEIGHT = 0.0
 Scorer = Callable[[Candidates], np.ndarray]
 
 
-def ranking_score(c: Candidates, *, lam: float, gamma: float) -> np.ndarray:
-    """``S + λ·A − γ·θ`` of each candidate ``(K,)``, float64. ``θ`` counts only when the
-    candidates carry it (the planner measures it only for ``γ > 0``)."""
+def ranking_score(c: Candidates, *, lam: float, gamma: float, mu: float = 0.0) -> np.ndarray:
+    """``S + λ·A + μ·A_c − γ·θ`` of each candidate ``(K,)``, float64. ``A_c`` and ``θ``
+    count only when the candidates carry them (the planner measures them only for
+    ``μ > 0`` and ``γ > 0``)."""
     score = c.stability + lam * c.affordance
+    if c.contact_affordance is not None:
+        score = score + mu * c.contact_affordance
     if c.contact_angles is not None:
         score = score - gamma * c.contact_angles
     return score
 
 
-def full_scorer(lam: float, gamma: float) -> Scorer:
-    """The full model's scorer with weights ``λ`` and ``γ``."""
+def full_scorer(lam: float, gamma: float, mu: float = 0.0) -> Scorer:
+    """The full model's scorer with weights ``λ``, ``γ`` and ``μ``."""
     def score(c: Candidates) -> np.ndarray:
-        return ranking_score(c, lam=lam, gamma=gamma)
+        return ranking_score(c, lam=lam, gamma=gamma, mu=mu)
 
     return score
 

@@ -69,14 +69,18 @@ def _refine_chunk(cands: Candidates, scene: Scene, params: RefineParams, region:
                params, affordance=affordance_of, current_affordance=cands.affordance,
                region=region)
     moved = r.refined
-    aff, theta = cands.affordance, cands.contact_angles
-    if moved.any():  # only the moved grasps have a new A(G) (and θ, if ranked)
+    aff, theta, ac = cands.affordance, cands.contact_angles, cands.contact_affordance
+    if moved.any():  # only the moved grasps have a new A(G) (and θ, A_c, if ranked)
         aff = aff.copy()
         aff[moved] = scene.affordance(r.poses[moved], w[moved])
         if theta is not None:
             theta = theta.copy()
             theta[moved] = scene.contact_angles(r.poses[moved])
-    out = replace(cands, poses=r.poses, affordance=aff, contact_angles=theta)
+        if ac is not None:
+            ac = ac.copy()
+            ac[moved] = scene.contact_affordance(r.poses[moved])
+    out = replace(cands, poses=r.poses, affordance=aff, contact_angles=theta,
+                  contact_affordance=ac)
     out = replace(out, scores=score(out))
     return Checked(out, moved, r.collision_free, r.inside, r.above_support)
 

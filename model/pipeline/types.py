@@ -59,6 +59,9 @@ class Scene:
     refine_params: "RefineParams"
     constraints: "Constraints"
     normals: Optional[np.ndarray] = None
+    #: Whether the ranking weighs the contact affordance ``A_c`` (then every candidate
+    #: gets one, and a refined one gets it again).
+    rank_contacts: bool = False
 
     @property
     def hand(self) -> "PandaHand":
@@ -75,6 +78,15 @@ class Scene:
         cnt = mask.sum(1)
         held = mask.astype(np.float32) @ np.asarray(self.task_map, dtype=np.float32)
         return np.where(cnt > 0, held / np.maximum(cnt, 1), 0.0)
+
+    def contact_affordance(self, poses: np.ndarray) -> np.ndarray:
+        """``A_c(G)``: the task affordance where each pad touches first, the worse finger
+        (:func:`model.contacts.contact_affordance`); 0 without a task map."""
+        from ..contacts import contact_affordance
+
+        if self.task_map is None or len(poses) == 0:
+            return np.zeros(len(poses))
+        return contact_affordance(self.hand, poses, self.points, self.task_map)
 
     def contact_angles(self, poses: np.ndarray) -> np.ndarray:
         """``θ(G)`` in degrees (:func:`model.contacts.contact_angles`), with the scene's
@@ -102,6 +114,7 @@ class Candidates:
     scores: Optional[np.ndarray] = None          # (K,) the ranking score
     tier: Optional[np.ndarray] = None            # (K,) int
     reason: Optional[str] = None
+    contact_affordance: Optional[np.ndarray] = None  # (K,) A_c(G), when it is ranked
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -114,7 +127,8 @@ class Candidates:
         return replace(self, poses=self.poses[idx], widths=self.widths[idx],
                        stability=self.stability[idx], affordance=self.affordance[idx],
                        contact_angles=pick(self.contact_angles), scores=pick(self.scores),
-                       tier=pick(self.tier))
+                       tier=pick(self.tier),
+                       contact_affordance=pick(self.contact_affordance))
 
     @staticmethod
     def empty() -> "Candidates":
@@ -153,7 +167,8 @@ class Checked:
 
         cands = Candidates(np.concatenate([c.poses for c in cs]), cat("widths"),
                            cat("stability"), cat("affordance"), cat("contact_angles"),
-                           cat("scores"), cat("tier"), cs[0].reason)
+                           cat("scores"), cat("tier"), cs[0].reason,
+                           cat("contact_affordance"))
         return Checked(cands, *(np.concatenate([getattr(p, f) for p in parts])
                                 for f in ("refined", "collision_free", "inside",
                                           "above_support")), reason=reason)

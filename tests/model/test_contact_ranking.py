@@ -1,0 +1,90 @@
+"""The contact affordance A_c (the task affordance where each pad touches first, the
+worse finger) and the ranking that weighs it: a grasp straddling the target region and
+another scores low even where A(G) counts it half; the paper's ranking stays a mode."""
+import numpy as np
+import pytest
+
+from model.contacts import contact_affordance
+from model.geometry import grasp_frame
+from model.gripper import PandaHand
+from model.planner import MODES, PlanItem, Planner
+
+
+def _slab(x0, x1, n=12):
+    """Points of a 2 cm x 2 cm patch between x = x0 and x = x1 (a thin wall)."""
+    g = np.linspace(-0.01, 0.01, n)
+    xs = np.linspace(x0, x1, 3)
+    return np.array([[x, y, z] for x in xs for y in g for z in g])
+
+
+def _grasp(cx=0.0):
+    t = np.eye(4)
+    t[:3, :3] = grasp_frame(np.array([0.0, 0.0, -1.0]), np.array([1.0, 0.0, 0.0]))
+    t[0, 3] = cx
+    return t
+
+
+@pytest.fixture(scope="module")
+def hand():
+    return PandaHand()
+
+
+def test_a_straddling_grasp_scores_its_worse_finger(hand):
+    # Two walls 4 cm apart: the +x one is the target region (A_T = 1), the -x one not.
+    target, other = _slab(0.018, 0.022), _slab(-0.022, -0.018)
+    pts = np.concatenate([target, other])
+    tmap = np.r_[np.ones(len(target)), np.zeros(len(other))]
+    ac = contact_affordance(hand, _grasp(), pts, tmap)
+    assert ac.shape == (1,) and ac[0] == pytest.approx(0.0)
+    # Both walls on the target: 1; the mean over the points between the pads would be 0.5
+    # in the first case and 1 here.
+    assert contact_affordance(hand, _grasp(), pts, np.ones(len(pts)))[0] == pytest.approx(1.0)
+    # Only the target wall between the fingers (the view shows one side): that side counts.
+    only = contact_affordance(hand, _grasp(0.02), target, np.ones(len(target)))
+    assert only[0] == pytest.approx(1.0)
+    # Nothing between the fingers: 0; a batch gives each grasp its own value.
+    far = contact_affordance(hand, np.stack([_grasp(), _grasp(0.5)]), pts, tmap)
+    assert far.tolist() == pytest.approx([0.0, 0.0])
+
+
+def test_contact_affordance_refuses_a_map_of_the_wrong_length(hand):
+    with pytest.raises(ValueError, match="task_map"):
+        contact_affordance(hand, _grasp(), _slab(0.0, 0.01), np.ones(3))
+
+
+@pytest.fixture(scope="module")
+def cloud():
+    from client.io import read_cloud
+    from service.settings import DEFAULT_WEIGHTS
+
+    return read_cloud(DEFAULT_WEIGHTS.parents[2] / "examples" / "mug.ply")
+
+
+def test_the_paper_ranking_is_a_mode_and_the_contact_weight_changes_the_ranking(cloud):
+    from service.settings import DEFAULT_WEIGHTS
+
+    assert "igsf_paper" in MODES
+    # The shipped weights (a random-init network finds no feasible grasp on the mug).
+    plain = Planner.from_weights(DEFAULT_WEIGHTS, contact_weight=0.0)
+    weighted = Planner(plain.net, contact_weight=1.0)
+    item = dict(points=cloud, task="handover", num_grasps=5)
+    paper = weighted.plan_batch([PlanItem(mode="igsf_paper", **item)])[0]
+    base = plain.plan_batch([PlanItem(**item)])[0]
+    # The paper mode of a contact-weighted planner ranks as a planner without the term.
+    np.testing.assert_array_equal(paper.poses, base.poses)
+    np.testing.assert_array_equal(paper.scores, base.scores)
+    ours = weighted.plan_batch([PlanItem(**item)])[0]
+    # The contact term adds mu * A_c in [0, mu] to each score, and is deterministic.
+    assert len(ours.poses) and np.all(ours.scores >= ours.stability + ours.affordance - 1e-9)
+    assert np.all(ours.scores <= ours.stability + ours.affordance + 1.0 + 1e-9)
+    assert np.any(ours.scores > ours.stability + ours.affordance + 1e-3)  # A_c > 0 counted
+    again = weighted.plan_batch([PlanItem(**item)])[0]
+    np.testing.assert_array_equal(ours.poses, again.poses)
+
+
+def test_the_contact_weight_must_be_finite_and_not_negative():
+    net = Planner.random_init("compact", seed=0).net
+    assert Planner(net).contact_weight == 0.0
+    for bad in (-0.5, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="contact_weight"):
+            Planner(net, contact_weight=bad)
