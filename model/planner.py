@@ -23,6 +23,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 import torch
+from contract.limits import MAX_GRASPS, MIN_GRASPS
 
 from .baselines import BASELINES
 from .gripper import PandaHand
@@ -50,10 +51,6 @@ PAPER_RANKING = Recipe("igsf_paper", "the full model ranked by the paper's S + Î
 RECIPES: dict[str, Recipe] = {FULL.name: FULL, PAPER_RANKING.name: PAPER_RANKING,
                               **BASELINES}
 MODES = tuple(RECIPES)
-
-#: The most grasps one request may ask for. The service refuses more at its edge with the
-#: same number (``client/schemas.py`` ``MAX_GRASPS``).
-MAX_GRASPS = 100
 
 
 class Planner:
@@ -110,7 +107,9 @@ class Planner:
         net, card = load_checked(path, map_location="cpu")
         info = {"name": card.get("name", Path(path).stem), "version": card.get("version", "1"),
                 "sha256": card["sha256"]}
-        kw.setdefault("num_queries", card.get("planner", {}).get("num_queries"))
+        # The card's planner settings (its "planner" section), unless the caller sets them.
+        for key, value in (card.get("planner") or {}).items():
+            kw.setdefault(key, value)
         return cls(net, ontology=ontology, device=device, info=info, **kw)
 
     @classmethod
@@ -171,8 +170,9 @@ class Planner:
         pts = np.asarray(item.points)
         if pts.ndim != 2 or pts.shape[1] != 3:
             return ValueError(f"points must have shape (M, 3), got {pts.shape}")
-        if not 1 <= item.num_grasps <= MAX_GRASPS:
-            return ValueError(f"num_grasps must lie in 1..{MAX_GRASPS}, got {item.num_grasps}")
+        if not MIN_GRASPS <= item.num_grasps <= MAX_GRASPS:
+            return ValueError(f"num_grasps must lie in {MIN_GRASPS}..{MAX_GRASPS}, got "
+                              f"{item.num_grasps}")
         return None
 
     @torch.no_grad()
