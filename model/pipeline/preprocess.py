@@ -7,12 +7,11 @@ from typing import Optional
 
 import numpy as np
 
-from .types import Prepared
+# The fewest points a cloud may have (the one definition, which the service enforces at
+# its edge); here a cloud with fewer finite points gets an empty answer with the reason.
+from contract.limits import MIN_POINTS
 
-#: The fewest finite points a cloud needs. The service refuses smaller clouds at its edge
-#: with the same number (``client/schemas.py`` ``MIN_POINTS``); here a smaller cloud
-#: (once its non-finite rows are dropped) gets an empty answer with the reason.
-MIN_POINTS = 64
+from .types import Prepared
 
 
 def finite_rows(points: np.ndarray) -> np.ndarray:

@@ -155,3 +155,19 @@ def test_the_contact_weight_is_off_by_default_and_must_be_finite_and_not_negativ
     for bad in (-0.01, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="antipodal_weight"):
             Planner(planner.net, antipodal_weight=bad)
+
+
+def test_the_modes_and_limits_are_the_contracts(planner, cloud):
+    """One definition of the mode names and request limits (``contract.limits``): every
+    mode the contract names has a recipe here, and a direct caller past a limit gets a
+    readable error."""
+    from contract import limits
+    from model.planner import RECIPES
+
+    assert MODES == limits.MODES
+    assert tuple(n for n, r in RECIPES.items() if r.needs_affordance) == limits.AFFORDANCE_MODES
+    assert planner.modes == limits.modes_for(planner.has_affordance)
+    with pytest.raises(ValueError, match=f"num_grasps must lie in 1..{limits.MAX_GRASPS}"):
+        planner.plan(cloud, "lift", num_grasps=limits.MAX_GRASPS + 1)
+    out = planner.plan(cloud[: limits.MIN_POINTS - 1], "lift")
+    assert len(out) == 0 and f"at least {limits.MIN_POINTS}" in out.reason
