@@ -89,9 +89,9 @@ bench-cgn: $(CGN_VENV)/.installed
 openapi: $(STAMP)
 	$(BIN)/python -m service.openapi openapi.json
 
-## Regenerate the gRPC stubs from service/proto/igsf.proto.
+## Regenerate the gRPC stubs from contract/proto/igsf.proto.
 proto: $(STAMP)
-	$(BIN)/python -m grpc_tools.protoc -I . --python_out=. --grpc_python_out=. --pyi_out=. service/proto/igsf.proto
+	$(BIN)/python -m grpc_tools.protoc -I . --python_out=. --grpc_python_out=. --pyi_out=. contract/proto/igsf.proto
 
 ## Train the shipped compact model in three stages (each resumable; see
 ## model/weights/igsf_compact.md): the base run, the grasp-set fine-tune from its

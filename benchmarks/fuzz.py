@@ -24,8 +24,9 @@ import urllib.request
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-CHECKS = ("not_a_server_error,status_code_conformance,content_type_conformance,"
-          "response_schema_conformance,response_headers_conformance,unsupported_method")
+#: Every schemathesis check, positive_data_acceptance and negative_data_rejection included:
+#: the schema states what the server enforces, so a schema-valid request is never refused.
+CHECKS = "all"
 
 
 def free_port() -> int:
