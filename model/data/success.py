@@ -13,12 +13,11 @@ same quantities at the end of a grasp and hand them to :func:`judge_grasp`:
 - ``touched``: each finger's dominant contact region at closing (the region carrying
   the largest total normal force over that finger's contact points).
 
-Why 20° for the turn: an object that pivots on the pads does not stop at a small angle.
-Once the gravity torque about the closing axis beats the pads' torsional friction it
-swings until its centre of mass hangs under the axis, tens of degrees for a rim or spout
-grasp; a held object settles within a few degrees (pad compliance, solver creep). 20° sits
-between the two, and it is also about the tilt at which a full cup starts to spill, so a
-grasp that turns more has not served pour or drink however high it rose.
+Why 20° for the turn: a held object settles on the pads by a few degrees (pad
+compliance, solver creep), while one whose gravity torque beats the pads' torsional
+friction swings on them; 20° is also about the tilt at which a full cup starts to spill,
+so a grasp that turns more has not served pour or drink however high it rose. The
+measured spread of turns is in docs/design.md §6.
 
 Quaternions here are PyBullet's ``[x, y, z, w]`` (what both simulators hand over).
 """
