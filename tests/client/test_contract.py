@@ -89,7 +89,7 @@ def test_a_server_model_limits_task_model_mode_and_size():
     for kw, fragment in (({"task": "fly"}, "known tasks: pour, lift"),
                          ({"task": "pour", "model": "x"}, "hosted models: agnostic, igsf"),
                          ({"task": "pour", "model": "agnostic", "mode": "affordance_only"},
-                          "modes of model 'agnostic': igsf, stability_only, random"),
+                          "modes of model 'agnostic': igsf, igsf_paper, stability_only, random"),
                          ({"task": "pour", "mode": "magic"}, "modes of model 'igsf'")):
         with pytest.raises(ValidationError, match=re.escape(fragment)):
             Hosted(points=pts, **kw)
