@@ -66,7 +66,7 @@ def write_pieces_obj(pieces: list[tuple[np.ndarray, np.ndarray]], path: str | Pa
     """Write convex pieces ``[(V_i (n, 3), F_i (k, 3)), ...]`` as one OBJ, one ``o``
     group per piece (atomically: temporary name, then rename)."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")  # one per writer: workers may race
     offset = 1
     with open(tmp, "w") as f:
         f.write(f"# {len(pieces)} convex pieces (coacd), metres, object frame\n")
