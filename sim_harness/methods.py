@@ -28,22 +28,36 @@ class Method:
     refine: bool = True
     label: str = ""
     table: str = "ablation"  # "main" (Table 3) or "ablation" (Table 6)
+    #: How the planner makes this method's grasps (the report's method table).
+    recipe: str = ""
 
 
 _M = Method
+_FULL = ("grasp field candidates ranked by S + λA + μA_c − γθ (the model card's weights; "
+         "A_c: the task affordance where each finger pad touches first, the worse finger), "
+         "refined toward the task region, feasibility-filtered")
 METHODS: dict[str, Method] = {
     m.name: m
     for m in (
-        _M("random", None, "random", True, "Random", "main"),
-        _M("stability_only", None, "stability_only", True, "Stability-only", "main"),
-        _M("affordance_only", None, "affordance_only", True, "Affordance-only", "main"),
-        _M("task_agnostic", "task_agnostic", "igsf", True, "Task-agnostic", "main"),
-        _M("igsf", None, "igsf", True, "IGSF (ours)", "main"),
+        _M("random", None, "random", True, "Random", "main",
+           "uniform positions in the cloud's bounding box and uniform rotations, as drawn"),
+        _M("stability_only", None, "stability_only", True, "Stability-only", "main",
+           "grasp field candidates ranked by S alone, no refinement, feasibility-filtered"),
+        _M("affordance_only", None, "affordance_only", True, "Affordance-only", "main",
+           "from the affordance map alone: DBSCAN clusters of the task region, candidates on "
+           "the observed surface of each cluster oriented from local PCA and normals (closing "
+           "across the part, centre between the two surface hits), ranked by A; no "
+           "stability, no refinement; feasibility-filtered"),
+        _M("task_agnostic", "task_agnostic", "igsf", True, "Task-agnostic", "main",
+           "the full model's recipe with a network trained without the affordance stream "
+           "(A = 0)"),
+        _M("igsf", None, "igsf", True, "IGSF (ours)", "main", _FULL),
         # Table 6 ablations.
         _M("igsf_ablation", "ablation_full", "igsf", True, "IGSF, ablation budget"),
         _M("no_affordance", "task_agnostic", "igsf", True, "w/o affordance"),
         _M("no_refine", None, "igsf", False, "w/o refinement"),
-        _M("igsf_paper_ranking", None, "igsf_paper", True, "w/ the paper's ranking S + λA"),
+        _M("igsf_paper_ranking", None, "igsf_paper", True, "w/ the paper's ranking S + λA",
+           "ablation", "as IGSF, ranked by the paper's S + λA (no A_c, no θ)"),
         _M("no_attention", "no_attention", "igsf", True, "w/o attention"),
         _M("single_stream", "single_stream", "igsf", True, "w/o multi-stream"),
         _M("no_multitask", "no_multitask", "igsf", True, "w/o multi-task loss"),
@@ -74,6 +88,7 @@ def resolve(
         base.refine if refine is None else refine,
         base.label or name,
         base.table,
+        base.recipe,
     )
 
 

@@ -246,6 +246,17 @@ def _markdown(folders, methods, S, tables, tests, ref, by, runs, tasks) -> str:
         + "\n"
     )
 
+    from .methods import resolve
+
+    recipes = [(m, resolve(_base(m)).recipe) for m in methods]
+    if any(r for _, r in recipes):
+        L.append("## Methods\n")
+        L.append("| method | how its grasps are made |")
+        L.append("|---|---|")
+        for m, r in recipes:
+            L.append(f"| {label(m)} | {r or '—'} |")
+        L.append("")
+
     L.append("## Metric definitions\n")
     L.append("| metric | definition |")
     L.append("|---|---|")
