@@ -1,4 +1,5 @@
 """Antipodal sampling, the PyBullet physics check and the label writer, on cylinders."""
+import json
 import os
 
 import h5py
@@ -220,8 +221,8 @@ def test_sim_config_validates():
 def test_label_object_writes_acronym_layout(small_folder):
     summary = label_object(small_folder, n_candidates=40, seed=0, max_verify=24)
     assert not summary.skipped
-    # 24 antipodal + up to 16 near misses (those whose open hand collides are dropped).
-    assert summary.n_verified == 24 and 24 < summary.n_candidates <= 40
+    # 24 antipodal + 16 near misses (one whose open hand collides is replaced by another).
+    assert summary.n_verified == 24 and summary.n_candidates == 40
     assert summary.positive_rate > 0
     path = small_folder / "grasps.h5"
     assert summary.path == path
@@ -245,6 +246,17 @@ def test_label_object_writes_acronym_layout(small_folder):
         assert f["grasps/igsf/contact_regions"].dtype == np.int8
         assert f["grasps/igsf/touched_regions"].shape == (24, 2)
         contacts = f["grasps/igsf/contacts"][()]
+        # The shared success rule's measurements, and the rule itself.
+        held = f["grasps/igsf/held"][()].astype(bool)
+        rise, hand_rise = f["grasps/igsf/rise"][()], f["grasps/igsf/hand_rise"][()]
+        turn = f["grasps/igsf/turn_deg"][()]
+        rule = json.loads(f.attrs["igsf_success_rule"])
+        assert held.shape == rise.shape == hand_rise.shape == turn.shape == (24,)
+        assert rule["level_fraction"] == 0.95 and rule["max_turn_deg"] == 20.0
+        level = held & (rise >= rule["level_fraction"] * hand_rise) & (turn <= rule["max_turn_deg"])
+        np.testing.assert_array_equal(ok.astype(bool), level)
+        assert np.all(turn >= 0) and np.all(hand_rise[held] > 0.09)  # lifted 0.1 m
+        assert int(f.attrs["igsf_label_version"]) == 3
     # Stored in the hand-base convention: the centre is HAND_DEPTH along the approach.
     centres = base_to_centre(t)[:, :3, 3]
     assert np.allclose(centres, contacts.mean(axis=1), atol=1e-6)
@@ -281,3 +293,17 @@ def test_near_misses_are_collision_free_turned_copies(small, small_grasps, hand)
     radial = np.linalg.norm(near.contacts[hit][:, :2], axis=1)
     assert np.all(np.isclose(radial, 0.025, atol=2e-3) | (near.contacts[hit][:, 2] > 0.099)
                   | (near.contacts[hit][:, 2] < 1e-3))
+
+
+def test_region_boost_draws_the_boosted_region_more_often(small):
+    from model.data.antipodal import _surface_samples
+
+    rim = small.face_regions == REGION_INDEX["rim"]
+    share = small.mesh.area_faces[rim].sum() / small.mesh.area_faces.sum()
+    weights = np.where(rim, 5.0, 1.0)
+    _, plain = _surface_samples(small.mesh, 20000, np.random.default_rng(0))
+    _, boosted = _surface_samples(small.mesh, 20000, np.random.default_rng(0), weights)
+    assert np.mean(rim[plain]) == pytest.approx(share, abs=0.01)
+    assert np.mean(rim[boosted]) == pytest.approx(5 * share / (5 * share + 1 - share), abs=0.01)
+    with pytest.raises(ValueError, match="region_boost"):
+        sample_antipodal(small, 10, np.random.default_rng(0), region_boost={"rim": 0.0})
