@@ -304,6 +304,8 @@ def run(cfg: RunConfig) -> dict:
 
 #: Settings that change what a trial measures: a folder must not mix them.
 _PINNED = ("method", "run_name", "seed", "trial")
+#: What of a method changes its trials (what it sends to the service).
+_METHOD_PINNED = ("name", "model", "mode", "refine")
 
 
 def _check_same_config(cfg: RunConfig) -> None:
@@ -312,6 +314,9 @@ def _check_same_config(cfg: RunConfig) -> None:
         return
     old = json.loads(path.read_text())
     new = json.loads(json.dumps(_config_json(cfg)))
+    for d in (old, new):  # a method's label, table and recipe text describe it, no more
+        if isinstance(d.get("method"), dict):
+            d["method"] = {k: d["method"].get(k) for k in _METHOD_PINNED}
     diff = [k for k in _PINNED if old.get(k) != new.get(k)]
     if diff:
         raise ValueError(
