@@ -5,6 +5,8 @@
   import it without pydantic)
 - :mod:`contract.wire`: clouds on the wire, float32 bytes and base64 <-> ``(M, 3)``
   arrays, and the one check every cloud passes (numpy)
+- :mod:`contract.scene`: a scene's target (indices, mask, box) and the checks of ``up``,
+  ``target`` and ``approach`` (numpy)
 - :mod:`contract.schemas`: the HTTP JSON bodies (pydantic)
 - :mod:`contract.proto`: ``igsf.proto`` and its generated gRPC stubs (protobuf, grpcio)
 
@@ -18,8 +20,8 @@ from __future__ import annotations
 
 from typing import Any
 
-_SCHEMAS = ("AffordanceMap", "ErrorResponse", "Grasp", "GraspOptions", "GraspRequest",
-            "GraspResponse", "ModelInfo", "Timing")
+_SCHEMAS = ("AffordanceMap", "Approach", "ErrorResponse", "Frame", "Grasp", "GraspOptions",
+            "GraspRequest", "GraspResponse", "ModelInfo", "Target", "TargetBox", "Timing")
 
 __all__ = list(_SCHEMAS)
 

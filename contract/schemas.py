@@ -14,7 +14,7 @@ what it accepts, so that a schema-valid request is never refused.
 """
 from __future__ import annotations
 
-from typing import Any, ClassVar, Optional
+from typing import Any, ClassVar, Literal, Optional
 
 import numpy as np
 from pydantic import (
@@ -25,13 +25,14 @@ from pydantic.json_schema import SkipJsonSchema
 from .limits import (
     DEFAULT_NUM_GRASPS, MAX_COORD, MAX_GRASPS, MIN_GRASPS, MIN_POINTS, MODES, ServerLimits,
 )
+from .scene import SceneError, decode_mask, select_target, unit_vector
 from .wire import (
     B64_CHARS_PER_POINT, CloudError, b64_points_pattern, check_cloud, points_from_b64,
     points_from_rows, points_to_b64,
 )
 
-__all__ = ["AffordanceMap", "ErrorResponse", "Grasp", "GraspOptions", "GraspRequest",
-           "GraspResponse", "ModelInfo", "Timing"]
+__all__ = ["AffordanceMap", "Approach", "ErrorResponse", "Frame", "Grasp", "GraspOptions",
+           "GraspRequest", "GraspResponse", "ModelInfo", "Target", "TargetBox", "Timing"]
 
 def _example_cloud() -> np.ndarray:
     """96 points on a 6 cm x 6 cm x 10 cm box: a tiny valid cloud for the schema example."""
@@ -79,6 +80,136 @@ def _request_schema(schema: dict[str, Any], cls: type) -> None:
     _server_schema(schema, cls)
 
 
+def _vec(n: int, description: str, **kw: Any) -> Any:
+    return Field(min_length=n, max_length=n, description=description, **kw)
+
+
+def _finite(v: list[float], field: str) -> list[float]:
+    if not all(np.isfinite(x) for x in v):
+        raise ValueError(f"every component of {field} must be finite")
+    return v
+
+
+class TargetBox(BaseModel):
+    """An oriented box in the cloud's frame: the points inside it are the target."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    center: list[float] = _vec(3, "Box centre [x, y, z], metres, cloud frame.")
+    size: list[float] = _vec(3, "Full edge lengths along the box's own x, y, z (m), > 0.")
+    quat: Optional[list[float]] = _vec(
+        4, "The box's orientation [w, x, y, z] in the cloud frame (normalised); "
+           "absent: axis-aligned.", default=None)
+
+    @field_validator("center")
+    @classmethod
+    def _center(cls, v: list[float]) -> list[float]:
+        return _finite(v, "center")
+
+    @field_validator("size")
+    @classmethod
+    def _size(cls, v: list[float]) -> list[float]:
+        if not all(np.isfinite(x) and x > 0 for x in v):
+            raise ValueError("every edge length must be finite and > 0")
+        return v
+
+    @field_validator("quat")
+    @classmethod
+    def _quat(cls, v: Optional[list[float]]) -> Optional[list[float]]:
+        if v is None:
+            return v
+        _finite(v, "quat")
+        n = float(np.linalg.norm(v))
+        if not n > 1e-12:
+            raise ValueError("must have a length > 0")
+        return [x / n for x in v]
+
+
+class Target(BaseModel):
+    """Which points of a scene cloud are the object to grasp: exactly one of
+    ``indices``, ``mask_b64`` or ``box``. The rest of the cloud are obstacles."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra={
+        "oneOf": [{"required": ["indices"]}, {"required": ["mask_b64"]},
+                  {"required": ["box"]}]})
+
+    indices: list[int] | SkipJsonSchema[None] = Field(
+        default=None, description="Point indices into the cloud, each once, in range; at "
+                                  f"least {MIN_POINTS}.",
+        json_schema_extra={"minItems": MIN_POINTS, "uniqueItems": True,
+                           "items": {"type": "integer", "minimum": 0}})
+    mask_b64: str | SkipJsonSchema[None] = Field(
+        default=None, description="base64 of one uint8 per point of the cloud, in cloud "
+                                  "order: 1 the target, 0 not.",
+        json_schema_extra={"contentEncoding": "base64"})
+    box: TargetBox | SkipJsonSchema[None] = Field(
+        default=None, description="The points inside this box.")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _exactly_one(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            given = [k for k in ("indices", "mask_b64", "box") if data.get(k) is not None]
+            if len(given) != 1:
+                raise ValueError("give exactly one of `indices`, `mask_b64` or `box`")
+        return data
+
+    @field_validator("indices")
+    @classmethod
+    def _indices(cls, v: Optional[list[int]]) -> Optional[list[int]]:
+        if v is not None:
+            if any(i < 0 for i in v):
+                raise ValueError("indices must be >= 0")
+            if len(set(v)) != len(v):
+                raise ValueError("an index is repeated; give each point once")
+        return v
+
+    @field_validator("mask_b64")
+    @classmethod
+    def _mask(cls, v: Optional[str]) -> Optional[str]:
+        if v is not None:
+            try:
+                decode_mask(v, "mask_b64")
+            except SceneError as exc:
+                raise ValueError(str(exc).removeprefix("mask_b64: ")) from None
+        return v
+
+    def select(self, cloud: np.ndarray) -> np.ndarray:
+        """The target's point indices into ``cloud (M, 3)``, ascending; raises
+        ``contract.scene.SceneError`` naming the field."""
+        return select_target(cloud, indices=self.indices, mask_b64=self.mask_b64,
+                             box=None if self.box is None else self.box.model_dump())
+
+
+class Approach(BaseModel):
+    """A cone of approach directions: only grasps whose approach (+z of the grasp frame)
+    lies within ``max_angle_deg`` of ``direction`` are returned."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    direction: list[float] = _vec(3, "The cone's axis [x, y, z], cloud frame, length > 0 "
+                                     "(normalised).")
+    max_angle_deg: float = Field(gt=0.0, le=180.0,
+                                 description="The cone's half-angle in degrees, (0, 180].")
+
+    @field_validator("direction")
+    @classmethod
+    def _direction(cls, v: list[float]) -> list[float]:
+        try:
+            return unit_vector(v, "direction")
+        except SceneError as exc:
+            raise ValueError(str(exc).removeprefix("direction: ")) from None
+
+    @field_validator("max_angle_deg", mode="before")
+    @classmethod
+    def _angle(cls, v: Any) -> Any:
+        if isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        if isinstance(v, float) and not np.isfinite(v):
+            raise ValueError("must be a finite number in (0, 180]")
+        return v
+
+
 class GraspOptions(BaseModel):
     """Everything of a request but the cloud; gRPC sends the cloud as raw bytes and
     validates these fields with this model (``for_server``)."""
@@ -102,6 +233,31 @@ class GraspOptions(BaseModel):
                     "default), or one of the paper's baselines stability_only, "
                     "affordance_only, random (docs/design.md §5.6). GET /v1/models lists "
                     "each model's modes.")
+    up: Optional[list[float]] = Field(
+        default=None, min_length=3, max_length=3,
+        description="The direction opposite gravity in the cloud's frame, [x, y, z], any "
+                    "length > 0 (normalised). Absent: estimated from the scene's dominant "
+                    "plane when `target` is given, else +z.")
+    target: Optional[Target] = Field(
+        default=None, description="The object to grasp in a scene cloud; every other "
+                                  "point is an obstacle. Absent: the cloud is one object.")
+    approach: Optional[Approach] = Field(
+        default=None, description="Only grasps approaching within this cone.")
+
+    @field_validator("up")
+    @classmethod
+    def _up(cls, v: Optional[list[float]]) -> Optional[list[float]]:
+        if v is None:
+            return v
+        try:
+            return unit_vector(v, "up")
+        except SceneError as exc:
+            raise ValueError(str(exc).removeprefix("up: ")) from None
+
+    def target_indices(self, cloud: np.ndarray) -> Optional[np.ndarray]:
+        """The target's indices into ``cloud`` (None without a target); raises
+        ``contract.scene.SceneError`` naming the field."""
+        return None if self.target is None else self.target.select(cloud)
 
     @classmethod
     def for_server(cls, limits: ServerLimits) -> type:
@@ -158,7 +314,7 @@ class GraspOptions(BaseModel):
 
 
 class GraspRequest(GraspOptions):
-    """A cloud of one object plus a task."""
+    """A cloud (one object, or a scene with a `target`) plus a task."""
 
     # The cloud is decoded and checked (contract.wire.check_cloud) when the request is
     # made; cloud() returns it.
@@ -185,6 +341,7 @@ class GraspRequest(GraspOptions):
     )
 
     _cloud: np.ndarray = PrivateAttr()
+    _target: Optional[np.ndarray] = PrivateAttr(default=None)
 
     @model_validator(mode="before")
     @classmethod
@@ -210,7 +367,15 @@ class GraspRequest(GraspOptions):
         except CloudError as exc:
             raise ValueError(f"{field}: {exc}") from None
         self._cloud = arr
+        try:
+            self._target = self.target_indices(arr)
+        except SceneError as exc:
+            raise ValueError(str(exc)) from None
         return self
+
+    def target_points(self) -> Optional[np.ndarray]:
+        """The target's point indices into :meth:`cloud`, ascending, or None."""
+        return self._target
 
     def cloud(self) -> np.ndarray:
         """The cloud as ``(M, 3) float32``, in the frame it was sent in."""
@@ -258,8 +423,18 @@ class Timing(BaseModel):
     total: float
 
 
+class Frame(BaseModel):
+    up: list[float] = Field(min_length=3, max_length=3,
+                            description="The unit `up` the plan used, cloud frame.")
+    up_source: Literal["given", "estimated", "default"] = Field(
+        description="given: the request's `up`; estimated: from the scene's dominant plane "
+                    "(a `target` without `up`); default: +z.")
+
+
 class GraspResponse(BaseModel):
     grasps: list[Grasp] = Field(description="Sorted best first.")
+    frame: Optional[Frame] = Field(default=None,
+                                   description="The gravity direction the plan used.")
     affordance: Optional[AffordanceMap] = None
     task: str
     model: ModelInfo

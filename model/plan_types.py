@@ -13,9 +13,13 @@ from .data.regions import REGIONS
 
 @dataclass
 class PlanItem:
-    """One request. ``points (M, 3) float32`` in any frame; ``up (3,)`` the support
-    normal in that frame (default ``+z``); ``refine`` turns the task-conditioned
-    refinement off when False.
+    """One request. ``points (M, 3) float32`` in the sender's frame; ``up (3,)`` the
+    direction opposite gravity in that frame (None: estimated from the scene's dominant
+    plane when ``target`` is given, else ``+z``); the planner plans in a frame where it
+    is ``+z`` and answers in the sender's. ``target (T,)`` int: the indices of the object
+    to grasp when ``points`` is a scene (the rest are obstacles); ``approach``
+    ``(direction (3,), max_angle_deg)``: only grasps approaching within that cone.
+    ``refine`` turns the task-conditioned refinement off when False.
 
     ``mode`` is a research setting: ``igsf`` (the default) is the full model, the others
     are the paper's baselines (:mod:`model.baselines`), kept for the benchmark; a robot
@@ -28,6 +32,8 @@ class PlanItem:
     mode: str = "igsf"
     return_affordance: bool = True
     up: Optional[np.ndarray] = None
+    target: Optional[np.ndarray] = None
+    approach: Optional[tuple] = None
 
 
 @dataclass
@@ -44,6 +50,8 @@ class PlanOutput:
     points : (N, 3) float32, the downsampled cloud the maps refer to
     task_map : (N,) float32; region_probs : (N, R) float32 or None
     timings : milliseconds per stage
+    up : (3,) the unit up the plan used, input frame; up_source ``given``, ``estimated``
+        (from the scene's plane) or ``default`` (``+z``)
     """
 
     poses: np.ndarray
@@ -62,6 +70,8 @@ class PlanOutput:
     timings: dict = field(default_factory=dict)
     reason: Optional[str] = None
     contact_angles: Optional[np.ndarray] = None
+    up: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+    up_source: str = "default"
 
     def __len__(self) -> int:
         return len(self.poses)

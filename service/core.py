@@ -122,8 +122,11 @@ class PlanService:
     def default(self) -> Any:
         return self.planners[self.limits.default_model]
 
-    async def plan(self, opts: GraspOptions, cloud: np.ndarray) -> Planned:
-        """Plan for ``cloud (M, 3) float32`` with the validated options ``opts``."""
+    async def plan(self, opts: GraspOptions, cloud: np.ndarray,
+                   target: np.ndarray | None = None) -> Planned:
+        """Plan for ``cloud (M, 3) float32`` with the validated options ``opts``;
+        ``target`` the indices of the object to grasp in a scene cloud (validated at the
+        edge: ``GraspRequest.target_points``), None for a cloud of one object."""
         t_start = time.perf_counter()
         self.require_ready()
         name = opts.hosted_model or self.limits.default_model
@@ -131,7 +134,12 @@ class PlanService:
 
         item = PlanItem(points=cloud, task=opts.task, num_grasps=opts.num_grasps,
                         refine=opts.refine, mode=opts.mode or DEFAULT_MODE,
-                        return_affordance=opts.return_affordance)
+                        return_affordance=opts.return_affordance,
+                        up=None if opts.up is None else np.asarray(opts.up, np.float64),
+                        target=target,
+                        approach=(None if opts.approach is None else
+                                  (np.asarray(opts.approach.direction, np.float64),
+                                   float(opts.approach.max_angle_deg))))
         batcher = self.batchers[name]
         self.metrics.queue_depth.set(batcher.depth)
         try:

@@ -12,6 +12,9 @@ Status codes: 422 → INVALID_ARGUMENT, 401 → UNAUTHENTICATED, 503 → RESOURC
 """
 from __future__ import annotations
 
+import base64
+from typing import Optional
+
 import grpc
 import numpy as np
 from grpc_health.v1 import health_pb2, health_pb2_grpc
@@ -20,6 +23,7 @@ from pydantic import ValidationError
 
 from contract.limits import DEFAULT_NUM_GRASPS
 from contract.proto import igsf_pb2, igsf_pb2_grpc
+from contract.scene import SceneError
 from contract.schemas import GraspOptions
 from contract.wire import CloudError, check_cloud, points_from_bytes
 
@@ -37,9 +41,10 @@ _CODES = {
 }
 
 
-def request_from_proto(msg: igsf_pb2.PlanRequest,
-                       svc: PlanService) -> tuple[GraspOptions, np.ndarray]:
-    """The validated options and the ``(M, 3) float32`` cloud of a proto request; raises
+def request_from_proto(msg: igsf_pb2.PlanRequest, svc: PlanService
+                       ) -> tuple[GraspOptions, np.ndarray, Optional[np.ndarray]]:
+    """The validated options, the ``(M, 3) float32`` cloud and the target's point indices
+    (None without a target) of a proto request; raises
     ``ApiError(422)`` naming the field. Proto defaults: ``num_grasps`` 0 and unset
     ``refine`` / ``return_affordance`` mean the contract's defaults, "" model or mode
     the server's."""
@@ -51,6 +56,11 @@ def request_from_proto(msg: igsf_pb2.PlanRequest,
                               else True),
         "model": msg.model or None,
         "mode": msg.mode or None,
+        "up": list(msg.up) or None,
+        "target": _target_fields(msg.target) if msg.HasField("target") else None,
+        "approach": ({"direction": list(msg.approach.direction),
+                      "max_angle_deg": msg.approach.max_angle_deg}
+                     if msg.HasField("approach") else None),
     }
     try:
         opts = svc.options_model(**fields)
@@ -60,14 +70,36 @@ def request_from_proto(msg: igsf_pb2.PlanRequest,
         cloud = check_cloud(points_from_bytes(msg.points_f32), svc.limits.max_points)
     except CloudError as exc:
         raise ApiError(422, f"points_f32: {exc}") from None
-    return opts, cloud
+    try:
+        target = opts.target_indices(cloud)
+    except SceneError as exc:
+        raise ApiError(422, str(exc)) from None
+    return opts, cloud, target
+
+
+def _target_fields(t: igsf_pb2.Target) -> dict:
+    """A proto ``Target`` as the contract's JSON fields (the mask's raw bytes as base64),
+    so that both transports validate it with the same model."""
+    which = t.WhichOneof("selection")
+    if which == "indices":
+        return {"indices": [int(i) for i in t.indices.values]}
+    if which == "mask":
+        return {"mask_b64": base64.b64encode(t.mask).decode()}
+    if which == "box":
+        box = {"center": list(t.box.center), "size": list(t.box.size)}
+        if len(t.box.quat):
+            box["quat"] = list(t.box.quat)
+        return {"box": box}
+    return {}
 
 
 def response_to_proto(planned: Planned) -> igsf_pb2.PlanResponse:
     """The planner's arrays as a proto answer: grasps best first, float32 fields."""
     out = planned.output
     msg = igsf_pb2.PlanResponse(task=planned.task, reason=out.reason or "",
-                                model=igsf_pb2.ModelInfo(**planned.model))
+                                model=igsf_pb2.ModelInfo(**planned.model),
+                                frame=igsf_pb2.Frame(up=np.asarray(out.up, np.float64),
+                                                     up_source=out.up_source))
     poses = np.asarray(out.poses, dtype=np.float64)
     transforms = np.asarray(out.base_transforms, dtype=np.float64).reshape(-1, 16)
     for i in range(len(poses)):
@@ -95,8 +127,8 @@ class GraspPlannerServicer(igsf_pb2_grpc.GraspPlannerServicer):
         try:
             meta = dict(context.invocation_metadata() or ())
             self.svc.check_key(meta.get("x-api-key"))
-            opts, cloud = request_from_proto(request, self.svc)
-            planned = await self.svc.plan(opts, cloud)
+            opts, cloud, target = request_from_proto(request, self.svc)
+            planned = await self.svc.plan(opts, cloud, target)
         except ApiError as exc:
             code = _CODES.get(exc.status, grpc.StatusCode.INTERNAL)
             if exc.status == 503 and not self.svc.ready:

@@ -8,7 +8,7 @@ from typing import Optional
 
 import numpy as np
 
-from contract.schemas import AffordanceMap, Grasp, GraspResponse, ModelInfo, Timing
+from contract.schemas import AffordanceMap, Frame, Grasp, GraspResponse, ModelInfo, Timing
 
 #: Decimals the per-point maps travel with: 1 µm for the points, 1e-5 for probabilities.
 POINT_DECIMALS, MAP_DECIMALS = 6, 5
@@ -50,6 +50,7 @@ def to_response(planned) -> GraspResponse:
     aff = None if maps is None else AffordanceMap(
         points=maps[0].tolist(), task=maps[1].tolist(),
         regions={r: m.tolist() for r, m in maps[2].items()})
-    return GraspResponse(grasps=grasps, affordance=aff, task=planned.task,
+    frame = Frame(up=[float(x) for x in out.up], up_source=out.up_source)
+    return GraspResponse(grasps=grasps, frame=frame, affordance=aff, task=planned.task,
                          model=ModelInfo(**planned.model), timing_ms=timing(planned),
                          reason=out.reason)

@@ -24,23 +24,33 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x19\x63ontract/proto/igsf.proto\x12\x07igsf.v1\"\xb6\x01\n\x0bPlanRequest\x12\x12\n\npoints_f32\x18\x01 \x01(\x0c\x12\x0c\n\x04task\x18\x02 \x01(\t\x12\x12\n\nnum_grasps\x18\x03 \x01(\x05\x12\x13\n\x06refine\x18\x04 \x01(\x08H\x00\x88\x01\x01\x12\x1e\n\x11return_affordance\x18\x05 \x01(\x08H\x01\x88\x01\x01\x12\r\n\x05model\x18\x06 \x01(\t\x12\x0c\n\x04mode\x18\x07 \x01(\tB\t\n\x07_refineB\x14\n\x12_return_affordance\"\xc2\x01\n\x05Grasp\x12\x0c\n\x04pose\x18\x01 \x03(\x02\x12\r\n\x05width\x18\x02 \x01(\x02\x12\x11\n\tstability\x18\x03 \x01(\x02\x12\x12\n\naffordance\x18\x04 \x01(\x02\x12\r\n\x05score\x18\x05 \x01(\x02\x12\x0f\n\x07refined\x18\x06 \x01(\x08\x12\x16\n\x0e\x63ollision_free\x18\x07 \x01(\x08\x12\x0e\n\x06inside\x18\x08 \x01(\x08\x12\x16\n\x0e\x62\x61se_transform\x18\t \x03(\x02\x12\x15\n\rcontact_angle\x18\n \x01(\x02\":\n\tModelInfo\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\t\x12\x0e\n\x06sha256\x18\x03 \x01(\t\"Z\n\x06Timing\x12\x15\n\rpreprocess_ms\x18\x01 \x01(\x02\x12\x14\n\x0cinference_ms\x18\x02 \x01(\x02\x12\x11\n\trefine_ms\x18\x03 \x01(\x02\x12\x10\n\x08total_ms\x18\x04 \x01(\x02\"\xc5\x01\n\x0cPlanResponse\x12\x1e\n\x06grasps\x18\x01 \x03(\x0b\x32\x0e.igsf.v1.Grasp\x12\x0c\n\x04task\x18\x02 \x01(\t\x12!\n\x05model\x18\x03 \x01(\x0b\x32\x12.igsf.v1.ModelInfo\x12\x1f\n\x06timing\x18\x04 \x01(\x0b\x32\x0f.igsf.v1.Timing\x12\x1d\n\x15\x61\x66\x66ordance_points_f32\x18\x05 \x01(\x0c\x12\x14\n\x0ctask_map_f32\x18\x06 \x01(\x0c\x12\x0e\n\x06reason\x18\x07 \x01(\t2C\n\x0cGraspPlanner\x12\x33\n\x04Plan\x12\x14.igsf.v1.PlanRequest\x1a\x15.igsf.v1.PlanResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x19\x63ontract/proto/igsf.proto\x12\x07igsf.v1\"7\n\tTargetBox\x12\x0e\n\x06\x63\x65nter\x18\x01 \x03(\x01\x12\x0c\n\x04size\x18\x02 \x03(\x01\x12\x0c\n\x04quat\x18\x03 \x03(\x01\"\x1f\n\rTargetIndices\x12\x0e\n\x06values\x18\x01 \x03(\x03\"s\n\x06Target\x12)\n\x07indices\x18\x01 \x01(\x0b\x32\x16.igsf.v1.TargetIndicesH\x00\x12\x0e\n\x04mask\x18\x02 \x01(\x0cH\x00\x12!\n\x03\x62ox\x18\x03 \x01(\x0b\x32\x12.igsf.v1.TargetBoxH\x00\x42\x0b\n\tselection\"4\n\x08\x41pproach\x12\x11\n\tdirection\x18\x01 \x03(\x01\x12\x15\n\rmax_angle_deg\x18\x02 \x01(\x01\"\x88\x02\n\x0bPlanRequest\x12\x12\n\npoints_f32\x18\x01 \x01(\x0c\x12\x0c\n\x04task\x18\x02 \x01(\t\x12\x12\n\nnum_grasps\x18\x03 \x01(\x05\x12\x13\n\x06refine\x18\x04 \x01(\x08H\x00\x88\x01\x01\x12\x1e\n\x11return_affordance\x18\x05 \x01(\x08H\x01\x88\x01\x01\x12\r\n\x05model\x18\x06 \x01(\t\x12\x0c\n\x04mode\x18\x07 \x01(\t\x12\n\n\x02up\x18\x08 \x03(\x01\x12\x1f\n\x06target\x18\t \x01(\x0b\x32\x0f.igsf.v1.Target\x12#\n\x08\x61pproach\x18\n \x01(\x0b\x32\x11.igsf.v1.ApproachB\t\n\x07_refineB\x14\n\x12_return_affordance\"&\n\x05\x46rame\x12\n\n\x02up\x18\x01 \x03(\x02\x12\x11\n\tup_source\x18\x02 \x01(\t\"\xc2\x01\n\x05Grasp\x12\x0c\n\x04pose\x18\x01 \x03(\x02\x12\r\n\x05width\x18\x02 \x01(\x02\x12\x11\n\tstability\x18\x03 \x01(\x02\x12\x12\n\naffordance\x18\x04 \x01(\x02\x12\r\n\x05score\x18\x05 \x01(\x02\x12\x0f\n\x07refined\x18\x06 \x01(\x08\x12\x16\n\x0e\x63ollision_free\x18\x07 \x01(\x08\x12\x0e\n\x06inside\x18\x08 \x01(\x08\x12\x16\n\x0e\x62\x61se_transform\x18\t \x03(\x02\x12\x15\n\rcontact_angle\x18\n \x01(\x02\":\n\tModelInfo\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0f\n\x07version\x18\x02 \x01(\t\x12\x0e\n\x06sha256\x18\x03 \x01(\t\"Z\n\x06Timing\x12\x15\n\rpreprocess_ms\x18\x01 \x01(\x02\x12\x14\n\x0cinference_ms\x18\x02 \x01(\x02\x12\x11\n\trefine_ms\x18\x03 \x01(\x02\x12\x10\n\x08total_ms\x18\x04 \x01(\x02\"\xe4\x01\n\x0cPlanResponse\x12\x1e\n\x06grasps\x18\x01 \x03(\x0b\x32\x0e.igsf.v1.Grasp\x12\x0c\n\x04task\x18\x02 \x01(\t\x12!\n\x05model\x18\x03 \x01(\x0b\x32\x12.igsf.v1.ModelInfo\x12\x1f\n\x06timing\x18\x04 \x01(\x0b\x32\x0f.igsf.v1.Timing\x12\x1d\n\x15\x61\x66\x66ordance_points_f32\x18\x05 \x01(\x0c\x12\x14\n\x0ctask_map_f32\x18\x06 \x01(\x0c\x12\x0e\n\x06reason\x18\x07 \x01(\t\x12\x1d\n\x05\x66rame\x18\x08 \x01(\x0b\x32\x0e.igsf.v1.Frame2C\n\x0cGraspPlanner\x12\x33\n\x04Plan\x12\x14.igsf.v1.PlanRequest\x1a\x15.igsf.v1.PlanResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'contract.proto.igsf_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_PLANREQUEST']._serialized_start=39
-  _globals['_PLANREQUEST']._serialized_end=221
-  _globals['_GRASP']._serialized_start=224
-  _globals['_GRASP']._serialized_end=418
-  _globals['_MODELINFO']._serialized_start=420
-  _globals['_MODELINFO']._serialized_end=478
-  _globals['_TIMING']._serialized_start=480
-  _globals['_TIMING']._serialized_end=570
-  _globals['_PLANRESPONSE']._serialized_start=573
-  _globals['_PLANRESPONSE']._serialized_end=770
-  _globals['_GRASPPLANNER']._serialized_start=772
-  _globals['_GRASPPLANNER']._serialized_end=839
+  _globals['_TARGETBOX']._serialized_start=38
+  _globals['_TARGETBOX']._serialized_end=93
+  _globals['_TARGETINDICES']._serialized_start=95
+  _globals['_TARGETINDICES']._serialized_end=126
+  _globals['_TARGET']._serialized_start=128
+  _globals['_TARGET']._serialized_end=243
+  _globals['_APPROACH']._serialized_start=245
+  _globals['_APPROACH']._serialized_end=297
+  _globals['_PLANREQUEST']._serialized_start=300
+  _globals['_PLANREQUEST']._serialized_end=564
+  _globals['_FRAME']._serialized_start=566
+  _globals['_FRAME']._serialized_end=604
+  _globals['_GRASP']._serialized_start=607
+  _globals['_GRASP']._serialized_end=801
+  _globals['_MODELINFO']._serialized_start=803
+  _globals['_MODELINFO']._serialized_end=861
+  _globals['_TIMING']._serialized_start=863
+  _globals['_TIMING']._serialized_end=953
+  _globals['_PLANRESPONSE']._serialized_start=956
+  _globals['_PLANRESPONSE']._serialized_end=1184
+  _globals['_GRASPPLANNER']._serialized_start=1186
+  _globals['_GRASPPLANNER']._serialized_end=1253
 # @@protoc_insertion_point(module_scope)

@@ -6,8 +6,42 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 
 DESCRIPTOR: _descriptor.FileDescriptor
 
+class TargetBox(_message.Message):
+    __slots__ = ("center", "size", "quat")
+    CENTER_FIELD_NUMBER: _ClassVar[int]
+    SIZE_FIELD_NUMBER: _ClassVar[int]
+    QUAT_FIELD_NUMBER: _ClassVar[int]
+    center: _containers.RepeatedScalarFieldContainer[float]
+    size: _containers.RepeatedScalarFieldContainer[float]
+    quat: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, center: _Optional[_Iterable[float]] = ..., size: _Optional[_Iterable[float]] = ..., quat: _Optional[_Iterable[float]] = ...) -> None: ...
+
+class TargetIndices(_message.Message):
+    __slots__ = ("values",)
+    VALUES_FIELD_NUMBER: _ClassVar[int]
+    values: _containers.RepeatedScalarFieldContainer[int]
+    def __init__(self, values: _Optional[_Iterable[int]] = ...) -> None: ...
+
+class Target(_message.Message):
+    __slots__ = ("indices", "mask", "box")
+    INDICES_FIELD_NUMBER: _ClassVar[int]
+    MASK_FIELD_NUMBER: _ClassVar[int]
+    BOX_FIELD_NUMBER: _ClassVar[int]
+    indices: TargetIndices
+    mask: bytes
+    box: TargetBox
+    def __init__(self, indices: _Optional[_Union[TargetIndices, _Mapping]] = ..., mask: _Optional[bytes] = ..., box: _Optional[_Union[TargetBox, _Mapping]] = ...) -> None: ...
+
+class Approach(_message.Message):
+    __slots__ = ("direction", "max_angle_deg")
+    DIRECTION_FIELD_NUMBER: _ClassVar[int]
+    MAX_ANGLE_DEG_FIELD_NUMBER: _ClassVar[int]
+    direction: _containers.RepeatedScalarFieldContainer[float]
+    max_angle_deg: float
+    def __init__(self, direction: _Optional[_Iterable[float]] = ..., max_angle_deg: _Optional[float] = ...) -> None: ...
+
 class PlanRequest(_message.Message):
-    __slots__ = ("points_f32", "task", "num_grasps", "refine", "return_affordance", "model", "mode")
+    __slots__ = ("points_f32", "task", "num_grasps", "refine", "return_affordance", "model", "mode", "up", "target", "approach")
     POINTS_F32_FIELD_NUMBER: _ClassVar[int]
     TASK_FIELD_NUMBER: _ClassVar[int]
     NUM_GRASPS_FIELD_NUMBER: _ClassVar[int]
@@ -15,6 +49,9 @@ class PlanRequest(_message.Message):
     RETURN_AFFORDANCE_FIELD_NUMBER: _ClassVar[int]
     MODEL_FIELD_NUMBER: _ClassVar[int]
     MODE_FIELD_NUMBER: _ClassVar[int]
+    UP_FIELD_NUMBER: _ClassVar[int]
+    TARGET_FIELD_NUMBER: _ClassVar[int]
+    APPROACH_FIELD_NUMBER: _ClassVar[int]
     points_f32: bytes
     task: str
     num_grasps: int
@@ -22,7 +59,18 @@ class PlanRequest(_message.Message):
     return_affordance: bool
     model: str
     mode: str
-    def __init__(self, points_f32: _Optional[bytes] = ..., task: _Optional[str] = ..., num_grasps: _Optional[int] = ..., refine: _Optional[bool] = ..., return_affordance: _Optional[bool] = ..., model: _Optional[str] = ..., mode: _Optional[str] = ...) -> None: ...
+    up: _containers.RepeatedScalarFieldContainer[float]
+    target: Target
+    approach: Approach
+    def __init__(self, points_f32: _Optional[bytes] = ..., task: _Optional[str] = ..., num_grasps: _Optional[int] = ..., refine: _Optional[bool] = ..., return_affordance: _Optional[bool] = ..., model: _Optional[str] = ..., mode: _Optional[str] = ..., up: _Optional[_Iterable[float]] = ..., target: _Optional[_Union[Target, _Mapping]] = ..., approach: _Optional[_Union[Approach, _Mapping]] = ...) -> None: ...
+
+class Frame(_message.Message):
+    __slots__ = ("up", "up_source")
+    UP_FIELD_NUMBER: _ClassVar[int]
+    UP_SOURCE_FIELD_NUMBER: _ClassVar[int]
+    up: _containers.RepeatedScalarFieldContainer[float]
+    up_source: str
+    def __init__(self, up: _Optional[_Iterable[float]] = ..., up_source: _Optional[str] = ...) -> None: ...
 
 class Grasp(_message.Message):
     __slots__ = ("pose", "width", "stability", "affordance", "score", "refined", "collision_free", "inside", "base_transform", "contact_angle")
@@ -71,7 +119,7 @@ class Timing(_message.Message):
     def __init__(self, preprocess_ms: _Optional[float] = ..., inference_ms: _Optional[float] = ..., refine_ms: _Optional[float] = ..., total_ms: _Optional[float] = ...) -> None: ...
 
 class PlanResponse(_message.Message):
-    __slots__ = ("grasps", "task", "model", "timing", "affordance_points_f32", "task_map_f32", "reason")
+    __slots__ = ("grasps", "task", "model", "timing", "affordance_points_f32", "task_map_f32", "reason", "frame")
     GRASPS_FIELD_NUMBER: _ClassVar[int]
     TASK_FIELD_NUMBER: _ClassVar[int]
     MODEL_FIELD_NUMBER: _ClassVar[int]
@@ -79,6 +127,7 @@ class PlanResponse(_message.Message):
     AFFORDANCE_POINTS_F32_FIELD_NUMBER: _ClassVar[int]
     TASK_MAP_F32_FIELD_NUMBER: _ClassVar[int]
     REASON_FIELD_NUMBER: _ClassVar[int]
+    FRAME_FIELD_NUMBER: _ClassVar[int]
     grasps: _containers.RepeatedCompositeFieldContainer[Grasp]
     task: str
     model: ModelInfo
@@ -86,4 +135,5 @@ class PlanResponse(_message.Message):
     affordance_points_f32: bytes
     task_map_f32: bytes
     reason: str
-    def __init__(self, grasps: _Optional[_Iterable[_Union[Grasp, _Mapping]]] = ..., task: _Optional[str] = ..., model: _Optional[_Union[ModelInfo, _Mapping]] = ..., timing: _Optional[_Union[Timing, _Mapping]] = ..., affordance_points_f32: _Optional[bytes] = ..., task_map_f32: _Optional[bytes] = ..., reason: _Optional[str] = ...) -> None: ...
+    frame: Frame
+    def __init__(self, grasps: _Optional[_Iterable[_Union[Grasp, _Mapping]]] = ..., task: _Optional[str] = ..., model: _Optional[_Union[ModelInfo, _Mapping]] = ..., timing: _Optional[_Union[Timing, _Mapping]] = ..., affordance_points_f32: _Optional[bytes] = ..., task_map_f32: _Optional[bytes] = ..., reason: _Optional[str] = ..., frame: _Optional[_Union[Frame, _Mapping]] = ...) -> None: ...

@@ -37,7 +37,7 @@ def router(request_model: type[GraspRequest]) -> APIRouter:
 
     async def plan(req: Annotated[request_model, Body()],  # type: ignore[valid-type]
                    svc: PlanServiceDep) -> GraspResponse:
-        return to_response(await svc.plan(req, req.cloud()))
+        return to_response(await svc.plan(req, req.cloud(), req.target_points()))
 
     r.add_api_route(GRASP_PATH, plan, methods=["POST"], response_model=GraspResponse,
                     responses=PLAN_ERRORS, summary=SUMMARY)
