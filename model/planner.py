@@ -24,6 +24,7 @@ from typing import Optional, Sequence
 import numpy as np
 import torch
 from contract.limits import MAX_GRASPS, MIN_GRASPS
+from contract.scene import SceneError, select_target, unit_vector
 
 from .baselines import BASELINES
 from .gripper import PandaHand
@@ -31,7 +32,8 @@ from .pipeline import NetworkOutput, Prepared, Recipe
 from .pipeline.candidates import make_scene, network_candidates
 from .pipeline.feasibility import select_feasible, select_unfiltered
 from .pipeline.network import run_network
-from .pipeline.preprocess import degenerate_reason, finite_rows, prepare
+from .pipeline.frame import SceneFrame, scene_frame
+from .pipeline.preprocess import degenerate_reason, prepare
 from .pipeline.ranking import ANTIPODAL_WEIGHT, CONTACT_WEIGHT, DEFAULT_LAM, full_scorer, rank
 from .pipeline.refinement import refine_and_check
 from .pipeline.response import to_output
@@ -173,6 +175,19 @@ class Planner:
         if not MIN_GRASPS <= item.num_grasps <= MAX_GRASPS:
             return ValueError(f"num_grasps must lie in {MIN_GRASPS}..{MAX_GRASPS}, got "
                               f"{item.num_grasps}")
+        try:
+            if item.up is not None:
+                unit_vector(item.up, "up")
+            if item.target is not None:
+                select_target(pts, indices=np.asarray(item.target).reshape(-1))
+            if item.approach is not None:
+                direction, angle = item.approach
+                unit_vector(direction, "approach.direction")
+                if not 0.0 < float(angle) <= 180.0:
+                    raise SceneError(f"approach.max_angle_deg: must lie in (0, 180], got "
+                                     f"{angle}")
+        except SceneError as exc:
+            return exc
         return None
 
     @torch.no_grad()
@@ -181,19 +196,22 @@ class Planner:
         ``PlanOutput`` or the ``Exception`` explaining why that item was refused."""
         results: list = [None] * len(items)
         # 1. preprocess
-        prepared, live = [], []
+        prepared, frames, live = [], [], []
         for i, item in enumerate(items):
             t0 = time.perf_counter()
             err = self._refusal(item)
             if err is not None:
                 results[i] = err
                 continue
-            pts = finite_rows(item.points)
+            frame = scene_frame(item)
+            pts = frame.points
             reason = degenerate_reason(pts)
             if reason is not None:
                 results[i] = empty_output(reason, timings={"preprocess": 0.0})
+                results[i].up, results[i].up_source = frame.up, frame.up_source
                 continue
             prepared.append(prepare(pts, self.num_points, t0))
+            frames.append(frame)
             live.append(i)
         if not live:
             return results
@@ -203,24 +221,27 @@ class Planner:
                            num_queries=self.num_queries)
         t_inf = (time.perf_counter() - t0) * 1000.0 / len(live)
         # 3.-7. per cloud
-        for prep, net, i in zip(prepared, nets, live, strict=True):
+        for prep, net, frame, i in zip(prepared, nets, frames, live, strict=True):
             t0 = time.perf_counter()
-            res = self.plan_stages(items[i], prep, net)
+            res = self.plan_stages(items[i], prep, net, frame)
             res.timings = {"preprocess": prep.ms, "inference": t_inf,
                            "refine": (time.perf_counter() - t0) * 1000.0}
             results[i] = res
         return results
 
-    def plan_stages(self, item: PlanItem, prep: Prepared, net: NetworkOutput) -> PlanOutput:
+    def plan_stages(self, item: PlanItem, prep: Prepared, net: NetworkOutput,
+                    frame: Optional[SceneFrame] = None) -> PlanOutput:
         """Stages 3-7 for one cloud, as the item's mode (:data:`RECIPES`) fills them, from
         its prepared points and network output (a test may pass its own, e.g. a
-        ground-truth affordance map as ``net.region_probs``). ``item`` must be valid."""
+        ground-truth affordance map as ``net.region_probs``), in ``frame`` (the item's
+        :func:`~model.pipeline.frame.scene_frame`; None: the cloud as sent). ``item``
+        must be valid."""
         recipe = RECIPES[item.mode]
         full = recipe is FULL
         # θ is measured for every candidate only when the full model ranks by it
         scene = make_scene(prep, net, item.task, ontology=self.ontology, hand=self.hand,
                            up=item.up, with_normals=full and self.antipodal_weight > 0,
-                           rank_contacts=full and self.contact_weight > 0)
+                           rank_contacts=full and self.contact_weight > 0, frame=frame)
         # 3. candidates
         cands = (recipe.propose(scene, item) if recipe.propose is not None
                  else network_candidates(scene, net))

@@ -145,11 +145,21 @@ class Constraints:
     """Eq. 6 against an observed cloud ``points (N, 3)``.
 
     ``up (3,)`` is the support normal in the cloud frame (default ``+z``); the support
-    plane passes through the lowest point of the cloud along ``up``.
+    plane passes through the lowest point of the cloud along ``up``, or at ``floor``
+    (its height along ``up``) when given.
+
+    A scene's other points, ``obstacles (P, 3)``, count for the collision test: the hand
+    must miss them at the grasp and at each pose backed off along its approach (``-z``
+    of the grasp frame) by ``approach_steps`` metres. ``approach`` ``(direction (3,),
+    cos_limit)`` keeps only poses whose approach axis lies within that cone (folded
+    into ``above_support``: both are about where the hand comes from).
     """
 
     def __init__(self, points: np.ndarray, hand, *, up: np.ndarray | None = None,
-                 width: float = 0.08, margin: float = 0.002, max_upward: float = 0.2):
+                 width: float = 0.08, margin: float = 0.002, max_upward: float = 0.2,
+                 obstacles: np.ndarray | None = None, floor: float | None = None,
+                 approach: tuple[np.ndarray, float] | None = None,
+                 approach_steps: tuple[float, ...] = (0.025, 0.05, 0.075, 0.1)):
         from scipy.spatial import ConvexHull, QhullError
 
         self.points = np.asarray(points, dtype=np.float64)
@@ -158,16 +168,31 @@ class Constraints:
         self.margin = margin
         self.up = np.asarray(up if up is not None else (0.0, 0.0, 1.0), dtype=np.float64)
         self.up = self.up / np.linalg.norm(self.up)
-        self.floor = float((self.points @ self.up).min())
+        self.floor = float((self.points @ self.up).min()) if floor is None else float(floor)
         self.max_upward = max_upward
+        self.obstacles = (None if obstacles is None or len(obstacles) == 0
+                          else np.asarray(obstacles, dtype=np.float64))
+        self.approach = approach
+        self.approach_steps = tuple(approach_steps)
         try:  # facet planes a·p + b <= 0 inside; a point test is one small GEMM
             self._planes = ConvexHull(self.points).equations
         except (QhullError, ValueError):  # degenerate cloud (flat, a line): nothing inside
             self._planes = None
 
     def collision_free(self, poses: np.ndarray) -> np.ndarray:
-        return ~self.hand.collides_with_points(poses, self.points, width=self.width,
+        free = ~self.hand.collides_with_points(poses, self.points, width=self.width,
                                                margin=self.margin)
+        if self.obstacles is None:
+            return free
+        for back in (0.0, *self.approach_steps):  # at the grasp, then backing off
+            if not free.any():
+                break
+            moved = np.array(poses[free], dtype=np.float64, copy=True)
+            moved[:, :3, 3] -= back * moved[:, :3, 2]
+            free[free] = ~self.hand.collides_with_points(moved, self.obstacles,
+                                                         width=self.width,
+                                                         margin=self.margin)
+        return free
 
     def inside(self, poses: np.ndarray) -> np.ndarray:
         if self._planes is None:
@@ -181,7 +206,11 @@ class Constraints:
         base = centre - HAND_DEPTH * z
         not_from_below = z @ self.up <= self.max_upward
         base_above = base @ self.up >= self.floor
-        return not_from_below & base_above
+        ok = not_from_below & base_above
+        if self.approach is not None:
+            direction, cos_limit = self.approach
+            ok &= z @ direction >= cos_limit - 1e-12
+        return ok
 
     def check(self, poses: np.ndarray, lazy: bool = False) -> dict[str, np.ndarray]:
         """The three flags of ``poses (K, 4, 4)``. With ``lazy`` the collision test (by far

@@ -9,6 +9,7 @@ from typing import Optional
 import numpy as np
 
 from ..geometry import MAX_OPENING, canonical_quat, quat_to_matrix
+from .frame import SceneFrame
 from .types import Candidates, NetworkOutput, Prepared, Scene
 
 
@@ -25,18 +26,28 @@ def task_map(ontology, probs: Optional[np.ndarray], task: str) -> Optional[np.nd
 
 def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, hand,
                up: Optional[np.ndarray] = None, with_normals: bool = False,
-               rank_contacts: bool = False) -> Scene:
+               rank_contacts: bool = False, frame: Optional[SceneFrame] = None) -> Scene:
     """The scene of one cloud; ``with_normals`` estimates its surface normals (for a
     ranking that weighs the contact angle), ``rank_contacts`` gives every candidate its
-    contact affordance (for a ranking that weighs it)."""
+    contact affordance (for a ranking that weighs it). With a rotated ``frame``
+    (:func:`model.pipeline.frame.scene_frame`) ``up`` is ignored: the frame's is ``+z``,
+    and its obstacles, support height and approach cone enter the constraints."""
     from ..contacts import estimate_normals
     from ..refine import Constraints
 
     pts = prepared.points
     tmap = task_map(ontology, net.region_probs, task)
+    if frame is not None and frame.rotation is not None:  # centred like the points
+        c = prepared.centroid.astype(np.float64)
+        constraints = Constraints(
+            pts, hand, obstacles=None if frame.obstacles is None else frame.obstacles - c,
+            floor=None if frame.floor is None else frame.floor - c[2],
+            approach=frame.approach)
+    else:
+        constraints = Constraints(pts, hand, up=up)
     return Scene(points=pts, centroid=prepared.centroid, task=task, task_map=tmap,
                  region_probs=net.region_probs, refine_params=ontology.refine_params(task),
-                 constraints=Constraints(pts, hand, up=up),
+                 constraints=constraints, frame=frame,
                  normals=estimate_normals(pts) if with_normals else None,
                  rank_contacts=rank_contacts)
 

@@ -17,6 +17,12 @@ def to_output(sel: Selection, scene: Scene, item: PlanItem) -> PlanOutput:
              else scene.contact_angles(c.poses[keep]))
     final = c.poses[keep].copy()
     final[:, :3, 3] += scene.centroid
+    points = scene.points + scene.centroid
+    frame = scene.frame
+    rot = None if frame is None else frame.rotation
+    if rot is not None:  # gravity frame -> the frame the cloud was sent in
+        final[:, :3, :] = np.einsum("ji,kjl->kil", rot, final[:, :3, :])
+        points = (points.astype(np.float64) @ rot).astype(np.float32)
     maps = item.return_affordance
     return PlanOutput(
         poses=matrix_to_pose(final).reshape(-1, 7),
@@ -29,8 +35,10 @@ def to_output(sel: Selection, scene: Scene, item: PlanItem) -> PlanOutput:
         refined=np.asarray(sel.checked.refined)[keep],
         collision_free=sel.checked.collision_free[keep],
         inside=sel.checked.inside[keep],
-        points=(scene.points + scene.centroid).astype(np.float32) if maps else None,
+        points=points.astype(np.float32) if maps else None,
         task_map=scene.task_map if maps else None,
         region_probs=scene.region_probs if maps else None,
         reason=sel.reason,
+        **({} if frame is None else {"up": np.asarray(frame.up, np.float64),
+                                     "up_source": frame.up_source}),
     )

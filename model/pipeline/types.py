@@ -1,6 +1,7 @@
 """The records passed from one planner stage to the next (NumPy only).
 
-Frames: every pose and point here is in the *centred* cloud frame (the input frame
+Frames: every pose and point here is in the *centred* cloud frame (the input frame,
+rotated into the gravity frame when the request has one (:mod:`model.pipeline.frame`),
 shifted by ``Prepared.centroid``) until the response stage moves the answer back.
 Poses are ``(K, 4, 4)`` grasp-centre transforms (docs/design.md §2: ``+z`` approach,
 ``+x`` closing).
@@ -16,6 +17,7 @@ if TYPE_CHECKING:
     from ..gripper import PandaHand
     from ..plan_types import PlanItem
     from ..refine import Constraints, RefineParams
+    from .frame import SceneFrame
 
 
 @dataclass
@@ -62,6 +64,9 @@ class Scene:
     #: Whether the ranking weighs the contact affordance ``A_c`` (then every candidate
     #: gets one, and a refined one gets it again).
     rank_contacts: bool = False
+    #: The request's frame and scene (:mod:`model.pipeline.frame`); with a rotation,
+    #: ``points`` are in its gravity frame and the response maps the answer back.
+    frame: Optional["SceneFrame"] = None
 
     @property
     def hand(self) -> "PandaHand":
