@@ -133,16 +133,18 @@ class Target(BaseModel):
         "oneOf": [{"required": ["indices"]}, {"required": ["mask_b64"]},
                   {"required": ["box"]}]})
 
-    indices: list[int] | SkipJsonSchema[None] = Field(
+    # Plain types with a None default (not Optional): absent is None, and a bad value's
+    # error names the field alone rather than each branch of a union.
+    indices: list[int] = Field(  # type: ignore[assignment]
         default=None, description="Point indices into the cloud, each once, in range; at "
                                   f"least {MIN_POINTS}.",
         json_schema_extra={"minItems": MIN_POINTS, "uniqueItems": True,
                            "items": {"type": "integer", "minimum": 0}})
-    mask_b64: str | SkipJsonSchema[None] = Field(
+    mask_b64: str = Field(  # type: ignore[assignment]
         default=None, description="base64 of one uint8 per point of the cloud, in cloud "
                                   "order: 1 the target, 0 not.",
         json_schema_extra={"contentEncoding": "base64"})
-    box: TargetBox | SkipJsonSchema[None] = Field(
+    box: TargetBox = Field(  # type: ignore[assignment]
         default=None, description="The points inside this box.")
 
     @model_validator(mode="before")

@@ -1,0 +1,148 @@
+"""`up`, `target` and `approach` at the edge (issue 21): every bad one is a 422 naming
+its field; the three target selections give the same answer; the answer's frame."""
+import base64
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from contract import GraspRequest
+from contract.limits import MIN_POINTS
+from contract.scene import encode_mask
+from service.app import create_app
+
+
+@pytest.fixture(scope="module")
+def client():
+    from model.planner import Planner
+    from service.settings import Settings
+
+    settings = Settings(random_init="compact", grpc_port=0, max_queue=8, max_batch=4,
+                        batch_wait_ms=2.0, max_points=50_000, max_body_bytes=4_000_000,
+                        worker_mode="thread")
+    with TestClient(create_app(settings, planners={"igsf": Planner.random_init(
+            "compact", seed=0)})) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def scene(mug_cloud):
+    """The mug (rows first) on a 30 cm table at z = 0."""
+    g = np.arange(-0.15, 0.15 + 1e-9, 0.006)
+    xx, yy = np.meshgrid(g, g)
+    tab = np.stack([xx.ravel(), yy.ravel(), np.zeros(xx.size)], 1).astype(np.float32)
+    return np.concatenate([mug_cloud, tab]), len(mug_cloud)
+
+
+def body(cloud, **kw):
+    return {"points_b64": GraspRequest.encode_points(cloud), "task": "handover",
+            "num_grasps": 3, "return_affordance": False, **kw}
+
+
+def mug_box(scene):
+    pts, n = scene
+    lo, hi = pts[:n].min(0), pts[:n].max(0)
+    lo[2] = max(lo[2], 0.002)  # above the table
+    return {"center": ((lo + hi) / 2).tolist(), "size": (hi - lo + 2e-4).tolist()}
+
+
+def bad_cases(scene):
+    pts, n = scene
+    m = len(pts)
+    ok_idx = list(range(n))
+    return [
+        ({"up": [0, 0, 0]}, "up"),
+        ({"up": [0, 0]}, "up"),
+        ({"target": {"indices": ok_idx[:-1] + [m]}}, "target.indices"),
+        ({"target": {"indices": [-1] + ok_idx}}, "target.indices"),
+        ({"target": {"indices": [0] + ok_idx}}, "target.indices"),
+        ({"target": {"indices": ok_idx[:MIN_POINTS - 1]}}, "target.indices"),
+        ({"target": {"mask_b64": encode_mask(np.ones(m - 1, bool))}}, "target.mask_b64"),
+        ({"target": {"mask_b64": base64.b64encode(np.full(m, 2, np.uint8).tobytes()).decode()}},
+         "target.mask_b64"),
+        ({"target": {"mask_b64": "%%%"}}, "target.mask_b64"),
+        ({"target": {"box": {"center": [5, 5, 5], "size": [0.1, 0.1, 0.1]}}}, "target.box"),
+        ({"target": {"box": {"center": [0, 0, 0.05], "size": [0.1, 0.1, -1]}}},
+         "target.box.size"),
+        ({"target": {"box": {"center": [0, 0, 0.05], "size": [0.1, 0.1, 0.1],
+                             "quat": [0, 0, 0, 0]}}}, "target.box.quat"),
+        ({"target": {"box": {"center": [0.0, 0.0, 0.0005], "size": [0.001] * 3}}},
+         "target.box"),  # a box with a point or two: fewer than the minimum
+        ({"target": {"indices": ok_idx, "box": mug_box(scene)}}, "target"),
+        ({"target": {}}, "target"),
+        ({"approach": {"direction": [0, 0, 1], "max_angle_deg": 0}}, "approach.max_angle_deg"),
+        ({"approach": {"direction": [0, 0, 1], "max_angle_deg": 180.5}},
+         "approach.max_angle_deg"),
+        ({"approach": {"direction": [0, 0, 0], "max_angle_deg": 30}}, "approach.direction"),
+    ]
+
+
+def test_every_bad_scene_field_is_a_422_naming_it(client, scene):
+    pts, _ = scene
+    for fields, name in bad_cases(scene):
+        r = client.post("/v1/grasp", json=body(pts, **fields))
+        assert r.status_code == 422, (fields, r.text)
+        detail = r.json()["detail"]
+        assert detail.startswith(name + ":") or f"; {name}:" in detail, (name, detail)
+
+
+def test_non_finite_up_is_a_422(client, scene):
+    text = '{"points_b64": "%s", "task": "handover", "up": [0, NaN, 1]}' % (
+        GraspRequest.encode_points(scene[0]))
+    r = client.post("/v1/grasp", content=text, headers={"content-type": "application/json"})
+    assert r.status_code == 422 and "up" in r.json()["detail"], r.text
+
+
+def test_box_mask_and_indices_give_the_same_answer(client, scene):
+    pts, n = scene
+    mask = np.zeros(len(pts), bool)
+    mask[:n] = True
+    answers = [client.post("/v1/grasp", json=body(pts, up=[0, 0, 1], target=t)).json()
+               for t in ({"indices": list(range(n))}, {"mask_b64": encode_mask(mask)},
+                         {"box": mug_box(scene)})]
+    assert all("grasps" in a for a in answers), answers
+    assert answers[0]["grasps"] == answers[1]["grasps"] == answers[2]["grasps"]
+    assert answers[0]["frame"] == {"up": [0.0, 0.0, 1.0], "up_source": "given"}
+
+
+def test_the_frame_says_which_up(client, scene):
+    pts, n = scene
+    plain = client.post("/v1/grasp", json=body(pts[:n])).json()
+    assert plain["frame"] == {"up": [0.0, 0.0, 1.0], "up_source": "default"}
+    est = client.post("/v1/grasp", json=body(pts, target={"indices": list(range(n))})).json()
+    assert est["frame"]["up_source"] == "estimated"
+    assert np.rad2deg(np.arccos(min(1.0, est["frame"]["up"][2]))) < 2.0
+    given = client.post("/v1/grasp", json=body(pts[:n], up=[0, 0, 5])).json()
+    assert given["frame"] == {"up": [0.0, 0.0, 1.0], "up_source": "given"}
+    assert given["grasps"] == plain["grasps"]
+
+
+def test_grpc_takes_the_same_fields(scene):
+    """The proto request's up, target and approach, validated like HTTP's."""
+    from contract.limits import MODES, ServerLimits
+    from contract.proto import igsf_pb2
+    from contract.schemas import GraspOptions
+    from service.errors import ApiError
+    from service.grpc_server import request_from_proto
+
+    pts, n = scene
+
+    class Svc:  # what request_from_proto reads of a PlanService
+        limits = ServerLimits(tasks=("handover",), models={"igsf": MODES},
+                              default_model="igsf")
+        options_model = GraspOptions.for_server(limits)
+
+    msg = igsf_pb2.PlanRequest(points_f32=pts.astype("<f4").tobytes(), task="handover")
+    msg.up.extend([0, 0, 2])
+    msg.target.mask = np.r_[np.ones(n), np.zeros(len(pts) - n)].astype(np.uint8).tobytes()
+    msg.approach.direction.extend([0, 0, -1])
+    msg.approach.max_angle_deg = 45
+    opts, cloud, target = request_from_proto(msg, Svc)
+    assert opts.up == [0.0, 0.0, 1.0] and opts.approach.max_angle_deg == 45
+    np.testing.assert_array_equal(target, np.arange(n))
+    msg.target.mask = b"\x01" * 3
+    with pytest.raises(ApiError, match="target.mask_b64"):
+        request_from_proto(msg, Svc)
+    msg.target.indices.values.extend([0, 0])
+    with pytest.raises(ApiError, match="target.indices"):
+        request_from_proto(msg, Svc)
