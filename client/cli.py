@@ -3,6 +3,8 @@
     igsf-client plan mug.ply --task handover -n 5          # a table
     igsf-client plan scan.pcd --task pour --json > out.json
     igsf-client plan cloud.npy --task lift --save result.json
+    igsf-client plan scene.ply --task pour --up 0,-1,0 --target-indices mug.txt \\
+        --approach 0,0,1,60                                # a scene, camera frame
     igsf-client tasks | models | health
 
 The server comes from ``--server`` or ``IGSF_SERVER`` (default http://127.0.0.1:8000),
@@ -23,6 +25,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 import httpx
+import numpy as np
 
 from contract.limits import DEFAULT_NUM_GRASPS, MAX_GRASPS, MIN_GRASPS
 
@@ -73,6 +76,45 @@ def _num_grasps(text: str) -> int:
     return v
 
 
+def _floats(*counts: int):
+    """An argparse type: comma-separated numbers, as many as one of ``counts``."""
+    def parse(text: str) -> list[float]:
+        try:
+            v = [float(x) for x in text.replace(" ", "").split(",") if x]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not comma-separated numbers") \
+                from None
+        if len(v) not in counts:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: give {' or '.join(map(str, counts))} numbers, got {len(v)}")
+        return v
+    return parse
+
+
+def _target(args: argparse.Namespace, cloud) -> Optional[dict]:
+    """The request's ``target`` from ``--target-box`` / ``--target-indices``."""
+    if args.target_box is not None:
+        b = args.target_box
+        box = {"center": b[:3], "size": b[3:6]}
+        if len(b) == 10:
+            box["quat"] = b[6:]
+        return {"box": box}
+    if args.target_indices is None:
+        return None
+    path = args.target_indices
+    try:
+        if path.suffix == ".npy":
+            rows = np.load(path, allow_pickle=False)
+        else:
+            rows = np.array(path.read_text().replace(",", " ").split(), dtype=np.float64)
+        rows = np.asarray(rows).reshape(-1)
+        if not np.all(np.mod(rows, 1) == 0):
+            raise ValueError("indices must be integers")
+        return {"indices": cloud.indices_of_rows(rows.astype(np.int64)).tolist()}
+    except (OSError, ValueError) as exc:
+        raise _Fail(f"--target-indices {path}: {exc}", EXIT_BAD_INPUT) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG, description="Client of the IGSF task-oriented grasp service.",
@@ -99,6 +141,20 @@ def build_parser() -> argparse.ArgumentParser:
                       help="print the full response as JSON instead of a table")
     plan.add_argument("--save", type=Path, metavar="OUT.json",
                       help="also write the full response (GraspResponse JSON) to a file")
+    plan.add_argument("--up", type=_floats(3), metavar="X,Y,Z",
+                      help="the direction opposite gravity in the cloud's frame (default: "
+                      "estimated with a target, else +z); a leading minus needs "
+                      "--up=-X,Y,Z")
+    target = plan.add_mutually_exclusive_group()
+    target.add_argument("--target-box", type=_floats(6, 10),
+                        metavar="CX,CY,CZ,SX,SY,SZ[,QW,QX,QY,QZ]",
+                        help="the object to grasp in a scene: the points in this box "
+                        "(centre, full sizes, optional orientation); the rest are obstacles")
+    target.add_argument("--target-indices", type=Path, metavar="FILE",
+                        help="the object to grasp in a scene: a file of point indices (rows "
+                        "of CLOUD; whitespace/comma separated text or .npy)")
+    plan.add_argument("--approach", type=_floats(4), metavar="DX,DY,DZ,DEG",
+                      help="only grasps approaching within DEG degrees of this direction")
     plan.add_argument("--no-affordance", action="store_true",
                       help="leave the per-point affordance maps out of --json/--save output "
                       "(the table never needs them)")
@@ -178,9 +234,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
         note += f"; dropped {cloud.dropped} of {cloud.total} rows with NaN/Inf"
     print(note, file=sys.stderr)
     full = (args.json or args.save is not None) and not args.no_affordance
+    target = _target(args, cloud)
     result: PlanResult = _call(args, lambda c: c.plan(
         cloud.points, args.task, num_grasps=args.num_grasps, refine=not args.no_refine,
-        return_affordance=full, model=args.model, mode=args.mode))
+        return_affordance=full, model=args.model, mode=args.mode, up=args.up,
+        target=target,
+        approach=None if args.approach is None else (args.approach[:3], args.approach[3])))
     text = result.response.model_dump_json(indent=2)
     if args.save is not None:
         try:

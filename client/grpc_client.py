@@ -26,10 +26,10 @@ from typing import Any, Optional
 import numpy as np
 
 from contract.limits import MAX_GRASPS, MIN_GRASPS
-from contract.schemas import AffordanceMap, Grasp, GraspResponse, ModelInfo, Timing
+from contract.schemas import AffordanceMap, Frame, Grasp, GraspResponse, ModelInfo, Timing
 from contract.wire import points_from_bytes, points_to_bytes
 
-from .http import GraspServiceError, PlanResult
+from .http import GraspServiceError, PlanResult, scene_fields
 
 # Status names rather than grpc.StatusCode members: grpc is imported lazily.
 HTTP_STATUS = {
@@ -115,8 +115,10 @@ class GrpcGraspClient:
 
     def plan(self, points: np.ndarray, task: str, num_grasps: int = 10, refine: bool = True,
              return_affordance: bool = True, model: Optional[str] = None,
-             mode: Optional[str] = None) -> PlanResult:
+             mode: Optional[str] = None, up: Any = None, target: Any = None,
+             approach: Any = None) -> PlanResult:
         """Plan grasps for ``points (M, 3)`` (metres, any frame) and a task; the same
+        arguments (``up``, ``target``, ``approach``: ``client.http.scene_fields``) and
         result type as ``GraspClient.plan``."""
         pts = np.asarray(points, dtype=np.float32)
         if pts.ndim != 2 or pts.shape[1] != 3:
@@ -128,7 +130,30 @@ class GrpcGraspClient:
             points_f32=points_to_bytes(pts), task=task,
             num_grasps=int(num_grasps), refine=bool(refine),
             return_affordance=bool(return_affordance), model=model or "", mode=mode or "")
+        self._scene(req, scene_fields(len(pts), up, target, approach))
         return PlanResult(response_from_proto(self._call(self._planner.Plan, req)))
+
+    def _scene(self, req: Any, fields: dict) -> None:
+        """The contract's JSON scene fields onto the proto request (a mask as raw bytes)."""
+        import base64
+
+        if "up" in fields:
+            req.up.extend(fields["up"])
+        t = fields.get("target")
+        if t is not None:
+            if t.get("indices") is not None:
+                req.target.indices.values.extend(int(i) for i in t["indices"])
+            if t.get("mask_b64") is not None:
+                req.target.mask = base64.b64decode(t["mask_b64"])
+            if t.get("box") is not None:
+                b = t["box"]
+                req.target.box.center.extend(b["center"])
+                req.target.box.size.extend(b["size"])
+                req.target.box.quat.extend(b.get("quat") or [])
+        a = fields.get("approach")
+        if a is not None:
+            req.approach.direction.extend(a["direction"])
+            req.approach.max_angle_deg = float(a["max_angle_deg"])
 
     def health(self, service: str = "") -> str:
         """The ``grpc.health.v1`` status of ``service`` ("" = the whole server, or
@@ -156,8 +181,10 @@ def response_from_proto(msg: Any) -> GraspResponse:
         affordance = AffordanceMap(points=pts.astype(np.float64).tolist(),
                                    task=task_map.astype(np.float64).tolist(), regions={})
     t = msg.timing
+    frame = (Frame(up=list(msg.frame.up), up_source=msg.frame.up_source)
+             if msg.HasField("frame") and msg.frame.up_source else None)
     return GraspResponse(
-        grasps=grasps, affordance=affordance, task=msg.task,
+        grasps=grasps, frame=frame, affordance=affordance, task=msg.task,
         model=ModelInfo(name=msg.model.name, version=msg.model.version,
                         sha256=msg.model.sha256),
         timing_ms=Timing(preprocess=t.preprocess_ms, inference=t.inference_ms,

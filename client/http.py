@@ -50,6 +50,12 @@ class PlanResult:
     response: GraspResponse
 
     @property
+    def up(self) -> Optional[np.ndarray]:
+        """``(3,)`` the unit up the plan used, cloud frame (None from an older server)."""
+        f = self.response.frame
+        return None if f is None else np.asarray(f.up, dtype=np.float64)
+
+    @property
     def poses(self) -> np.ndarray:
         return np.asarray([g.pose for g in self.response.grasps], dtype=np.float64).reshape(-1, 7)
 
@@ -81,6 +87,38 @@ class PlanResult:
 
     def __len__(self) -> int:
         return len(self.response.grasps)
+
+
+def scene_fields(n_points: int, up: Any = None, target: Any = None,
+                 approach: Any = None) -> dict:
+    """The request's ``up``, ``target`` and ``approach`` as the contract's JSON fields
+    (absent ones left out). ``target`` is a contract dict (``{"indices": ...}``,
+    ``{"mask_b64": ...}``, ``{"box": {...}}``), a bool array of ``n_points`` (a mask) or
+    an int array (indices); ``approach`` a dict or ``(direction, max_angle_deg)``."""
+    from contract.scene import encode_mask
+
+    out: dict[str, Any] = {}
+    if up is not None:
+        out["up"] = [float(x) for x in np.asarray(up, dtype=np.float64).reshape(-1)]
+    if target is not None:
+        if isinstance(target, dict):
+            out["target"] = target
+        else:
+            t = np.asarray(target)
+            if t.dtype == bool:
+                if len(t) != n_points:
+                    raise ValueError(f"a target mask needs one value per point ({n_points}), "
+                                     f"got {len(t)}")
+                out["target"] = {"mask_b64": encode_mask(t)}
+            else:
+                out["target"] = {"indices": [int(i) for i in t.reshape(-1)]}
+    if approach is not None:
+        if not isinstance(approach, dict):
+            direction, angle = approach
+            approach = {"direction": [float(x) for x in np.asarray(direction).reshape(-1)],
+                        "max_angle_deg": float(angle)}
+        out["approach"] = approach
+    return out
 
 
 def _request_body(points: np.ndarray, task: str, *, b64: bool, **fields: Any) -> dict:
@@ -154,9 +192,13 @@ class GraspClient(_Base):
 
     def plan(self, points: np.ndarray, task: str, *, num_grasps: int = 10, refine: bool = True,
              return_affordance: bool = True, model: Optional[str] = None,
-             mode: Optional[str] = None) -> PlanResult:
+             mode: Optional[str] = None, up: Any = None, target: Any = None,
+             approach: Any = None) -> PlanResult:
+        """Plan for ``points (M, 3)``; ``up``, ``target`` and ``approach`` as in
+        :func:`scene_fields` (docs/design.md §9)."""
         body = _request_body(points, task, b64=self.b64, num_grasps=num_grasps, refine=refine,
-                             return_affordance=return_affordance, model=model, mode=mode)
+                             return_affordance=return_affordance, model=model, mode=mode,
+                             **scene_fields(len(points), up, target, approach))
         resp = self._send("POST", "/v1/grasp", json=body)
         return PlanResult(GraspResponse.model_validate(resp.json()))
 
@@ -206,9 +248,11 @@ class AsyncGraspClient(_Base):
 
     async def plan(self, points: np.ndarray, task: str, *, num_grasps: int = 10,
                    refine: bool = True, return_affordance: bool = True,
-                   model: Optional[str] = None, mode: Optional[str] = None) -> PlanResult:
+                   model: Optional[str] = None, mode: Optional[str] = None, up: Any = None,
+                   target: Any = None, approach: Any = None) -> PlanResult:
         body = _request_body(points, task, b64=self.b64, num_grasps=num_grasps, refine=refine,
-                             return_affordance=return_affordance, model=model, mode=mode)
+                             return_affordance=return_affordance, model=model, mode=mode,
+                             **scene_fields(len(points), up, target, approach))
         resp = await self._send("POST", "/v1/grasp", json=body)
         return PlanResult(GraspResponse.model_validate(resp.json()))
 

@@ -20,7 +20,11 @@ What is read:
   comments.
 
 Rows with a NaN or Inf coordinate (invalid depth pixels, organised clouds) are dropped
-and counted: the service refuses non-finite points. Every failure is a ``ValueError``
+and counted: the service refuses non-finite points.
+
+A depth image becomes a cloud with :func:`cloud_from_depth` (camera optical frame: x
+right, y down, z forward), which keeps the pixel of each point so that a 2-D instance
+mask becomes a request's ``target.indices``. Every failure is a ``ValueError``
 that names the file and says what is wrong.
 """
 from __future__ import annotations
@@ -29,7 +33,7 @@ import io as _io
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Union
+from typing import Optional, Union
 
 import numpy as np
 
@@ -48,12 +52,30 @@ class CloudFile:
     format : what was read, e.g. ``"ply/binary_little_endian"``, ``"pcd/ascii"``, ``"npy"``
     total : rows in the file, before dropping
     dropped : rows dropped for a NaN or Inf coordinate
+    rows : (M,) int64, the file row of each point (None: every row kept, in order)
     """
 
     points: np.ndarray
     format: str
     total: int
     dropped: int
+    rows: Optional[np.ndarray] = None
+
+    def indices_of_rows(self, file_rows) -> np.ndarray:
+        """File row numbers (e.g. a target's indices written against the file) as indices
+        into :attr:`points`; a dropped or missing row is a ``ValueError``."""
+        r = np.asarray(file_rows, dtype=np.int64).reshape(-1)
+        if self.rows is None:
+            bad = r[(r < 0) | (r >= len(self.points))]
+            if len(bad):
+                raise ValueError(f"row {int(bad[0])} is not in the cloud ({self.total} rows)")
+            return r
+        pos = np.searchsorted(self.rows, r)
+        ok = (pos < len(self.rows)) & (self.rows[np.minimum(pos, len(self.rows) - 1)] == r)
+        if not ok.all():
+            raise ValueError(f"row {int(r[~ok][0])} is not in the cloud: out of range or "
+                             "dropped for a NaN/Inf coordinate")
+        return pos
 
     def __array__(self, dtype=None, copy=None) -> np.ndarray:
         """``np.asarray(cloud)`` is ``cloud.points``: a ``CloudFile`` goes straight to
@@ -94,7 +116,9 @@ def load_cloud(path: PathLike) -> CloudFile:
     if not np.isfinite(points).all():
         raise ValueError(f"{path}: coordinates overflow float32 (|value| > 3.4e38); "
                          "is this really a cloud in metres?")
-    return CloudFile(points=points, format=fmt, total=len(xyz), dropped=int((~finite).sum()))
+    dropped = int((~finite).sum())
+    return CloudFile(points=points, format=fmt, total=len(xyz), dropped=dropped,
+                     rows=np.nonzero(finite)[0] if dropped else None)
 
 
 class _Bad(Exception):
@@ -483,3 +507,81 @@ def _as_cloud(points: np.ndarray) -> np.ndarray:
         raise ValueError(f"points must have shape (M, 3), got {pts.shape}")
     return pts
 
+
+
+@dataclass
+class DepthCloud:
+    """A cloud from a depth image (:func:`cloud_from_depth`).
+
+    points : (M, 3) float32, camera optical frame (x right, y down, z forward), metres
+    pixels : (M, 2) int64, the ``(row, col)`` of each point
+    index : (H, W) int64, the point of each pixel, -1 where there is none (no depth,
+        skipped by the stride)
+    target : (T,) int64, the indices of the points in the target mask or pixel box, or
+        None when neither was given: ``target.indices`` of a request
+    """
+
+    points: np.ndarray
+    pixels: np.ndarray
+    index: np.ndarray
+    target: Optional[np.ndarray] = None
+
+    def indices_in(self, mask: np.ndarray) -> np.ndarray:
+        """The points whose pixels are set in the 2-D ``mask (H, W)``, ascending."""
+        m = np.asarray(mask, dtype=bool)
+        if m.shape != self.index.shape:
+            raise ValueError(f"mask of shape {m.shape} for a depth image of "
+                             f"{self.index.shape}")
+        idx = self.index[m]
+        return np.sort(idx[idx >= 0])
+
+
+def cloud_from_depth(depth: np.ndarray, K: np.ndarray, *, depth_scale: float = 1.0,
+                     mask: Optional[np.ndarray] = None,
+                     box: Optional[tuple[int, int, int, int]] = None, stride: int = 1,
+                     max_depth: Optional[float] = None) -> DepthCloud:
+    """Back-project ``depth (H, W)`` with the pinhole intrinsics ``K (3, 3)``.
+
+    ``depth * depth_scale`` is metres (``0.001`` for a uint16 image in millimetres); a
+    pixel of 0, NaN or Inf depth (or beyond ``max_depth`` m) has no point. ``stride``
+    keeps every ``stride``-th row and column. ``mask (H, W)`` (an instance mask) or
+    ``box = (col0, row0, col1, row1)`` (pixels, the end exclusive) names the target, whose
+    points' indices come back as :attr:`DepthCloud.target`.
+    """
+    d = np.asarray(depth)
+    if d.ndim != 2:
+        raise ValueError(f"depth must be an (H, W) image, got shape {d.shape}")
+    k = np.asarray(K, dtype=np.float64)
+    if k.shape != (3, 3) or not np.isfinite(k).all() or k[0, 0] <= 0 or k[1, 1] <= 0:
+        raise ValueError("K must be a finite (3, 3) pinhole matrix with fx, fy > 0")
+    if not (np.isfinite(depth_scale) and depth_scale > 0):
+        raise ValueError(f"depth_scale must be > 0, got {depth_scale}")
+    if int(stride) < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
+    if mask is not None and box is not None:
+        raise ValueError("give a target mask or a pixel box, not both")
+    h, w = d.shape
+    z = d.astype(np.float64) * depth_scale
+    valid = np.isfinite(z) & (z > 0)
+    if max_depth is not None:
+        valid &= z <= max_depth
+    keep = np.zeros_like(valid)
+    keep[::int(stride), ::int(stride)] = True
+    valid &= keep
+    rows, cols = np.nonzero(valid)  # row-major: the cloud's order
+    zz = z[rows, cols]
+    fx, fy, cx, cy, skew = k[0, 0], k[1, 1], k[0, 2], k[1, 2], k[0, 1]
+    y = (rows - cy) / fy * zz
+    x = ((cols - cx) - skew * (rows - cy) / fy) / fx * zz
+    index = np.full((h, w), -1, dtype=np.int64)
+    index[rows, cols] = np.arange(len(rows))
+    out = DepthCloud(points=np.stack([x, y, zz], 1).astype(np.float32),
+                     pixels=np.stack([rows, cols], 1).astype(np.int64), index=index)
+    if mask is not None:
+        out.target = out.indices_in(mask)
+    elif box is not None:
+        c0, r0, c1, r1 = (int(v) for v in box)
+        m = np.zeros((h, w), dtype=bool)
+        m[max(r0, 0):max(r1, 0), max(c0, 0):max(c1, 0)] = True
+        out.target = out.indices_in(m)
+    return out

@@ -175,3 +175,22 @@ def test_unreachable_server_is_503():
             pytest.raises(GraspServiceError) as err:
         c.health()
     assert err.value.status == 503
+
+
+def test_scene_fields_travel_over_grpc(target, cloud):
+    """up, a target (as a mask: raw bytes on the proto wire) and an approach cone reach
+    the planner; the answer's frame comes back; a bad target is INVALID_ARGUMENT."""
+    g = np.arange(-0.1, 0.1 + 1e-9, 0.01)
+    xx, yy = np.meshgrid(g, g)
+    scene = np.concatenate([cloud, np.c_[xx.ravel(), yy.ravel(), np.full(xx.size, -0.001)]
+                            .astype(np.float32)])
+    mask = np.zeros(len(scene), bool)
+    mask[:len(cloud)] = True
+    with GrpcGraspClient(target) as c:
+        got = c.plan(scene, "handover", num_grasps=3, mode="random", up=[0, 0, 3],
+                     target=mask, approach=([0, 0, -1], 180.0))
+        assert got.response.frame.up_source == "given"
+        np.testing.assert_allclose(got.up, [0, 0, 1], atol=1e-6)
+        with pytest.raises(GraspServiceError, match="target.indices") as exc:
+            c.plan(scene, "handover", target=np.array([0, 0] + list(range(2, 80))))
+    assert exc.value.grpc_code == "INVALID_ARGUMENT"
