@@ -4,7 +4,8 @@ Plain Python on purpose (no pydantic, no numpy): the service's schemas, the clie
 the planner (``model/``) all read these numbers from here, and none of them needs
 another's dependencies to do so.
 
-Clouds are ``(M, 3)`` points in metres in any frame; on the wire each point is three
+Clouds are ``(M, 3)`` points in metres in the sensor's frame (a request's ``up`` says where
+gravity points; ``+z`` by default); on the wire each point is three
 little-endian float32 (12 bytes).
 
 Tasks are not a fixed list: they are the tasks of the ontology the service loads

@@ -324,7 +324,8 @@ class GraspRequest(GraspOptions):
     model_config = ConfigDict(json_schema_extra=_request_schema)
 
     points: list[list[float]] | SkipJsonSchema[None] = Field(
-        default=None, description="The cloud as [[x, y, z], ...], metres, any frame.",
+        default=None, description="The cloud as [[x, y, z], ...], metres, in the "
+                                  "sensor's frame (`up` says where gravity points).",
         json_schema_extra={
             "minItems": MIN_POINTS,
             "items": {"type": "array", "minItems": 3, "maxItems": 3,
