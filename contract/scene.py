@@ -27,17 +27,18 @@ class SceneError(ValueError):
     """A bad ``up``, ``target`` or ``approach``; the message names the field."""
 
 
-def unit_vector(v: Sequence[float], field: str) -> list[float]:
-    """``v`` normalised; refuses a vector that is not 3 finite numbers of length > 0."""
+def unit_vector(v: Sequence[float], field: str, n: int = 3) -> list[float]:
+    """``v`` normalised; refuses a vector that is not ``n`` finite numbers of length > 0."""
     a = np.asarray(v, dtype=np.float64)
-    if a.shape != (3,):
-        raise SceneError(f"{field}: give 3 numbers [x, y, z], got {len(a.reshape(-1))}")
+    if a.shape != (n,):
+        raise SceneError(f"{field}: give {n} numbers, got {len(a.reshape(-1))}")
     if not np.isfinite(a).all():
         raise SceneError(f"{field}: every component must be finite")
-    n = float(np.linalg.norm(a))
-    if not n > 1e-12:
+    big = float(np.abs(a).max())
+    if big == 0.0:
         raise SceneError(f"{field}: must have a length > 0")
-    return (a / n).tolist()
+    a = a / big  # no underflow or overflow on the way to the norm
+    return (a / np.linalg.norm(a)).tolist()
 
 
 def decode_mask(mask_b64: str, field: str = "target.mask_b64") -> np.ndarray:
@@ -86,11 +87,12 @@ def select_target(cloud: np.ndarray, *, indices: Optional[Sequence[int]] = None,
         raise SceneError("target: give exactly one of `indices`, `mask_b64` or `box`")
     field = f"target.{given[0]}"
     if indices is not None:
-        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
-        bad = (idx < 0) | (idx >= m)
-        if bad.any():
-            raise SceneError(f"{field}: index {int(idx[bad][0])} is out of range for a "
-                             f"cloud of {m} points")
+        flat = [int(i) for i in np.asarray(indices, dtype=object).reshape(-1)]
+        bad = next((i for i in flat if not 0 <= i < m), None)  # before any int64 overflow
+        if bad is not None:
+            raise SceneError(f"{field}: index {bad} is out of range for a cloud of {m} "
+                             "points")
+        idx = np.asarray(flat, dtype=np.int64)
         if len(np.unique(idx)) != len(idx):
             raise SceneError(f"{field}: an index is repeated; give each point once")
         sel = np.sort(idx)

@@ -84,6 +84,13 @@ def _vec(n: int, description: str, **kw: Any) -> Any:
     return Field(min_length=n, max_length=n, description=description, **kw)
 
 
+#: base64 of bytes each 0 or 1 (3 bytes: A, A or Q, A or E, A or B), then the padded tail.
+MASK_PATTERN = "^(?:A[AQ][AE][AB])*(?:A[AQ][AE]=|A[AQ]==)?$"
+
+#: JSON Schema for "not every component 0" (null passes: it is not an array).
+_NONZERO = {"not": {"type": "array", "items": {"const": 0}}}
+
+
 def _finite(v: list[float], field: str) -> list[float]:
     if not all(np.isfinite(x) for x in v):
         raise ValueError(f"every component of {field} must be finite")
@@ -96,10 +103,12 @@ class TargetBox(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
     center: list[float] = _vec(3, "Box centre [x, y, z], metres, cloud frame.")
-    size: list[float] = _vec(3, "Full edge lengths along the box's own x, y, z (m), > 0.")
+    size: list[float] = _vec(3, "Full edge lengths along the box's own x, y, z (m), > 0.",
+                             json_schema_extra={"items": {"type": "number",
+                                                          "exclusiveMinimum": 0}})
     quat: Optional[list[float]] = _vec(
         4, "The box's orientation [w, x, y, z] in the cloud frame (normalised); "
-           "absent: axis-aligned.", default=None)
+           "absent: axis-aligned.", default=None, json_schema_extra=_NONZERO)
 
     @field_validator("center")
     @classmethod
@@ -119,10 +128,10 @@ class TargetBox(BaseModel):
         if v is None:
             return v
         _finite(v, "quat")
-        n = float(np.linalg.norm(v))
-        if not n > 1e-12:
-            raise ValueError("must have a length > 0")
-        return [x / n for x in v]
+        try:
+            return unit_vector(v, "quat", 4)
+        except SceneError as exc:
+            raise ValueError(str(exc).removeprefix("quat: ")) from None
 
 
 class Target(BaseModel):
@@ -143,7 +152,8 @@ class Target(BaseModel):
     mask_b64: str = Field(  # type: ignore[assignment]
         default=None, description="base64 of one uint8 per point of the cloud, in cloud "
                                   "order: 1 the target, 0 not.",
-        json_schema_extra={"contentEncoding": "base64"})
+        # base64 of bytes that are each 0 or 1: 4 characters per 3 bytes, as the pattern
+        json_schema_extra={"contentEncoding": "base64", "pattern": MASK_PATTERN})
     box: TargetBox = Field(  # type: ignore[assignment]
         default=None, description="The points inside this box.")
 
@@ -155,6 +165,14 @@ class Target(BaseModel):
             if len(given) != 1:
                 raise ValueError("give exactly one of `indices`, `mask_b64` or `box`")
         return data
+
+    @field_validator("indices", mode="before")
+    @classmethod
+    def _integral(cls, v: Any) -> Any:
+        """JSON Schema's integers include 5.0; strict validation alone would refuse it."""
+        if isinstance(v, list):
+            return [int(i) if isinstance(i, float) and i.is_integer() else i for i in v]
+        return v
 
     @field_validator("indices")
     @classmethod
@@ -190,7 +208,7 @@ class Approach(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
     direction: list[float] = _vec(3, "The cone's axis [x, y, z], cloud frame, length > 0 "
-                                     "(normalised).")
+                                     "(normalised).", json_schema_extra=_NONZERO)
     max_angle_deg: float = Field(gt=0.0, le=180.0,
                                  description="The cone's half-angle in degrees, (0, 180].")
 
@@ -239,7 +257,8 @@ class GraspOptions(BaseModel):
         default=None, min_length=3, max_length=3,
         description="The direction opposite gravity in the cloud's frame, [x, y, z], any "
                     "length > 0 (normalised). Absent: estimated from the scene's dominant "
-                    "plane when `target` is given, else +z.")
+                    "plane when `target` is given, else +z.",
+        json_schema_extra=_NONZERO)
     target: Optional[Target] = Field(
         default=None, description="The object to grasp in a scene cloud; every other "
                                   "point is an obstacle. Absent: the cloud is one object.")

@@ -9,7 +9,7 @@ Poses are ``(K, 4, 4)`` grasp-centre transforms (docs/design.md §2: ``+z`` appr
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Callable, Optional
+from typing import TYPE_CHECKING, Any, Callable, Optional
 
 import numpy as np
 
@@ -17,7 +17,6 @@ if TYPE_CHECKING:
     from ..gripper import PandaHand
     from ..plan_types import PlanItem
     from ..refine import Constraints, RefineParams
-    from .frame import SceneFrame
 
 
 @dataclass
@@ -66,7 +65,7 @@ class Scene:
     rank_contacts: bool = False
     #: The request's frame and scene (:mod:`model.pipeline.frame`); with a rotation,
     #: ``points`` are in its gravity frame and the response maps the answer back.
-    frame: Optional["SceneFrame"] = None
+    frame: Optional[Any] = None  # a model.pipeline.frame.SceneFrame
 
     @property
     def hand(self) -> "PandaHand":

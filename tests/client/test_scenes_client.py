@@ -11,7 +11,7 @@ from client import GraspClient, cli
 from client.http import scene_fields
 from client.io import cloud_from_depth, load_cloud, write_ply
 from client.schemas import GraspRequest
-from contract.scene import decode_mask
+from contract.scene import decode_mask, encode_mask
 
 K = np.array([[280.0, 0.0, 159.5], [0.0, 280.0, 119.5], [0.0, 0.0, 1.0]])
 
@@ -142,3 +142,18 @@ def test_cli_bad_target_flags_exit_2(echo_cli, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         cli.main(["plan", str(path), "--task", "handover", "--approach", "0,0,1"])
     assert exc.value.code == 2
+
+
+def test_the_mask_pattern_is_exactly_base64_of_zeros_and_ones():
+    import base64
+    import re
+
+    from contract.schemas import MASK_PATTERN
+
+    rng = np.random.default_rng(0)
+    for n in range(0, 12):
+        ok = encode_mask(rng.random(n) < 0.5)
+        assert re.fullmatch(MASK_PATTERN, ok), ok
+        bad = rng.integers(0, 256, n).astype(np.uint8)
+        if n and bad.max() > 1:
+            assert not re.fullmatch(MASK_PATTERN, base64.b64encode(bad.tobytes()).decode())

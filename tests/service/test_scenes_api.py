@@ -146,3 +146,11 @@ def test_grpc_takes_the_same_fields(scene):
     msg.target.indices.values.extend([0, 0])
     with pytest.raises(ApiError, match="target.indices"):
         request_from_proto(msg, Svc)
+
+
+def test_indices_as_integral_floats_and_huge_ones(client, scene):
+    pts, n = scene
+    r = client.post("/v1/grasp", json=body(pts, target={"indices": [float(i) for i in range(n)]}))
+    assert r.status_code == 200, r.text
+    r = client.post("/v1/grasp", json=body(pts, target={"indices": [10**30] + list(range(70))}))
+    assert r.status_code == 422 and r.json()["detail"].startswith("target.indices:"), r.text
