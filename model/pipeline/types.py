@@ -1,6 +1,7 @@
 """The records passed from one planner stage to the next (NumPy only).
 
-Frames: every pose and point here is in the *centred* cloud frame (the input frame
+Frames: every pose and point here is in the *centred* cloud frame (the input frame,
+rotated into the gravity frame when the request has one (:mod:`model.pipeline.frame`),
 shifted by ``Prepared.centroid``) until the response stage moves the answer back.
 Poses are ``(K, 4, 4)`` grasp-centre transforms (docs/design.md §2: ``+z`` approach,
 ``+x`` closing).
@@ -8,7 +9,7 @@ Poses are ``(K, 4, 4)`` grasp-centre transforms (docs/design.md §2: ``+z`` appr
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Callable, Optional
+from typing import TYPE_CHECKING, Any, Callable, Optional
 
 import numpy as np
 
@@ -62,6 +63,9 @@ class Scene:
     #: Whether the ranking weighs the contact affordance ``A_c`` (then every candidate
     #: gets one, and a refined one gets it again).
     rank_contacts: bool = False
+    #: The request's frame and scene (:mod:`model.pipeline.frame`); with a rotation,
+    #: ``points`` are in its gravity frame and the response maps the answer back.
+    frame: Optional[Any] = None  # a model.pipeline.frame.SceneFrame
 
     @property
     def hand(self) -> "PandaHand":
