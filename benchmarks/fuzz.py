@@ -63,10 +63,13 @@ def fuzz(max_examples: int = 50, weights: str | None = None, seed: int = 1,
     try:
         wait_ready(url, 120)
         t0 = time.perf_counter()
+        hooks = {"SCHEMATHESIS_HOOKS": "fuzz_hooks",
+                 "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT / "benchmarks"),
+                                                             os.environ.get("PYTHONPATH")]))}
         run = subprocess.run(
             [st, "run", f"{url}/openapi.json", "--checks", CHECKS, "--max-examples",
              str(max_examples), "--seed", str(seed), "--no-color"],
-            capture_output=True, text=True, timeout=timeout)
+            capture_output=True, text=True, timeout=timeout, env={**os.environ, **hooks})
         wall = time.perf_counter() - t0
     finally:
         server.terminate()
