@@ -35,7 +35,7 @@ test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m 'not slow'
 
 lint: $(STAMP)
-	$(BIN)/ruff check model service client sim_harness tests benchmarks
+	$(BIN)/ruff check model service client sim_harness tests benchmarks contract
 
 ## The data of the shipped weights' cards (16 views and 600 label candidates per object).
 ## The 50 fixed test objects, labelled and rendered (about 30 min with 2 workers).
