@@ -37,10 +37,11 @@ test-fast: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check model service client sim_harness tests benchmarks contract
 
-## The data of the shipped weights' cards (16 views and 600 label candidates per object).
-## The 50 fixed test objects, labelled and rendered (about 30 min with 2 workers).
+## Labels under the shared success rule (model/data/success.py), 1,000 candidates per object
+## and 16 views (the shipped v3 weights learned 600-candidate labels of the old rule).
+## The 50 fixed test objects, labelled and rendered (about an hour with 2 workers).
 data-test: $(STAMP)
-	$(BIN)/igsf-data all --split test --out $(DATA)/test --workers $(WORKERS) --views 16 --candidates 600
+	$(BIN)/igsf-data all --split test --out $(DATA)/test --workers $(WORKERS) --views 16 --candidates 1000
 
 ## The same 50 test objects and views with 2,000 label candidates each (1,909 labelled
 ## grasps per object on average; ACRONYM has 2,000), as in
@@ -50,11 +51,11 @@ data-test-dense: $(STAMP)
 
 ## 50 validation objects (5 per category; the planner's settings are chosen on these).
 data-val: $(STAMP)
-	$(BIN)/igsf-data all --split val --count 50 --out $(DATA)/val --workers $(WORKERS) --views 16 --candidates 600
+	$(BIN)/igsf-data all --split val --count 50 --out $(DATA)/val --workers $(WORKERS) --views 16 --candidates 1000
 
-## The training set: 400 objects (its first 300 are stage 1's; about 4 h with 2 workers).
+## The training set: 400 objects (its first 300 are stage 1's; 5-8 h with 2 workers).
 data-train: $(STAMP)
-	$(BIN)/igsf-data all --split train --count 400 --out $(DATA)/train --workers $(WORKERS) --views 16 --candidates 600
+	$(BIN)/igsf-data all --split train --count 400 --out $(DATA)/train --workers $(WORKERS) --views 16 --candidates 1000
 
 ## The long contract fuzz (schemathesis, about 1,200 requests) against a live server.
 fuzz: $(STAMP)

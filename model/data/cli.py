@@ -36,7 +36,7 @@ from .objects import SPLITS
 class StageConfig:
     """What one worker does to one object folder."""
 
-    candidates: int = 600
+    candidates: int = 1000
     views: int = 8
     label: bool = True
     render: bool = True
