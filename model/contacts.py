@@ -81,17 +81,10 @@ def contact_angles(hand, poses: np.ndarray, points: np.ndarray,
         return np.full(len(poses), NO_CONTACT_DEG)
     nrm = estimate_normals(pts, at=used) if normals is None else normals[used]
     pts, inside = pts[used], inside[:, used]
-    axis = poses[:, :3, 0]                                           # (M, 3) closing axis
-    s = pts @ axis.T - np.einsum("mi,mi->m", poses[:, :3, 3], axis)  # (P', M) along it
-    s = s.T                                                          # (M, P)
-    cos = np.abs(axis @ nrm.T)                                       # (M, P)
+    cos = np.abs(poses[:, :3, 0] @ nrm.T)                            # (M, P) closing axis
     total = np.zeros(len(poses))
     sides = np.zeros(len(poses))
-    for sign in (-1.0, 1.0):
-        d = np.where(inside & (sign * s > 0), sign * s, -np.inf)     # distance out that side
-        far = d.max(axis=1)                                          # the outermost point
-        has = np.isfinite(far)
-        touch = d >= (far - band)[:, None]                           # the first-touch band
+    for has, touch in _first_touch_bands(poses, pts, inside, band):
         n = touch.sum(axis=1)
         mean_cos = np.where(has, (cos * touch).sum(axis=1) / np.maximum(n, 1), 1.0)
         total += np.where(has, np.degrees(np.arccos(np.clip(mean_cos, 0.0, 1.0))), 0.0)
@@ -99,11 +92,11 @@ def contact_angles(hand, poses: np.ndarray, points: np.ndarray,
     return np.where(sides > 0, total / np.maximum(sides, 1), NO_CONTACT_DEG)
 
 
-def _first_touch_bands(hand, poses: np.ndarray, pts: np.ndarray, band: float):
+def _first_touch_bands(poses: np.ndarray, pts: np.ndarray, inside: np.ndarray, band: float):
     """Per side of each grasp (``-x`` then ``+x``): ``(has (M,), touch (M, P))``, whether
-    that side has cloud points between the open fingers, and which of them lie within
-    ``band`` of the outermost one (where that pad touches first)."""
-    inside = np.atleast_2d(hand.points_between_fingers(poses, pts, width=MAX_OPENING))
+    that side has cloud points between the open fingers (``inside (M, P)``), and which
+    of them lie within ``band`` of the outermost one along the closing axis (where that
+    pad touches first; every point when the side has none)."""
     axis = poses[:, :3, 0]
     s = (pts @ axis.T).T - np.einsum("mi,mi->m", poses[:, :3, 3], axis)[:, None]  # (M, P)
     out = []
@@ -129,8 +122,9 @@ def contact_affordance(hand, poses: np.ndarray, points: np.ndarray, task_map: np
     tm = np.asarray(task_map, dtype=np.float64).reshape(-1)
     if tm.shape != (len(pts),):
         raise ValueError(f"task_map {tm.shape} does not match points {pts.shape}")
+    inside = np.atleast_2d(hand.points_between_fingers(poses, pts, width=MAX_OPENING))
     worst = np.full(len(poses), np.inf)
-    for has, touch in _first_touch_bands(hand, poses, pts, band):
+    for has, touch in _first_touch_bands(poses, pts, inside, band):
         mean = (touch @ tm) / np.maximum(touch.sum(axis=1), 1)
         worst = np.where(has, np.minimum(worst, mean), worst)
     return np.where(np.isfinite(worst), worst, 0.0)
