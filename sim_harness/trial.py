@@ -26,12 +26,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from model.data.success import (
-    SuccessRule,
-    judge_grasp,
-    touched_regions_from_contacts,
-    turn_in_hand_deg,
-)
+from model.data.success import SuccessRule, judge_grasp, turn_in_hand_deg
 from model.data.regions import REGIONS
 from model.data.views import object_target
 from model.geometry import pose_to_matrix
@@ -448,6 +443,7 @@ class TrialRunner:
             finger=closing_raw[0], regions=closing_raw[1], normal_force=closing_raw[2],
             rule=SuccessRule(min_rise=ctl.lift_height - ctl.rise_tolerance))
         success = outcome.lifted_level
+        closing["touched"] = [REGIONS[r] if r >= 0 else None for r in outcome.touched]
         # How far the object turned in the world, closing to end: tells an object that
         # pivoted in the grasp from one the hand never lifted.
         dq = abs(float(np.dot(orn0, orn1)))
@@ -468,8 +464,9 @@ class TrialRunner:
 
     def _contacts(self, hobj: HarnessObject) -> tuple[dict, tuple]:
         """Finger-object contacts now, in the object frame, with their regions: the
-        trial row's record, and the unrounded (finger, region, normal force) arrays the
-        success rule judges."""
+        trial row's record (each finger's touched region is added once the success rule
+        has judged the grasp), and the unrounded (finger, region, normal force) arrays
+        the rule judges."""
         sc = self.scene
         per = self.robot.finger_contacts(sc.body)
         finger = np.concatenate([np.full(len(c[0]), k) for k, c in enumerate(per)]).astype(int)
@@ -477,14 +474,12 @@ class TrialRunner:
         force = np.concatenate([c[1] for c in per]) if len(finger) else np.zeros(0)
         pts = sc.to_object_frame(pts_w)
         regions = hobj.obj.point_regions(pts) if len(pts) else np.zeros(0, int)
-        touched = touched_regions_from_contacts(finger, regions, force)
         raw = (finger, np.asarray(regions, dtype=np.int64), force)
         return {
             "finger": finger.tolist(),
             "points_object": _pts(pts),
             "normal_force": _pts(force, 3),
             "regions": [REGIONS[int(r)] if r >= 0 else None for r in regions],
-            "touched": [REGIONS[int(r)] if r >= 0 else None for r in touched],
             "n_points": [int((finger == 0).sum()), int((finger == 1).sum())],
         }, raw
 
