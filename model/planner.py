@@ -238,7 +238,9 @@ class Planner:
         must be valid."""
         recipe = RECIPES[item.mode]
         full = recipe is FULL
-        # θ is measured for every candidate only when the full model ranks by it
+        # θ and A_c are measured for every candidate only when the full model ranks by
+        # them; the ranking counts a term only where it was measured, so the paper's
+        # ranking (and every baseline) scores without them.
         scene = make_scene(prep, net, item.task, ontology=self.ontology, hand=self.hand,
                            up=item.up, with_normals=full and self.antipodal_weight > 0,
                            rank_contacts=full and self.contact_weight > 0, frame=frame)
@@ -246,11 +248,7 @@ class Planner:
         cands = (recipe.propose(scene, item) if recipe.propose is not None
                  else network_candidates(scene, net))
         # 4. ranking
-        if recipe is PAPER_RANKING:
-            score = full_scorer(self.lam, 0.0, 0.0)
-        else:
-            score = recipe.score or full_scorer(self.lam, self.antipodal_weight,
-                                                self.contact_weight)
+        score = recipe.score or full_scorer(self.lam, self.antipodal_weight, self.contact_weight)
         ranked = rank(cands, score)
         if not recipe.feasible_only:  # a baseline reported as drawn: flags, no filter
             return to_output(select_unfiltered(ranked, scene, item.num_grasps), scene, item)
