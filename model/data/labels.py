@@ -86,18 +86,20 @@ def perturbed_candidates(obj: LabelledObject, source: GraspCandidates, n: int,
     parts, total = [], 0
     # A perturbed copy that collides is replaced by another draw, not dropped.
     for _ in range(8):
-        part = _perturb_once(obj, source, 2 * n, rng, hand, max_angle_deg, sigma_t)
+        part = _perturb_once(obj, source, 2 * n, n - total, rng, hand, max_angle_deg,
+                             sigma_t)
         parts.append(part)
         total += len(part)
         if total >= n:
             break
-    return GraspCandidates.concatenate(parts).subset(slice(0, n))
+    return GraspCandidates.concatenate(parts)
 
 
-def _perturb_once(obj: LabelledObject, source: GraspCandidates, draws: int,
+def _perturb_once(obj: LabelledObject, source: GraspCandidates, draws: int, keep: int,
                   rng: np.random.Generator, hand: PandaHand, max_angle_deg: float,
                   sigma_t: float) -> GraspCandidates:
-    """``draws`` perturbed copies of ``source``, the collision-free ones kept."""
+    """``draws`` perturbed copies of ``source``, the first ``keep`` collision-free ones
+    kept (their contacts are found on the mesh only for those)."""
     pick = rng.integers(0, len(source), size=draws)
     t = source.transforms[pick].copy()
     axis = rng.normal(size=(len(pick), 3))
@@ -111,7 +113,7 @@ def _perturb_once(obj: LabelledObject, source: GraspCandidates, draws: int,
     t[:, :3, 3] += rng.normal(scale=sigma_t, size=(len(pick), 3))
     ok = ~hand.collides_with_mesh(t, obj.mesh, width=MAX_OPENING)
     ok &= hand.lowest_z(t, width=MAX_OPENING) >= 0.0
-    t = t[ok]
+    t = t[ok][:keep]
     contacts = contacts_from_mesh(t, None, obj.mesh)
     regions = np.full((len(t), 2), -1, dtype=np.int64)
     hit = np.isfinite(contacts).all(axis=2)
