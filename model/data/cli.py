@@ -157,8 +157,22 @@ def cmd_objects(args) -> int:
     return 0
 
 
+def _round_robin(folders: list[Path]) -> list[Path]:
+    """Interleave the categories (bottle_0, bowl_0, ..., bottle_1, ...), each in its own
+    order, so that a run stopped part-way leaves a subset balanced across categories."""
+    by_category: dict[str, list[Path]] = {}
+    for f in folders:
+        by_category.setdefault(f.name.rsplit("_", 1)[0], []).append(f)
+    queues = list(by_category.values())
+    order = []
+    for i in range(max((len(q) for q in queues), default=0)):
+        order.extend(q[i] for q in queues if i < len(q))
+    return order
+
+
 def _process_folders(folders: list[Path], stages: StageConfig, workers: int, log: Path,
                      desc: str) -> int:
+    folders = _round_robin(folders)
     with log.open("a") as fh:
         def write(row: dict) -> None:
             fh.write(json.dumps(row) + "\n")

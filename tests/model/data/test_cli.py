@@ -78,3 +78,14 @@ def test_preview_draws_objects_and_grasps(tmp_path):
     assert main(["demo", "--out", str(out), "--count", "2", "--candidates", "20"]) == 0
     png = out / "preview.png"
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_work_is_done_round_robin_over_categories(tmp_path):
+    """A run stopped part-way leaves every category's first objects, not one category's."""
+    from model.data.cli import _round_robin
+
+    names = [f"{c}_{i:06d}" for c in ("bottle", "bowl", "cup") for i in range(3)] + ["vase_000000"]
+    order = [p.name for p in _round_robin([tmp_path / n for n in names])]
+    assert sorted(order) == sorted(names)
+    assert order[:4] == ["bottle_000000", "bowl_000000", "cup_000000", "vase_000000"]
+    assert order[4:7] == ["bottle_000001", "bowl_000001", "cup_000001"]
