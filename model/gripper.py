@@ -201,15 +201,23 @@ class PandaHand:
     def lowest_z(self, poses: np.ndarray, width=MAX_OPENING) -> np.ndarray:
         """Lowest world ``z`` ``(M,)`` reached by any hand part (its hull) at each pose.
         Used for the support-plane constraint: a hand on a table needs this ``>= 0``."""
+        return self.lowest_along(poses, np.array([0.0, 0.0, 1.0]), width)
+
+    def lowest_along(self, poses: np.ndarray, up: np.ndarray, width=MAX_OPENING) -> np.ndarray:
+        """Lowest height along the unit vector ``up (3,)`` ``(M,)`` that any hand part (its
+        hull) reaches at each pose: the hand clears a plane ``p · up = h`` when this is
+        ``>= h``."""
         poses, single = _as_poses(poses)
         w = _widths(width, len(poses))
-        z = np.full(len(poses), np.inf)
+        up = np.asarray(up, dtype=np.float64)
+        local_up = np.einsum("i,mik->mk", up, poses[:, :3, :3])  # R^T up, (M, 3)
+        base = poses[:, :3, 3] @ up
+        low = np.full(len(poses), np.inf)
         for hull, s in zip(self._hulls, self._open_sign, strict=True):
-            # world z of v + s*w*ex: R[2] . v + s*w*R[2, 0] + t_z
-            zz = hull.vertices @ poses[:, 2, :3].T  # (V, M)
-            zz = zz.min(axis=0) + s * w * poses[:, 2, 0] + poses[:, 2, 3]
-            z = np.minimum(z, zz)
-        return z[0:1] if single else z
+            # height of R (v + s*w*ex) + t: (R^T up) . v + s*w*(R^T up)_x + up . t
+            h = (hull.vertices @ local_up.T).min(axis=0) + s * w * local_up[:, 0] + base
+            low = np.minimum(low, h)
+        return low[0:1] if single else low
 
     # ----------------------------------------------------------------- collision
     def collides_with_mesh(

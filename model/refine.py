@@ -55,6 +55,8 @@ class RefineParams:
             raise ValueError("step, max_turn_deg must be >= 0; eps > 0; min_samples >= 1")
 
 
+#: Scene obstacle points at most this far above the support plane (m) are the plane.
+SUPPORT_BAND = 0.01
 #: Why a request's grasps were left unrefined when no region clears the threshold.
 NO_REGION_REASON = "no task-affordance region above the threshold; grasps left unrefined"
 
@@ -150,7 +152,11 @@ class Constraints:
 
     A scene's other points, ``obstacles (P, 3)``, count for the collision test: the hand
     must miss them at the grasp and at each pose backed off along its approach (``-z``
-    of the grasp frame) by ``approach_steps`` metres. ``approach`` ``(direction (3,),
+    of the grasp frame) by ``approach_steps`` metres. When ``floor`` is given with them,
+    the obstacle points within ``SUPPORT_BAND`` of the support plane are that plane:
+    they are dropped, and the hand instead must clear the plane itself by ``margin`` at
+    each of those poses (one dot product per hull vertex instead of a test per point;
+    a table is most of a scene's points). ``approach`` ``(direction (3,),
     cos_limit)`` keeps only poses whose approach axis lies within that cone (folded
     into ``above_support``: both are about where the hand comes from).
     """
@@ -172,6 +178,10 @@ class Constraints:
         self.max_upward = max_upward
         self.obstacles = (None if obstacles is None or len(obstacles) == 0
                           else np.asarray(obstacles, dtype=np.float64))
+        self.support_plane = self.obstacles is not None and floor is not None
+        if self.support_plane:
+            above = self.obstacles @ self.up > self.floor + SUPPORT_BAND
+            self.obstacles = self.obstacles[above]
         self.approach = approach
         self.approach_steps = tuple(approach_steps)
         try:  # facet planes a·p + b <= 0 inside; a point test is one small GEMM
@@ -182,16 +192,22 @@ class Constraints:
     def collision_free(self, poses: np.ndarray) -> np.ndarray:
         free = ~self.hand.collides_with_points(poses, self.points, width=self.width,
                                                margin=self.margin)
-        if self.obstacles is None:
+        if self.obstacles is None and not self.support_plane:
             return free
         for back in (0.0, *self.approach_steps):  # at the grasp, then backing off
             if not free.any():
                 break
             moved = np.array(poses[free], dtype=np.float64, copy=True)
             moved[:, :3, 3] -= back * moved[:, :3, 2]
-            free[free] = ~self.hand.collides_with_points(moved, self.obstacles,
+            ok = np.ones(len(moved), dtype=bool)
+            if self.support_plane:
+                ok = (self.hand.lowest_along(moved, self.up, width=self.width)
+                      >= self.floor + self.margin)
+            if len(self.obstacles) and ok.any():
+                ok[ok] = ~self.hand.collides_with_points(moved[ok], self.obstacles,
                                                          width=self.width,
                                                          margin=self.margin)
+            free[free] = ok
         return free
 
     def inside(self, poses: np.ndarray) -> np.ndarray:

@@ -197,3 +197,37 @@ def test_a_grasp_already_on_the_region_stays_put(hand):
     moved = refine(poses, np.full(2, 0.9), pts, task, cons,
                    RefineParams(step=0.02, max_turn_deg=0.0, settled=2.0), affordance=a_of)
     assert moved.refined[1]  # without the gate the on-region grasp is moved too
+
+
+def test_lowest_along_up_agrees_with_lowest_z_and_turns_with_the_frame(hand):
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    poses = np.tile(np.eye(4), (20, 1, 1))
+    poses[:, :3, :3] = Rotation.random(20, random_state=4).as_matrix()
+    poses[:, :3, 3] = rng.normal(scale=0.1, size=(20, 3))
+    np.testing.assert_allclose(hand.lowest_along(poses, np.array([0.0, 0.0, 1.0]), 0.05),
+                               hand.lowest_z(poses, 0.05))
+    turn = Rotation.random(random_state=5).as_matrix()  # the same poses in a turned frame
+    moved = poses.copy()
+    moved[:, :3, :3] = turn @ poses[:, :3, :3]
+    moved[:, :3, 3] = poses[:, :3, 3] @ turn.T
+    np.testing.assert_allclose(hand.lowest_along(moved, turn[:, 2], 0.05),
+                               hand.lowest_z(poses, 0.05), atol=1e-12)
+
+
+def test_a_scene_support_plane_is_tested_as_a_plane_not_its_points(hand):
+    """The table's points go; the hand must still clear the table at the grasp and
+    along its approach, even where no table point was sampled."""
+    pts = cylinder_cloud()
+    table = np.c_[np.random.default_rng(1).uniform(-0.3, 0.3, (3000, 2)), np.zeros(3000)]
+    box = np.random.default_rng(2).uniform(-0.02, 0.02, (300, 3)) + [0.2, 0.0, 0.05]
+    cons = Constraints(pts, hand, obstacles=np.concatenate([table, box]), floor=0.0)
+    assert len(cons.obstacles) == 300  # the table is the plane now
+    # approaching from -x, away from the box: fingertips above / into the table
+    high, low = side_grasp(0.06, angle=np.pi), side_grasp(0.004, angle=np.pi)
+    far = side_grasp(0.004, angle=np.pi)
+    far[:3, 3] = [1.0, 1.0, 0.004]  # beyond every sampled table point: the plane still counts
+    assert cons.collision_free(np.stack([high, low, far])).tolist() == [True, False, False]
+    blocked = side_grasp(0.06)  # approaching from +x: backing off runs into the box
+    assert not cons.collision_free(blocked[None])[0]
