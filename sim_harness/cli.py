@@ -114,7 +114,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-progress", action="store_true")
 
     p = sub.add_parser("report", help="tables, tests and plots from result folders")
-    p.add_argument("folders", nargs="+", type=Path)
+    p.add_argument(
+        "folders",
+        nargs="+",
+        help="result folders; NAME=FOLDER reports a folder's trials under NAME (an earlier "
+        "run of the same method beside the new one, paired by seed)",
+    )
     p.add_argument("--out", type=Path, default=Path("reports"))
     p.add_argument("--no-figures", action="store_true")
     return ap

@@ -97,26 +97,42 @@ def _paper(method: str, metric: str) -> str:
 
 # ------------------------------------------------------------------ loading
 def load_results(folders: Sequence[str | Path]) -> tuple[dict[str, list[dict]], list[dict]]:
-    """Rows by method (latest row per trial key) and every run record of the folders."""
+    """Rows by method (latest row per trial key) and every run record of the folders.
+
+    A folder given as ``NAME=FOLDER`` reports its rows and run records under ``NAME``
+    (e.g. ``igsf_v3=runs/old/igsf`` beside a new ``igsf`` run: the same seeds, so paired).
+    """
     rows: list[dict] = []
     runs: list[dict] = []
-    for f in folders:
-        f = Path(f)
+    for spec in folders:
+        name, f = _named_folder(spec)
         if not (f / "trials.jsonl").is_file():
             raise FileNotFoundError(f"{f} has no trials.jsonl (is it a result folder?)")
         for r in read_rows(f):
             r["_folder"] = str(f)
+            if name is not None:
+                r["run"] = name
             rows.append(r)
         if (f / RUNS_FILE).is_file():
-            runs.extend(
-                json.loads(line)
-                for line in (f / RUNS_FILE).read_text().splitlines()
-                if line.strip()
-            )
+            for line in (f / RUNS_FILE).read_text().splitlines():
+                if line.strip():
+                    rec = json.loads(line)
+                    if name is not None:
+                        rec["run"] = name
+                    runs.append(rec)
     by: dict[str, list[dict]] = {}
     for r in latest_rows(rows, key=lambda r: (_run_of(r), r.get("key"))):
         by.setdefault(_run_of(r), []).append(r)
     return by, runs
+
+
+def _named_folder(spec: str | Path) -> tuple[str | None, Path]:
+    """``NAME=FOLDER`` → (NAME, FOLDER); a plain folder → (None, FOLDER)."""
+    text = str(spec)
+    name, sep, rest = text.partition("=")
+    if sep and name and "/" not in name and not Path(text).exists():
+        return name, Path(rest)
+    return None, Path(text)
 
 
 def _run_of(row: dict) -> str:

@@ -180,3 +180,19 @@ def test_a_bad_run_name_is_refused(tmp_path, cylinder_folder, name):
     with pytest.raises(SystemExit, match="igsf-harness: run name"):
         main(argv)
     assert not (tmp_path / "y").exists()
+
+
+def test_report_names_an_earlier_folder_of_the_same_method(tmp_path, cylinder_folder):
+    """``NAME=FOLDER`` puts an earlier run of ``igsf`` beside a new one, paired by seed."""
+    from sim_harness.report import build_report
+
+    old, new = tmp_path / "old", tmp_path / "new"
+    run(_cfg(old, [cylinder_folder], 2))
+    run(_cfg(new, [cylinder_folder], 2))
+    summary = build_report([f"igsf_v3={old}", new], tmp_path / "report", figures=False)
+    assert set(summary) == {"igsf@floating", "igsf_v3"}
+    assert summary["igsf_v3"]["trials"] == summary["igsf@floating"]["trials"] == 2
+    assert summary["igsf_v3"]["gsr"] == summary["igsf@floating"]["gsr"]  # same planner, seeds
+    assert "igsf_v3" in (tmp_path / "report" / "report.md").read_text()
+    with pytest.raises(FileNotFoundError):
+        build_report([f"igsf_v3={tmp_path / 'missing'}"], tmp_path / "r2", figures=False)
