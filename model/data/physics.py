@@ -194,18 +194,22 @@ class SimConfig:
     """The verification protocol. Times are simulated seconds at ``1 / rate`` steps."""
 
     rate: float = 240.0
-    grip_force: float = 20.0        # N per finger: the stock URDF's effort (real hand: 70 N)
+    #: N per finger: the harness's grip (the real hand holds 70 N). With the stock URDF's
+    #: 20 N and a shake, the labels failed half the grasps the harness's arm lifts
+    #: (docs/design.md §6, "Label physics").
+    grip_force: float = 40.0
     close_speed: float = 0.2        # m/s per finger
     close_time: float = 0.25
     #: The harness's lift, so that the success rule's relative rise (95 %) allows the same
     #: 5 mm of slip in the labels as in the benchmark.
     lift_height: float = 0.1
     lift_time: float = 0.3
-    shake_time: float = 0.4
+    #: No shake by default (the harness holds the object still); ``shake_*`` > 0 add one.
+    shake_time: float = 0.0
     shake_freq: float = 3.0         # Hz
-    shake_translation: float = 0.025  # m amplitude (peak ~0.9 g at 3 Hz)
-    shake_rotation: float = 0.5     # rad amplitude, about the closing axis and the vertical
-    hold_time: float = 0.1
+    shake_translation: float = 0.0  # m amplitude (0.025 m: peak ~0.9 g at 3 Hz)
+    shake_rotation: float = 0.0     # rad amplitude, about the closing axis and the vertical
+    hold_time: float = 0.5
     hand_force: float = 500.0       # N, the constraint driving the hand
     solver_iterations: int = 30
 
