@@ -27,8 +27,7 @@ SHAKE = dict(shake_time=0.4, shake_translation=0.025, shake_rotation=0.5)
 CONFIGS = {
     "20 N, shake (label version 3)": SimConfig(grip_force=20.0, hold_time=0.1, **SHAKE),
     "40 N, shake": SimConfig(grip_force=40.0, hold_time=0.1, **SHAKE),
-    "20 N, still 0.1 s": SimConfig(grip_force=20.0, hold_time=0.1, **STILL),
-    "40 N, still 0.1 s": SimConfig(grip_force=40.0, hold_time=0.1, **STILL),
+    "20 N, still 0.5 s": SimConfig(grip_force=20.0, hold_time=0.5, **STILL),
     "40 N, still 0.5 s (label version 4)": SimConfig(grip_force=40.0, hold_time=0.5, **STILL),
     "40 N, lift 1 s, still 1 s": SimConfig(grip_force=40.0, lift_time=1.0, hold_time=1.0, **STILL),
     "40 N, lift 1 s, mild shake, 1 s": SimConfig(grip_force=40.0, lift_time=1.0, hold_time=1.0,
