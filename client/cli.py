@@ -5,11 +5,14 @@
     igsf-client plan cloud.npy --task lift --save result.json
     igsf-client plan scene.ply --task pour --up 0,-1,0 --target-indices mug.txt \\
         --approach 0,0,1,60                                # a scene, camera frame
+    igsf-client plan run.bag --topic /camera/points --index 3 --task pour \\
+        --format ros --mcap-out plan.mcap                  # ROS: see docs/ros.md
     igsf-client tasks | models | health
 
 The server comes from ``--server`` or ``IGSF_SERVER`` (default http://127.0.0.1:8000),
 the API key from ``--api-key`` or ``IGSF_API_KEY``. Clouds: PLY, PCD (ascii/binary), NPY,
-XYZ/TXT/CSV (see ``client.io``).
+XYZ/TXT/CSV (see ``client.io``); with the ``ros`` extra also a ``sensor_msgs/PointCloud2``
+from a ROS 1 bag, a ROS 2 bag (sqlite3 or MCAP) or an MCAP file (``client.ros``).
 
 Exit codes: 0 success; 1 the service is up but not ready (``health``); 2 bad usage, an
 unreadable cloud file or a request the service refused (4xx); 3 the service could not
@@ -35,6 +38,9 @@ from .io import load_cloud
 PROG = "igsf-client"
 DEFAULT_SERVER = "http://127.0.0.1:8000"
 EXIT_OK, EXIT_NOT_READY, EXIT_BAD_INPUT, EXIT_UNREACHABLE = 0, 1, 2, 3
+FORMATS = ("table", "json", "ros", "ros-json")
+#: The frame named in ROS output for a cloud file, which has none.
+FILE_FRAME = "cloud"
 
 
 class _Fail(Exception):
@@ -128,7 +134,23 @@ def build_parser() -> argparse.ArgumentParser:
                           description="Plan ranked 6-DoF grasps for one object cloud. Poses "
                           "are [x y z qw qx qy qz] (metres, grasp centre) in the cloud's frame.")
     plan.add_argument("cloud", type=Path, metavar="CLOUD",
-                      help="point cloud file: .ply, .pcd, .npy, .xyz, .txt, .csv")
+                      help="point cloud file: .ply, .pcd, .npy, .xyz, .txt, .csv; or a "
+                      "recording: a ROS 1 .bag, a ROS 2 bag folder, .db3 or .mcap")
+    rec = plan.add_argument_group("recordings (the ros extra; docs/ros.md)")
+    rec.add_argument("--topic", help="the sensor_msgs/PointCloud2 topic (default: the "
+                     "recording's only one)")
+    pick = rec.add_mutually_exclusive_group()
+    pick.add_argument("--index", type=int, metavar="N",
+                      help="the topic's N-th message, 0-based, negative from the end "
+                      "(default 0)")
+    pick.add_argument("--stamp", metavar="T", help="the message whose header stamp is "
+                      "nearest T (seconds since the epoch, e.g. 1700000000.25)")
+    rec.add_argument("--frame-id", metavar="ID",
+                     help="the frame of the ROS output (default: the message's "
+                     "header.frame_id; for a cloud file, 'cloud')")
+    rec.add_argument("--mcap-out", type=Path, metavar="OUT.mcap",
+                     help="also write the cloud, the affordance map, the grasps and the "
+                     "hand outlines as an MCAP file Foxglove opens")
     plan.add_argument("--task", required=True, help="task name (see `igsf-client tasks`)")
     plan.add_argument("-n", "--num-grasps", type=_num_grasps, default=DEFAULT_NUM_GRASPS,
                       metavar="N", help=f"grasps to return, {MIN_GRASPS}-{MAX_GRASPS} "
@@ -137,8 +159,11 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--mode", help="planner mode: igsf (default), stability_only, "
                       "affordance_only, random")
     plan.add_argument("--model", help="a hosted model (see `igsf-client models`)")
-    plan.add_argument("--json", action="store_true",
-                      help="print the full response as JSON instead of a table")
+    plan.add_argument("--format", choices=FORMATS, default=None,
+                      help="output: table (default), json (the full response), ros "
+                      "(moveit_msgs/Grasp mappings and a PoseArray as YAML), ros-json "
+                      "(the same as JSON)")
+    plan.add_argument("--json", action="store_true", help="the same as --format json")
     plan.add_argument("--save", type=Path, metavar="OUT.json",
                       help="also write the full response (GraspResponse JSON) to a file")
     plan.add_argument("--up", type=_floats(3), metavar="X,Y,Z",
@@ -152,7 +177,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(centre, full sizes, optional orientation); the rest are obstacles")
     target.add_argument("--target-indices", type=Path, metavar="FILE",
                         help="the object to grasp in a scene: a file of point indices (rows "
-                        "of CLOUD; whitespace/comma separated text or .npy)")
+                        "of CLOUD, or for a recording the message's flat point index, "
+                        "row x width + column; whitespace/comma separated text or .npy)")
     plan.add_argument("--approach", type=_floats(4), metavar="DX,DY,DZ,DEG",
                       help="only grasps approaching within DEG degrees of this direction")
     plan.add_argument("--no-affordance", action="store_true",
@@ -224,16 +250,47 @@ def _reason(exc: Exception) -> str:
 
 
 # --------------------------------------------------------------------------- commands
-def cmd_plan(args: argparse.Namespace) -> int:
+def _load(args: argparse.Namespace):
+    """The cloud of ``plan``: a file (``client.io``) or a recording's message
+    (``client.ros.bag``); a ``_Fail`` with one line when it cannot be read."""
+    picked = [f for f, v in (("--topic", args.topic), ("--index", args.index),
+                             ("--stamp", args.stamp)) if v is not None]
+    from .ros.bag import is_recording  # numpy only; rosbags is imported when reading
+
+    if is_recording(args.cloud):
+        from .ros.bag import parse_stamp, read_cloud
+
+        try:
+            stamp = None if args.stamp is None else parse_stamp(args.stamp)
+        except ValueError as exc:
+            raise _Fail(f"--stamp: {exc}", EXIT_BAD_INPUT) from None
+        try:
+            return read_cloud(args.cloud, args.topic, index=args.index, stamp_ns=stamp)
+        except ValueError as exc:
+            raise _Fail(str(exc), EXIT_BAD_INPUT) from None
+    if picked:
+        raise _Fail(f"{', '.join(picked)} only apply to recordings (.bag, .mcap, .db3, a "
+                    f"ROS 2 bag folder); {args.cloud} is a cloud file", EXIT_BAD_INPUT)
     try:
-        cloud = load_cloud(args.cloud)
+        return load_cloud(args.cloud)
     except ValueError as exc:
         raise _Fail(str(exc), EXIT_BAD_INPUT) from None
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    fmt = "json" if args.json else (args.format or "table")
+    if args.json and args.format not in (None, "json"):
+        raise _Fail(f"--json and --format {args.format} disagree; give one",
+                    EXIT_BAD_INPUT)
+    cloud = _load(args)
     note = f"read {len(cloud.points)} points from {args.cloud} ({cloud.format})"
     if cloud.dropped:
         note += f"; dropped {cloud.dropped} of {cloud.total} rows with NaN/Inf"
     print(note, file=sys.stderr)
-    full = (args.json or args.save is not None) and not args.no_affordance
+    frame_id = args.frame_id or getattr(cloud, "frame_id", None) or FILE_FRAME
+    stamp = getattr(cloud, "stamp", (0, 0))
+    full = (fmt == "json" or args.save is not None or args.mcap_out is not None) \
+        and not args.no_affordance
     target = _target(args, cloud)
     result: PlanResult = _call(args, lambda c: c.plan(
         cloud.points, args.task, num_grasps=args.num_grasps, refine=not args.no_refine,
@@ -248,8 +305,37 @@ def cmd_plan(args: argparse.Namespace) -> int:
             raise _Fail(f"cannot write {args.save}: {exc.strerror or exc}",
                         EXIT_BAD_INPUT) from None
         print(f"saved the response to {args.save}", file=sys.stderr)
-    print(text if args.json else format_table(result))
+    if args.mcap_out is not None:
+        from .ros import RosInputError
+        from .ros.recording import write_recording
+
+        try:
+            write_recording(args.mcap_out, cloud.points, result.response, frame_id=frame_id,
+                            stamp=stamp, extra={"source": _source(args, cloud)})
+        except RosInputError as exc:
+            raise _Fail(str(exc), EXIT_BAD_INPUT) from None
+        print(f"wrote {args.mcap_out} (open it in Foxglove)", file=sys.stderr)
+    if fmt in ("ros", "ros-json"):
+        from .ros.messages import grasp_messages, to_json, to_yaml
+
+        doc = grasp_messages(result.response, frame_id, stamp, source=_source(args, cloud))
+        if fmt == "ros-json":
+            print(to_json(doc))
+        else:
+            print("# moveit_msgs/Grasp mappings and a geometry_msgs/PoseArray (docs/ros.md);"
+                  "\n# grasp_pose is the grasp centre between the finger pads, not the hand"
+                  " base:\n# see tcp for the fixed offsets to the hand base and panda_hand")
+            print(to_yaml(doc))
+        return EXIT_OK
+    print(text if fmt == "json" else format_table(result))
     return EXIT_OK
+
+
+def _source(args: argparse.Namespace, cloud) -> str:
+    topic = getattr(cloud, "topic", None)
+    if topic is None:
+        return str(args.cloud)
+    return f"{args.cloud} {topic} message {cloud.position} of {cloud.count}"
 
 
 def format_table(result: PlanResult) -> str:
