@@ -307,11 +307,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
         print(f"saved the response to {args.save}", file=sys.stderr)
     if args.mcap_out is not None:
         from .ros import RosInputError
-        from .ros.recording import write_recording
+        from .ros.recording import write_plan
 
         try:
-            write_recording(args.mcap_out, cloud.points, result.response, frame_id=frame_id,
-                            stamp=stamp, extra={"source": _source(args, cloud)})
+            write_plan(args.mcap_out, cloud.points, result.response, frame_id=frame_id,
+                       stamp=stamp, extra={"source": _source(args, cloud)})
         except RosInputError as exc:
             raise _Fail(str(exc), EXIT_BAD_INPUT) from None
         print(f"wrote {args.mcap_out} (open it in Foxglove)", file=sys.stderr)

@@ -110,6 +110,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--limit", type=int, default=None, help="run at most N trials (smoke tests)")
     r.add_argument("--out", type=Path, required=True, help="result folder")
+    r.add_argument(
+        "--mcap",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="also write one MCAP file per trial into DIR (its cloud, the affordance map, "
+        "the returned grasps and hand outlines, the trial's row as JSON; Foxglove opens "
+        "them); needs the ros extra",
+    )
     r.add_argument("--report", action="store_true", help="write OUT/report after the run")
     r.add_argument("--no-progress", action="store_true")
 
@@ -187,6 +196,7 @@ def cmd_run(args) -> int:
             progress=not args.no_progress,
             limit=args.limit,
             run_name=args.run_name,
+            mcap=args.mcap,
         )
         return run(cfg)
 

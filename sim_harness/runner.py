@@ -74,6 +74,9 @@ class RunConfig:
     #: for ``igsf`` against a service with other planner settings; the trial seeds do not
     #: depend on it, so two runs of one method pair trial by trial.
     run_name: Optional[str] = None
+    #: A folder for one MCAP recording per trial (``trial.TrialRunner``); None: none.
+    #: Not a pinned setting: it changes what is kept, not what a trial measures.
+    mcap: Optional[Path] = None
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
@@ -162,6 +165,7 @@ def _init_worker(
     out: str,
     planner_factory=None,
     parent: Optional[int] = None,
+    mcap: Optional[str] = None,
 ) -> None:
     global _RUNNER
     from .trial import ServicePlanner
@@ -170,9 +174,11 @@ def _init_worker(
         die_with_parent(parent)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     planner = (
-        planner_factory() if planner_factory is not None else ServicePlanner(url, api_key=api_key)
+        planner_factory()
+        if planner_factory is not None
+        else ServicePlanner(url, api_key=api_key, affordance=mcap is not None)
     )
-    _RUNNER = TrialRunner(trial_cfg, planner, out)
+    _RUNNER = TrialRunner(trial_cfg, planner, out, mcap_dir=mcap)
 
 
 def _work(spec: TrialSpec) -> dict:
@@ -216,6 +222,12 @@ def run(cfg: RunConfig) -> dict:
     if cfg.limit is not None:
         todo = todo[: cfg.limit]
     _check_same_config(cfg)
+    mcap = None if cfg.mcap is None else str(cfg.mcap)
+    if mcap is not None:
+        from client.ros import need
+
+        need("mcap_ros2.writer", "--mcap")  # fail now, not in every trial
+        need("rosbags.typesys", "--mcap")
     (cfg.out / "config.json").write_text(json.dumps(_config_json(cfg), indent=2) + "\n")
     t0 = time.perf_counter()
     stats = {"n": 0, "success": 0, "ta": 0, "errors": 0}
@@ -247,7 +259,8 @@ def run(cfg: RunConfig) -> dict:
                     bar.set_postfix(_postfix(stats))
 
             if cfg.workers == 1 or len(todo) <= 1:
-                _init_worker(cfg.trial, cfg.server, cfg.api_key, str(cfg.out), cfg.planner_factory)
+                _init_worker(cfg.trial, cfg.server, cfg.api_key, str(cfg.out), cfg.planner_factory,
+                             mcap=mcap)
                 try:
                     for spec in todo:
                         record(_work(spec))
@@ -268,6 +281,7 @@ def run(cfg: RunConfig) -> dict:
                         str(cfg.out),
                         cfg.planner_factory,
                         os.getpid(),
+                        mcap,
                     ),
                 ) as pool:
                     futures = [pool.submit(_work, s) for s in todo]

@@ -119,6 +119,9 @@ class PlanReply:
     grasps: list = field(default_factory=list)
     info: dict = field(default_factory=dict)
     error: Optional[str] = None
+    #: The service's full answer (``contract.schemas.GraspResponse``), for recordings;
+    #: never in the row.
+    response: Optional[object] = None
 
 
 #: A planner: (cloud (P, 3) float32 world frame, spec, num_grasps) -> PlanReply.
@@ -129,10 +132,13 @@ class ServicePlanner:
     """The service over HTTP (``client.GraspClient``). A 4xx answer (a cloud the service
     refuses) becomes ``PlanReply.error``; connection failures and 5xx raise."""
 
-    def __init__(self, url: str, *, api_key: Optional[str] = None, timeout: float = 60.0):
+    def __init__(self, url: str, *, api_key: Optional[str] = None, timeout: float = 60.0,
+                 affordance: bool = False):
         from client import GraspClient
 
         self.url = url
+        #: Ask for the per-point maps too (for recordings; the grasps are the same).
+        self.affordance = affordance
         self.client = GraspClient(url, api_key=api_key, timeout=timeout, retries=6)
 
     def __call__(self, points: np.ndarray, spec: TrialSpec, num_grasps: int) -> PlanReply:
@@ -144,7 +150,7 @@ class ServicePlanner:
                 spec.task,
                 num_grasps=num_grasps,
                 refine=spec.refine,
-                return_affordance=False,
+                return_affordance=self.affordance,
                 model=spec.model,
                 mode=spec.mode,
             )
@@ -171,7 +177,7 @@ class ServicePlanner:
             "timing_ms": r.timing_ms.model_dump(),
             "reason": r.reason,
         }
-        return PlanReply(res.poses, grasps=grasps, info=info)
+        return PlanReply(res.poses, grasps=grasps, info=info, response=r)
 
     def close(self) -> None:
         self.client.close()
@@ -198,10 +204,13 @@ class TrialRunner:
         cfg: TrialConfig | None = None,
         planner: Planner | None = None,
         out_dir: str | Path | None = None,
+        mcap_dir: str | Path | None = None,
     ):
         self.cfg = cfg or TrialConfig()
         self.planner = planner
         self.out_dir = Path(out_dir) if out_dir is not None else None
+        #: One MCAP recording per trial goes here (None: none); see ``_record``.
+        self.mcap_dir = Path(mcap_dir) if mcap_dir is not None else None
         self.scene = Scene(self.cfg.scene)
         self.tasks = TaskTable.load(self.cfg.ontology)
         self._objects: dict[str, HarnessObject] = {}
@@ -294,7 +303,29 @@ class TrialRunner:
         row["flags"] = self.flags(row, hobj, spec.task, start, reply.poses)
         timings["total"] = time.perf_counter() - t0
         row["timings"] = {k: round(v, 4) for k, v in timings.items()}
+        if self.mcap_dir is not None:
+            row["mcap_file"] = self._record(spec, cap.points, reply, row)
         return row
+
+    def _record(self, spec: TrialSpec, points: np.ndarray, reply: PlanReply, row: dict) -> str:
+        """The trial as an MCAP file (``client.ros.recording``) in the world frame: the
+        cloud the planner saw, its grasps (the service's answer when there is one), and
+        the row as ``/igsf/outcome``. Returns the file's path."""
+        from client.ros.panda import MAX_OPENING
+        from client.ros.recording import write_plan, write_recording
+
+        path = self.mcap_dir / (spec.key.replace("|", "__").replace("/", "_") + ".mcap")
+        outcome = {**row, "mcap_file": str(path)}
+        if reply.response is not None:
+            write_plan(path, points, reply.response, frame_id="world", outcome=outcome,
+                       extra={"trial": spec.key})
+        else:  # another planner: its poses, drawn at the widths it gave (else fully open)
+            widths = [g.get("width", MAX_OPENING) for g in reply.grasps] \
+                if len(reply.grasps) == len(reply.poses) else [MAX_OPENING] * len(reply.poses)
+            write_recording(path, points, frame_id="world", poses=reply.poses, widths=widths,
+                            plan={"trial": spec.key, "error": reply.error, **reply.info},
+                            outcome=outcome)
+        return str(path)
 
     def _base_row(
         self, spec: TrialSpec, hobj: HarnessObject, start: np.ndarray, placed: dict, cap

@@ -77,11 +77,14 @@ def _schemas(writer) -> dict:
     return out
 
 
-def markers(response: GraspResponse, frame_id: str, stamp: Sequence[int]) -> dict:
-    """``visualization_msgs/msg/MarkerArray``: one LINE_LIST Panda outline per grasp."""
-    gs = response.grasps
-    segs = outline(np.asarray([g.pose for g in gs]).reshape(-1, 7),
-                   np.asarray([g.width for g in gs])) if gs else np.zeros((0, 4, 2, 3))
+def markers(poses: np.ndarray, widths: np.ndarray, frame_id: str, stamp: Sequence[int],
+            scores: Optional[np.ndarray] = None) -> dict:
+    """``visualization_msgs/msg/MarkerArray``: one LINE_LIST Panda outline per grasp.
+
+    Shapes: poses (K, 7) [x, y, z, qw, qx, qy, qz], widths (K,), scores (K,) or None.
+    """
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 7)
+    segs = outline(poses, widths)
     out = []
     for rank, s in enumerate(segs):
         out.append({
@@ -93,7 +96,7 @@ def markers(response: GraspResponse, frame_id: str, stamp: Sequence[int]) -> dic
             "lifetime": {"sec": 0, "nanosec": 0}, "frame_locked": False,
             "points": [{"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
                        for p in s.reshape(-1, 3)],
-            "text": f"#{rank} score {gs[rank].score:.3f}",
+            "text": f"#{rank}" if scores is None else f"#{rank} score {scores[rank]:.3f}",
         })
     return {"markers": out}
 
@@ -112,16 +115,40 @@ def plan_summary(response: GraspResponse, **extra: Any) -> dict:
     }
 
 
-def write_recording(path: Union[str, Path], points: np.ndarray, response: GraspResponse,
-                    *, frame_id: str, stamp: Sequence[int] = (0, 0),
-                    outcome: Optional[dict] = None, extra: Optional[dict] = None) -> Path:
-    """Write the plan of ``points (M, 3)`` (the cloud sent, ``frame_id``) as an MCAP file
-    (the module docstring lists the channels). A stamp of 0 is recorded at the current
-    time (Foxglove needs a time), the header keeps 0. Returns the path."""
+def write_plan(path: Union[str, Path], points: np.ndarray, response: GraspResponse, *,
+               frame_id: str, stamp: Sequence[int] = (0, 0), outcome: Optional[dict] = None,
+               extra: Optional[dict] = None) -> Path:
+    """Write the service's answer for ``points (M, 3)`` (the cloud sent, ``frame_id``)
+    as an MCAP file (:func:`write_recording`; the module docstring lists the channels)."""
+    gs = response.grasps
+    aff = response.affordance
+    return write_recording(
+        path, points, frame_id=frame_id, stamp=stamp,
+        poses=np.asarray([g.pose for g in gs], dtype=np.float64).reshape(-1, 7),
+        widths=np.asarray([g.width for g in gs], dtype=np.float64),
+        scores=np.asarray([g.score for g in gs], dtype=np.float64),
+        affordance=None if aff is None else (np.asarray(aff.points), np.asarray(aff.task)),
+        plan=plan_summary(response, **(extra or {})), outcome=outcome)
+
+
+def write_recording(path: Union[str, Path], points: np.ndarray, *, frame_id: str,
+                    poses: np.ndarray, widths: np.ndarray,
+                    scores: Optional[np.ndarray] = None, stamp: Sequence[int] = (0, 0),
+                    affordance: Optional[tuple[np.ndarray, np.ndarray]] = None,
+                    plan: Optional[dict] = None, outcome: Optional[dict] = None) -> Path:
+    """Write an MCAP file of a cloud and grasps, all in ``frame_id`` at ``stamp``
+    (``(sec, nanosec)``; 0 is recorded at the current time, as Foxglove needs a time,
+    while the headers keep 0). Returns the path.
+
+    Shapes: points (M, 3); poses (K, 7) [x, y, z, qw, qx, qy, qz] grasp centres, widths
+    (K,), scores (K,); affordance ``(points (P, 3), A_T (P,))``; ``plan`` and ``outcome``
+    are JSON-able dicts for ``/igsf/plan`` and ``/igsf/outcome``.
+    """
     writer_mod = need("mcap_ros2.writer", "writing MCAP recordings")
     path = Path(path)
     stamp = (int(stamp[0]), int(stamp[1]))
     log_ns = stamp[0] * 1_000_000_000 + stamp[1] or time.time_ns()
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 7)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         f = open(path, "wb")  # noqa: SIM115 (closed below, after finish())
@@ -136,17 +163,16 @@ def write_recording(path: Union[str, Path], points: np.ndarray, response: GraspR
                             publish_time=log_ns)
 
         put("/igsf/cloud", encode(points, frame_id=frame_id, stamp=stamp))
-        aff = response.affordance
-        if aff is not None and len(aff.points):
-            a = np.asarray(aff.task, dtype=np.float32)
-            put("/igsf/affordance", encode(np.asarray(aff.points), frame_id=frame_id,
-                                           stamp=stamp, extra={"affordance": a},
+        if affordance is not None and len(affordance[0]):
+            a = np.asarray(affordance[1], dtype=np.float32)
+            put("/igsf/affordance", encode(affordance[0], frame_id=frame_id, stamp=stamp,
+                                           extra={"affordance": a},
                                            rgb=affordance_colours(a)))
         put("/igsf/grasps", {"header": header(frame_id, stamp),
-                             "poses": [pose_msg(g.pose, exact=True)
-                                       for g in response.grasps]})
-        put("/igsf/grippers", markers(response, frame_id, stamp))
-        put("/igsf/plan", {"data": json.dumps(plan_summary(response, **(extra or {})))})
+                             "poses": [pose_msg(p, exact=True) for p in poses]})
+        put("/igsf/grippers", markers(poses, widths, frame_id, stamp, scores))
+        if plan is not None:
+            put("/igsf/plan", {"data": json.dumps(plan)})
         if outcome is not None:
             put("/igsf/outcome", {"data": json.dumps(outcome)})
         w.finish()

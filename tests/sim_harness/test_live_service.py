@@ -87,3 +87,27 @@ def test_unknown_model_is_refused_readably(service, tmp_path, cylinder_folder):
 
     with pytest.raises(SystemExit, match="hosts"):
         main(_run_args(service.url, [cylinder_folder], tmp_path / "x", "no_such_model"))
+
+
+def test_mcap_recordings_carry_the_services_answer(service, tmp_path, cylinder_folder):
+    pytest.importorskip("mcap_ros2")
+    pytest.importorskip("rosbags")
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from sim_harness.cli import main
+
+    out, rec = tmp_path / "run", tmp_path / "mcap"
+    args = _run_args(service.url, [cylinder_folder], out, "random")
+    assert main([*args, "--mode", "floating", "--mcap", str(rec)]) == 0
+    (row,) = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
+    (f,) = rec.glob("*.mcap")
+    assert row["mcap_file"] == str(f)
+    with open(f, "rb") as fh:
+        got = {ch.topic: m for _, ch, _, m in
+               make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages()}
+    assert set(got) == {"/igsf/cloud", "/igsf/affordance", "/igsf/grasps", "/igsf/grippers",
+                        "/igsf/plan", "/igsf/outcome"}
+    assert len(got["/igsf/grasps"].poses) == row["plan"]["n_grasps"] >= 1
+    assert json.loads(got["/igsf/plan"].data)["model"]["sha256"] == "random-init"
+    assert json.loads(got["/igsf/outcome"].data)["flags"] == row["flags"]

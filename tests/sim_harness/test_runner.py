@@ -180,3 +180,40 @@ def test_a_bad_run_name_is_refused(tmp_path, cylinder_folder, name):
     with pytest.raises(SystemExit, match="igsf-harness: run name"):
         main(argv)
     assert not (tmp_path / "y").exists()
+
+
+def test_mcap_writes_one_recording_per_trial_and_leaves_rows_alone(tmp_path, cylinder_folder):
+    pytest.importorskip("mcap_ros2")
+    pytest.importorskip("rosbags")
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    plain = run(_cfg(tmp_path / "plain", [cylinder_folder], 1))
+    cfg = _cfg(tmp_path / "rec", [cylinder_folder], 1)
+    cfg.mcap = tmp_path / "mcap"
+    recorded = run(cfg)
+    assert plain["ran"] == recorded["ran"] == 1
+    (a,), (b,) = read_rows(tmp_path / "plain"), read_rows(tmp_path / "rec")
+    assert "mcap_file" not in a
+    path = b.pop("mcap_file")
+    for r in (a, b):
+        r.pop("timings")
+        r["camera"].pop("render_s", None)
+    assert a == b  # the flag changes nothing the trial measures
+    (f,) = sorted((tmp_path / "mcap").glob("*.mcap"))
+    assert str(f) == path and f.name == "igsf@floating__cyl_test__lift__0.mcap"
+    with open(f, "rb") as fh:
+        got = {ch.topic: (sch.name, m) for sch, ch, _, m in
+               make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages()}
+    assert {t: n for t, (n, _) in got.items()} == {
+        "/igsf/cloud": "sensor_msgs/msg/PointCloud2",
+        "/igsf/grasps": "geometry_msgs/msg/PoseArray",
+        "/igsf/grippers": "visualization_msgs/msg/MarkerArray",
+        "/igsf/plan": "std_msgs/msg/String",
+        "/igsf/outcome": "std_msgs/msg/String",
+    }
+    cloud = got["/igsf/cloud"][1]
+    assert cloud.header.frame_id == "world" and cloud.width == b["cloud_points"]
+    outcome = json.loads(got["/igsf/outcome"][1].data)
+    assert outcome["key"] == b["key"] and outcome["flags"] == b["flags"]
+    assert len(got["/igsf/grasps"][1].poses) == b["plan"]["n_grasps"] == 1
