@@ -44,7 +44,7 @@ def random_candidates(scene: Scene, item: PlanItem) -> Candidates:
     poses = np.tile(np.eye(4), (n, 1, 1))
     poses[:, :3, :3] = random_rotations(n, rng)
     poses[:, :3, 3] = rng.uniform(lo, hi, size=(n, 3))
-    w = np.full(n, MAX_OPENING)
+    w = np.full(n, min(MAX_OPENING, scene.hand.max_opening))
     return Candidates(poses, w, np.zeros(n), scene.affordance(poses, w))
 
 

@@ -30,8 +30,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import MAX_OPENING
-
 __all__ = ["NO_CONTACT_DEG", "contact_affordance", "contact_angles", "estimate_normals"]
 
 #: The contact angle of a grasp with no cloud point between its fingers.
@@ -75,7 +73,7 @@ def contact_angles(hand, poses: np.ndarray, points: np.ndarray,
         normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
         if normals.shape != pts.shape:
             raise ValueError(f"normals {normals.shape} do not match points {pts.shape}")
-    inside = np.atleast_2d(hand.points_between_fingers(poses, pts, width=MAX_OPENING))
+    inside = np.atleast_2d(hand.points_between_fingers(poses, pts, width=hand.max_opening))
     used = np.flatnonzero(inside.any(axis=0))  # only these points can be contacts
     if len(used) == 0:
         return np.full(len(poses), NO_CONTACT_DEG)
@@ -122,7 +120,7 @@ def contact_affordance(hand, poses: np.ndarray, points: np.ndarray, task_map: np
     tm = np.asarray(task_map, dtype=np.float64).reshape(-1)
     if tm.shape != (len(pts),):
         raise ValueError(f"task_map {tm.shape} does not match points {pts.shape}")
-    inside = np.atleast_2d(hand.points_between_fingers(poses, pts, width=MAX_OPENING))
+    inside = np.atleast_2d(hand.points_between_fingers(poses, pts, width=hand.max_opening))
     worst = np.full(len(poses), np.inf)
     for has, touch in _first_touch_bands(poses, pts, inside, band):
         mean = (touch @ tm) / np.maximum(touch.sum(axis=1), 1)

@@ -86,10 +86,11 @@ def matrix_to_pose(t: np.ndarray) -> np.ndarray:
     return np.concatenate([t[..., :3, 3], matrix_to_quat(t[..., :3, :3])], axis=-1)
 
 
-def centre_to_base(t_centre: np.ndarray) -> np.ndarray:
-    """Grasp-centre transforms ``(..., 4, 4)`` to hand-base (ACRONYM) transforms."""
+def centre_to_base(t_centre: np.ndarray, depth: float = HAND_DEPTH) -> np.ndarray:
+    """Grasp-centre transforms ``(..., 4, 4)`` to hand-base (ACRONYM) transforms; ``depth``
+    the gripper's base-to-centre offset (the Panda's by default)."""
     t = np.array(t_centre, dtype=np.float64, copy=True)
-    t[..., :3, 3] -= HAND_DEPTH * t[..., :3, 2]
+    t[..., :3, 3] -= depth * t[..., :3, 2]
     return t
 
 

@@ -52,12 +52,12 @@ def _as_poses(poses: np.ndarray) -> tuple[np.ndarray, bool]:
     return poses.reshape(-1, 4, 4), single
 
 
-def _widths(width, m: int) -> np.ndarray:
+def _widths(width, m: int, max_opening: float = MAX_OPENING) -> np.ndarray:
     """Openings ``(m,)`` from a scalar or ``(m,)``, clipped to what the hand can do."""
     w = np.broadcast_to(np.asarray(width, dtype=np.float64), (m,))
     if not np.all(np.isfinite(w)):
         raise ValueError("width must be finite")
-    return np.clip(w, 0.0, MAX_OPENING)
+    return np.clip(w, 0.0, max_opening)
 
 
 def _transform(t: np.ndarray) -> np.ndarray:
@@ -67,16 +67,19 @@ def _transform(t: np.ndarray) -> np.ndarray:
     return out
 
 
-def urdf_hand_pose(centre_T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pose of the URDF ``panda_hand`` link for grasp-centre transforms.
+def urdf_hand_pose(centre_T: np.ndarray,
+                   depth: float = HAND_DEPTH) -> tuple[np.ndarray, np.ndarray]:
+    """Pose of the URDF ``panda_hand`` link for grasp-centre transforms (of a described
+    gripper's base link too, whose URDF uses the same axes: :func:`box_gripper_urdf_text`,
+    with ``depth`` its ``base_to_centre``).
 
     Shapes:
         centre_T : (4, 4) or (M, 4, 4), grasp-centre frame in some world frame
         returns : position (3,) or (M, 3), quaternion (4,) or (M, 4) **xyzw** (PyBullet's
-            order), of the hand link frame (= the hand base, ``t - HAND_DEPTH · z``)
+            order), of the hand link frame (= the hand base, ``t - depth · z``)
     """
     poses, single = _as_poses(centre_T)
-    pos = poses[:, :3, 3] - HAND_DEPTH * poses[:, :3, 2]
+    pos = poses[:, :3, 3] - depth * poses[:, :3, 2]
     rot = poses[:, :3, :3] @ R_GRASP_HAND
     wxyz = matrix_to_quat(rot)
     xyzw = np.concatenate([wxyz[:, 1:], wxyz[:, :1]], axis=1)
@@ -85,7 +88,8 @@ def urdf_hand_pose(centre_T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return pos, xyzw
 
 
-def grasp_from_urdf_hand(pos: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
+def grasp_from_urdf_hand(pos: np.ndarray, quat_xyzw: np.ndarray,
+                         depth: float = HAND_DEPTH) -> np.ndarray:
     """Inverse of :func:`urdf_hand_pose`: grasp-centre transforms ``(..., 4, 4)`` from the
     hand link's position ``(..., 3)`` and xyzw quaternion ``(..., 4)``."""
     from .geometry import quat_to_matrix
@@ -96,7 +100,7 @@ def grasp_from_urdf_hand(pos: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
     rot = quat_to_matrix(wxyz) @ R_GRASP_HAND.T
     t = np.zeros(pos.shape[:-1] + (4, 4))
     t[..., :3, :3] = rot
-    t[..., :3, 3] = pos + HAND_DEPTH * rot[..., :, 2]
+    t[..., :3, 3] = pos + depth * rot[..., :, 2]
     t[..., 3, 3] = 1.0
     return t
 
@@ -124,33 +128,39 @@ class _Hull:
         self.hi = self.vertices.max(axis=0)
 
 
-class PandaHand:
-    """The Panda hand's collision geometry, expressed in the grasp-centre frame.
+class Gripper:
+    """A parallel-jaw gripper's collision geometry, expressed in the grasp-centre frame:
+    a palm and two fingers, each a convex hull, the fingers sliding along ``±x`` with the
+    opening. :class:`PandaHand` (the Panda URDF's meshes), :class:`BoxGripper` (boxes
+    from a :class:`contract.gripper.GripperDescription`) and :class:`MeshGripper` (a
+    description's own meshes) fill it; :func:`build_gripper` picks one.
 
     ``width`` everywhere is the opening between the finger pads (m), clipped to
-    ``0..0.08``; the default is fully open. Poses are grasp-centre transforms
+    ``0..max_opening``; the default is fully open. Poses are grasp-centre transforms
     ``(M, 4, 4)`` in the frame of the mesh or cloud they are tested against; a single
     ``(4, 4)`` pose gives ``(1,)`` results from the per-pose tests.
+
+    Attributes: ``name``; ``max_opening`` (m); ``depth``, the base-to-centre offset (the
+    base is at ``t - depth · z``); ``pad_half_length`` and ``pad_half_depth``, the half
+    extents of the closing region along ``z`` and ``y`` (:meth:`points_between_fingers`);
+    ``palm_z``, where the palm ends along ``z`` (for :meth:`outline`); ``description``,
+    the description it was built from (None for a bare ``PandaHand()``).
     """
 
-    def __init__(self, mesh_dir: str | Path | None = None) -> None:
-        mesh_dir = Path(mesh_dir) if mesh_dir is not None else panda_mesh_dir()
-        hand = trimesh.load(mesh_dir / "hand.obj", file_type="obj", force="mesh")
-        finger = trimesh.load(mesh_dir / "finger.obj", file_type="obj", force="mesh")
-        # Hand link frame -> grasp frame.
-        t_gh = np.eye(4)
-        t_gh[:3, :3] = R_GRASP_HAND
-        t_gh[2, 3] = -HAND_DEPTH
-        self._hand = hand.copy()
-        self._hand.apply_transform(t_gh)
-        # Fingers at zero opening; the opening adds +-width/2 along grasp x.
-        t_left = t_gh.copy()
-        t_left[:3, 3] += R_GRASP_HAND @ np.array([0.0, 0.0, FINGER_JOINT_Z])
-        rz_pi = np.diag([-1.0, -1.0, 1.0, 1.0])
-        self._left0 = finger.copy()
-        self._left0.apply_transform(t_left)
-        self._right0 = finger.copy()
-        self._right0.apply_transform(t_left @ rz_pi)
+    name: str = "gripper"
+    max_opening: float = MAX_OPENING
+    depth: float = HAND_DEPTH
+    pad_half_length: float = PAD_HALF_LENGTH
+    pad_half_depth: float = PAD_HALF_DEPTH
+    palm_z: float = FINGER_JOINT_Z - HAND_DEPTH
+    description = None
+
+    def _set_parts(self, palm: trimesh.Trimesh, left0: trimesh.Trimesh,
+                   right0: trimesh.Trimesh) -> None:
+        """The three rigid parts in the grasp frame, fingers at zero opening."""
+        self._hand = palm
+        self._left0 = left0
+        self._right0 = right0
         self._hulls = (
             _Hull(self._hand.vertices),
             _Hull(self._left0.vertices),
@@ -171,44 +181,63 @@ class PandaHand:
         self._bvh_cache: dict[str, tuple] = {}
         self._bvh_widths: dict[float, list] = {}
 
+    def _open(self, width) -> float:
+        return self.max_opening if width is None else width
+
+    def base_transforms(self, centre_T: np.ndarray) -> np.ndarray:
+        """The gripper's base (flange side) for grasp-centre transforms ``(..., 4, 4)``:
+        the same rotation, ``depth`` back along ``z``."""
+        t = np.array(centre_T, dtype=np.float64, copy=True)
+        t[..., :3, 3] -= self.depth * t[..., :3, 2]
+        return t
+
+    def dimensions(self) -> dict:
+        """What a listing shows of it: the description's fields, or the Panda's."""
+        if self.description is not None:
+            return self.description.summary()
+        return {"name": self.name, "max_opening": self.max_opening,
+                "base_to_centre": self.depth}
+
+
     # ------------------------------------------------------------------ geometry
     @property
     def finger_tip_z(self) -> float:
         """How far the finger tips reach past the grasp centre along the approach (m)."""
         return float(self._hulls[1].hi[2])
 
-    def part_meshes(self, width: float = MAX_OPENING) -> dict[str, trimesh.Trimesh]:
+    def part_meshes(self, width: float | None = None) -> dict[str, trimesh.Trimesh]:
         """The three rigid parts (``PARTS``) in the grasp frame at an opening ``width``."""
-        width = float(_widths(width, 1)[0])
+        width = float(_widths(self._open(width), 1, self.max_opening)[0])
         left = self._left0.copy()
         left.apply_translation([width / 2.0, 0.0, 0.0])
         right = self._right0.copy()
         right.apply_translation([-width / 2.0, 0.0, 0.0])
         return {"hand": self._hand.copy(), "left_finger": left, "right_finger": right}
 
-    def meshes(self, width: float = MAX_OPENING) -> trimesh.Trimesh:
+    def meshes(self, width: float | None = None) -> trimesh.Trimesh:
         """Hand and both fingers as one mesh in the grasp frame (not watertight as a
         whole: three closed parts)."""
         return trimesh.util.concatenate(list(self.part_meshes(width).values()))
 
-    def hull_vertices(self, width: float = MAX_OPENING) -> np.ndarray:
+    def hull_vertices(self, width: float | None = None) -> np.ndarray:
         """Convex-hull vertices ``(V, 3)`` of all parts at ``width``, grasp frame."""
+        width = self._open(width)
         out = []
         for hull, s in zip(self._hulls, self._open_sign, strict=True):
             out.append(hull.vertices + np.array([s * width, 0.0, 0.0]))
         return np.concatenate(out)
 
-    def lowest_z(self, poses: np.ndarray, width=MAX_OPENING) -> np.ndarray:
+    def lowest_z(self, poses: np.ndarray, width=None) -> np.ndarray:
         """Lowest world ``z`` ``(M,)`` reached by any hand part (its hull) at each pose.
         Used for the support-plane constraint: a hand on a table needs this ``>= 0``."""
         return self.lowest_along(poses, np.array([0.0, 0.0, 1.0]), width)
 
-    def lowest_along(self, poses: np.ndarray, up: np.ndarray, width=MAX_OPENING) -> np.ndarray:
+    def lowest_along(self, poses: np.ndarray, up: np.ndarray, width=None) -> np.ndarray:
         """Lowest height along the unit vector ``up (3,)`` ``(M,)`` that any hand part (its
         hull) reaches at each pose: the hand clears a plane ``p · up = h`` when this is
         ``>= h``."""
         poses, single = _as_poses(poses)
-        w = _widths(width, len(poses))
+        w = _widths(self._open(width), len(poses), self.max_opening)
         up = np.asarray(up, dtype=np.float64)
         local_up = np.einsum("i,mik->mk", up, poses[:, :3, :3])  # R^T up, (M, 3)
         base = poses[:, :3, 3] @ up
@@ -224,7 +253,7 @@ class PandaHand:
         self,
         poses: np.ndarray,
         mesh: trimesh.Trimesh,
-        width=MAX_OPENING,
+        width=None,
         margin: float = 0.0,
         surface_samples: int = 512,
     ) -> np.ndarray:
@@ -243,7 +272,7 @@ class PandaHand:
 
         poses, single = _as_poses(poses)
         m = len(poses)
-        w = _widths(width, m)
+        w = _widths(self._open(width), m, self.max_opening)
         hit = np.zeros(m, dtype=bool)
         if m == 0:
             return hit
@@ -304,7 +333,7 @@ class PandaHand:
         self,
         poses: np.ndarray,
         points: np.ndarray,
-        width=MAX_OPENING,
+        width=None,
         margin: float = 0.002,
         chunk: int = 32,
     ) -> np.ndarray:
@@ -320,7 +349,7 @@ class PandaHand:
         """
         poses, single = _as_poses(poses)
         m = len(poses)
-        w = _widths(width, m)
+        w = _widths(self._open(width), m, self.max_opening)
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         out = np.zeros(m, dtype=bool)
         if len(pts) == 0 or m == 0:
@@ -385,12 +414,12 @@ class PandaHand:
         self, pose: np.ndarray, points: np.ndarray, width=None
     ) -> np.ndarray:
         """Mask of the points in the closing region: the box between the pads,
-        ``|x| <= width/2``, ``|y| <= PAD_HALF_DEPTH``, ``|z| <= PAD_HALF_LENGTH``.
+        ``|x| <= width/2``, ``|y| <= pad_half_depth``, ``|z| <= pad_half_length``.
 
         Shapes: pose (4, 4) -> (P,) bool; poses (M, 4, 4) -> (M, P) bool; points (P, 3).
         """
         poses, single = _as_poses(pose)
-        w = _widths(MAX_OPENING if width is None else width, len(poses))
+        w = _widths(self._open(width), len(poses), self.max_opening)
         # float32 (sub-micrometre at these sizes): the (P, M) planes are the cost of
         # ranking a thousand candidates, and half the bytes is twice the speed.
         pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
@@ -398,24 +427,24 @@ class PandaHand:
         # local_k = (p - t) . R[:, k] = p . R[:, k] - t . R[:, k]: one (P, 3) x (3, M) GEMM
         # per axis instead of M small (P, 3) x (3, 3) products; (P, M) planes.
         shift = np.einsum("mik,mi->km", rot, t)  # (3, M)
-        mask = np.abs(pts @ rot[:, :, 2].T - shift[2]) <= PAD_HALF_LENGTH
-        mask &= np.abs(pts @ rot[:, :, 1].T - shift[1]) <= PAD_HALF_DEPTH
+        mask = np.abs(pts @ rot[:, :, 2].T - shift[2]) <= self.pad_half_length
+        mask &= np.abs(pts @ rot[:, :, 1].T - shift[1]) <= self.pad_half_depth
         mask &= np.abs(pts @ rot[:, :, 0].T - shift[0]) <= (w / 2.0).astype(np.float32)[None, :]
         return mask[:, 0] if single else mask.T
 
-    def outline(self, pose: np.ndarray, width=MAX_OPENING) -> np.ndarray:
+    def outline(self, pose: np.ndarray, width=None) -> np.ndarray:
         """A schematic of the hand as line segments for drawing (ACRONYM's marker shape):
         base to palm, the palm bar, and the two fingers to their tips.
 
         Shapes: pose (4, 4) -> (4, 2, 3); poses (M, 4, 4) -> (M, 4, 2, 3), pose frame.
         """
         poses, single = _as_poses(pose)
-        w = _widths(width, len(poses))
-        palm = FINGER_JOINT_Z - HAND_DEPTH
+        w = _widths(self._open(width), len(poses), self.max_opening)
+        palm = self.palm_z
         tip = self.finger_tip_z
         segs = np.zeros((len(poses), 4, 2, 3))
         half = w / 2.0
-        segs[:, 0, 0] = [0.0, 0.0, -HAND_DEPTH]
+        segs[:, 0, 0] = [0.0, 0.0, -self.depth]
         segs[:, 0, 1] = [0.0, 0.0, palm]
         segs[:, 1, 0, 0], segs[:, 1, 1, 0] = -half, half
         segs[:, 1, :, 2] = palm
@@ -424,3 +453,104 @@ class PandaHand:
             segs[:, k, 0, 2], segs[:, k, 1, 2] = palm, tip
         world = segs @ np.swapaxes(poses[:, None, :3, :3], -1, -2) + poses[:, None, None, :3, 3]
         return world[0] if single else world
+
+
+class PandaHand(Gripper):
+    """The Panda hand's collision geometry (the URDF's collision meshes), expressed in the
+    grasp-centre frame."""
+
+    name = "panda"
+
+    def __init__(self, mesh_dir: str | Path | None = None, description=None) -> None:
+        mesh_dir = Path(mesh_dir) if mesh_dir is not None else panda_mesh_dir()
+        self.description = description
+        hand = trimesh.load(mesh_dir / "hand.obj", file_type="obj", force="mesh")
+        finger = trimesh.load(mesh_dir / "finger.obj", file_type="obj", force="mesh")
+        # Hand link frame -> grasp frame.
+        t_gh = np.eye(4)
+        t_gh[:3, :3] = R_GRASP_HAND
+        t_gh[2, 3] = -HAND_DEPTH
+        palm = hand.copy()
+        palm.apply_transform(t_gh)
+        # Fingers at zero opening; the opening adds +-width/2 along grasp x.
+        t_left = t_gh.copy()
+        t_left[:3, 3] += R_GRASP_HAND @ np.array([0.0, 0.0, FINGER_JOINT_Z])
+        rz_pi = np.diag([-1.0, -1.0, 1.0, 1.0])
+        left0 = finger.copy()
+        left0.apply_transform(t_left)
+        right0 = finger.copy()
+        right0.apply_transform(t_left @ rz_pi)
+        self._set_parts(palm, left0, right0)
+
+
+def _box(extents, centre) -> trimesh.Trimesh:
+    t = np.eye(4)
+    t[:3, 3] = centre
+    return trimesh.creation.box(extents=np.asarray(extents, dtype=np.float64), transform=t)
+
+
+def _described(gripper: Gripper, desc) -> None:
+    """The dimensions every described gripper takes from its description."""
+    gripper.description = desc
+    gripper.name = desc.name
+    gripper.max_opening = float(desc.max_opening)
+    gripper.depth = float(desc.base_to_centre)
+    gripper.palm_z = float(desc.palm[2] - desc.base_to_centre)
+    gripper.pad_half_depth = float(desc.finger_width) / 2.0
+    # The closing region: the finger's extent about the grasp centre, symmetric (the
+    # tips bound it on one side, the palm on the other).
+    gripper.pad_half_length = float(min(desc.tip_past_centre, -gripper.palm_z,
+                                        desc.finger_length / 2.0))
+
+
+class BoxGripper(Gripper):
+    """A gripper built from a :class:`contract.gripper.GripperDescription` without mesh:
+    the palm box from the base (``z = -base_to_centre``) along the approach, and two
+    finger boxes standing on it whose inner faces sit at ``±width/2``."""
+
+    def __init__(self, description) -> None:
+        d = description
+        _described(self, d)
+        px, py, pz = (float(v) for v in d.palm)
+        base = -float(d.base_to_centre)
+        tx, wy, fl = float(d.finger_thickness), float(d.finger_width), float(d.finger_length)
+        fz = base + pz + fl / 2.0
+        self._set_parts(_box((px, py, pz), (0.0, 0.0, base + pz / 2.0)),
+                        _box((tx, wy, fl), (tx / 2.0, 0.0, fz)),
+                        _box((tx, wy, fl), (-tx / 2.0, 0.0, fz)))
+
+
+class MeshGripper(Gripper):
+    """A gripper whose description names a mesh folder: ``palm.obj`` and ``finger.obj``
+    (the ``+x`` finger at zero opening) in the base frame with the grasp axes; the
+    ``-x`` finger is the finger turned by π about ``z``. Each part counts as its convex
+    hull in the point tests (:meth:`Gripper.collides_with_points`)."""
+
+    def __init__(self, description) -> None:
+        _described(self, description)
+        folder = Path(description.mesh)
+        shift = np.eye(4)
+        shift[2, 3] = -float(description.base_to_centre)
+        palm = trimesh.load(folder / "palm.obj", file_type="obj", force="mesh")
+        finger = trimesh.load(folder / "finger.obj", file_type="obj", force="mesh")
+        palm.apply_transform(shift)
+        left0 = finger.copy()
+        left0.apply_transform(shift)
+        right0 = finger.copy()
+        right0.apply_transform(shift @ np.diag([-1.0, -1.0, 1.0, 1.0]))
+        self._set_parts(palm, left0, right0)
+
+
+def build_gripper(description) -> Gripper:
+    """The gripper of a :class:`contract.gripper.GripperDescription`: the Panda hand for
+    ``mesh = "franka_panda"`` (its exact URDF geometry), a :class:`MeshGripper` for a
+    mesh folder, else a :class:`BoxGripper`."""
+    from contract.gripper import PANDA_MESH
+
+    if description.mesh == PANDA_MESH:
+        hand = PandaHand(description=description)
+        hand.name = description.name
+        return hand
+    if description.mesh is not None:
+        return MeshGripper(description)
+    return BoxGripper(description)

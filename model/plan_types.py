@@ -4,7 +4,7 @@ never imports torch. ``model.planner`` re-exports both."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 
@@ -19,7 +19,10 @@ class PlanItem:
     is ``+z`` and answers in the sender's. ``target (T,)`` int: the indices of the object
     to grasp when ``points`` is a scene (the rest are obstacles); ``approach``
     ``(direction (3,), max_angle_deg)``: only grasps approaching within that cone.
-    ``refine`` turns the task-conditioned refinement off when False.
+    ``refine`` turns the task-conditioned refinement off when False. ``gripper`` is the
+    name of a gripper the planner hosts, or a ``contract.gripper.GripperDescription``
+    (None: the planner's default hand, the Panda's); its geometry drives the collision
+    and width checks and ``base_transforms`` (docs/design.md §2.1).
 
     ``mode`` is a research setting: ``igsf`` (the default) is the full model, the others
     are the paper's baselines (:mod:`model.baselines`), kept for the benchmark; a robot
@@ -34,6 +37,7 @@ class PlanItem:
     up: Optional[np.ndarray] = None
     target: Optional[np.ndarray] = None
     approach: Optional[tuple] = None
+    gripper: Optional[Any] = None
 
 
 @dataclass
@@ -41,7 +45,7 @@ class PlanOutput:
     """Ranked grasps, best first, all in the frame of the input cloud.
 
     poses : (K, 7) float64, [x, y, z, qw, qx, qy, qz], grasp centres
-    base_transforms : (K, 4, 4) hand-base (ACRONYM) transforms
+    base_transforms : (K, 4, 4) transforms of the gripper's base (the Panda's: ACRONYM's)
     widths, stability, affordance, scores : (K,) float64
     contact_angles : (K,) float64, degrees between the closing axis and the observed
         surface at the contacts (``model.contacts``); ``scores`` of the ``igsf`` mode are

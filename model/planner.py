@@ -27,9 +27,9 @@ from contract.limits import MAX_GRASPS, MIN_GRASPS
 from contract.scene import SceneError, select_target, unit_vector
 
 from .baselines import BASELINES
-from .gripper import PandaHand
+from .gripper import Gripper, PandaHand, build_gripper
 from .pipeline import NetworkOutput, Prepared, Recipe
-from .pipeline.candidates import make_scene, network_candidates
+from .pipeline.candidates import make_scene, network_candidates, within_opening
 from .pipeline.feasibility import select_feasible, select_unfiltered
 from .pipeline.network import run_network
 from .pipeline.frame import SceneFrame, scene_frame
@@ -56,13 +56,17 @@ MODES = tuple(RECIPES)
 
 
 class Planner:
-    """Wraps a trained ``IGSF`` network, the ontology and the hand model."""
+    """Wraps a trained ``IGSF`` network, the ontology and the grippers it plans for.
+
+    ``hand`` is the default gripper (the Panda hand); ``grippers`` (name ->
+    ``contract.gripper.GripperDescription``, default the built-in ones) are those a
+    request may name in ``PlanItem.gripper``. Each is built on first use and kept."""
 
     def __init__(self, net, *, ontology=None, device: str = "cpu", info: Optional[dict] = None,
                  lam: float = DEFAULT_LAM, candidates_per_request: int = 32,
-                 hand: Optional[PandaHand] = None, num_queries: Optional[int] = None,
+                 hand: Optional[Gripper] = None, num_queries: Optional[int] = None,
                  antipodal_weight: float = ANTIPODAL_WEIGHT,
-                 contact_weight: float = CONTACT_WEIGHT):
+                 contact_weight: float = CONTACT_WEIGHT, grippers: Optional[dict] = None):
         from .ontology import Ontology
 
         if device == "auto":
@@ -90,6 +94,12 @@ class Planner:
         self.contact_weight = float(contact_weight)
         self.candidates_per_request = candidates_per_request
         self.hand = hand or PandaHand()
+        if grippers is None:
+            from contract.gripper import builtin_grippers
+
+            grippers = builtin_grippers()
+        self.grippers: dict = dict(grippers)
+        self._built: dict = {}
         self.num_points = int(net.cfg.encoder.num_points)
         self.has_affordance = bool(net.cfg.use_affordance)
         # Grasp-field queries per cloud (an FPS prefix of its points): the config's
@@ -152,6 +162,36 @@ class Planner:
                 "num_queries": self.num_queries,
                 "device": str(self.device), "modes": list(self.modes), "tasks": self.tasks}
 
+    def gripper_for(self, gripper) -> Gripper:
+        """The gripper geometry of ``PlanItem.gripper``: None or ``"panda"`` (the Panda
+        description unchanged) is the default hand; another name one of
+        :attr:`grippers`; a description object its own. Raises ``ValueError`` naming the
+        field for an unknown name."""
+        from contract.gripper import DEFAULT_GRIPPER, GripperDescription
+
+        if gripper is None:
+            return self.hand
+        if isinstance(gripper, str):
+            desc = self.grippers.get(gripper)
+            if desc is None:
+                raise ValueError(f"gripper: unknown gripper {gripper!r}; hosted grippers: "
+                                 f"{', '.join(sorted(self.grippers))}")
+            if gripper == DEFAULT_GRIPPER and isinstance(self.hand, PandaHand) \
+                    and desc.mesh == "franka_panda":
+                return self.hand
+        elif isinstance(gripper, GripperDescription):
+            desc = gripper
+        else:
+            raise ValueError(f"gripper: expected a gripper name or description, got "
+                             f"{type(gripper).__name__}")
+        key = desc.model_dump_json()
+        built = self._built.get(key)
+        if built is None:
+            if len(self._built) > 32:  # request-borne descriptions: keep a few
+                self._built.clear()
+            built = self._built[key] = build_gripper(desc)
+        return built
+
     # ------------------------------------------------------------------ planning
     def plan(self, points: np.ndarray, task: str, **kw) -> PlanOutput:
         """Plan for one cloud; raises ``ValueError`` for a bad cloud, task or mode."""
@@ -175,6 +215,10 @@ class Planner:
         if not MIN_GRASPS <= item.num_grasps <= MAX_GRASPS:
             return ValueError(f"num_grasps must lie in {MIN_GRASPS}..{MAX_GRASPS}, got "
                               f"{item.num_grasps}")
+        try:
+            self.gripper_for(item.gripper)
+        except ValueError as exc:
+            return exc
         try:
             if item.up is not None:
                 unit_vector(item.up, "up")
@@ -241,12 +285,15 @@ class Planner:
         # θ and A_c are measured for every candidate only when the full model ranks by
         # them; the ranking counts a term only where it was measured, so the paper's
         # ranking (and every baseline) scores without them.
-        scene = make_scene(prep, net, item.task, ontology=self.ontology, hand=self.hand,
+        hand = self.gripper_for(item.gripper)
+        scene = make_scene(prep, net, item.task, ontology=self.ontology, hand=hand,
                            up=item.up, with_normals=full and self.antipodal_weight > 0,
                            rank_contacts=full and self.contact_weight > 0, frame=frame)
         # 3. candidates
         cands = (recipe.propose(scene, item) if recipe.propose is not None
                  else network_candidates(scene, net))
+        # a grasp wider than the gripper opens is never returned
+        cands = within_opening(cands, hand.max_opening)
         # 4. ranking
         score = recipe.score or full_scorer(self.lam, self.antipodal_weight, self.contact_weight)
         ranked = rank(cands, score)

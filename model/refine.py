@@ -162,7 +162,7 @@ class Constraints:
     """
 
     def __init__(self, points: np.ndarray, hand, *, up: np.ndarray | None = None,
-                 width: float = 0.08, margin: float = 0.002, max_upward: float = 0.2,
+                 width: float | None = None, margin: float = 0.002, max_upward: float = 0.2,
                  obstacles: np.ndarray | None = None, floor: float | None = None,
                  approach: tuple[np.ndarray, float] | None = None,
                  approach_steps: tuple[float, ...] = (0.025, 0.05, 0.075, 0.1)):
@@ -170,7 +170,9 @@ class Constraints:
 
         self.points = np.asarray(points, dtype=np.float64)
         self.hand = hand
-        self.width = width
+        # The collision test opens the hand fully: its own largest opening.
+        self.width = float(getattr(hand, "max_opening", 0.08)) if width is None else width
+        self.depth = float(getattr(hand, "depth", HAND_DEPTH))
         self.margin = margin
         self.up = np.asarray(up if up is not None else (0.0, 0.0, 1.0), dtype=np.float64)
         self.up = self.up / np.linalg.norm(self.up)
@@ -219,7 +221,7 @@ class Constraints:
     def above_support(self, poses: np.ndarray) -> np.ndarray:
         z = poses[:, :3, 2]
         centre = poses[:, :3, 3]
-        base = centre - HAND_DEPTH * z
+        base = centre - self.depth * z
         not_from_below = z @ self.up <= self.max_upward
         base_above = base @ self.up >= self.floor
         ok = not_from_below & base_above

@@ -52,6 +52,25 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
                  rank_contacts=rank_contacts)
 
 
+#: Why a request has no grasps when every candidate is wider than its gripper opens.
+TOO_WIDE_REASON = ("every candidate grasp is wider than the gripper's max_opening "
+                   "({:.3f} m); the network proposes openings up to the Panda's 0.08 m")
+
+
+def within_opening(cands: Candidates, max_opening: float) -> Candidates:
+    """The candidates whose width the gripper can open to (``width <= max_opening``), in
+    order: a grasp it cannot open for is never returned. The network was trained on the
+    Panda's 0.08 m, so for a gripper that opens as far or farther this keeps every one
+    (and returns ``cands`` itself)."""
+    fits = np.asarray(cands.widths) <= max_opening + 1e-9
+    if fits.all():
+        return cands
+    kept = cands.take(np.flatnonzero(fits))
+    if len(kept) == 0 and kept.reason is None:
+        kept.reason = TOO_WIDE_REASON.format(max_opening)
+    return kept
+
+
 def network_candidates(scene: Scene, net: NetworkOutput) -> Candidates:
     """One candidate per grasp-field query: its pose (canonical quaternion), predicted
     width (the full opening without a width head) and stability, ``A(G)``, and ``θ(G)``
