@@ -137,6 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--mode", help="planner mode: igsf (default), stability_only, "
                       "affordance_only, random")
     plan.add_argument("--model", help="a hosted model (see `igsf-client models`)")
+    plan.add_argument("--gripper", metavar="NAME",
+                      help="plan for this hosted gripper (see `igsf-client grippers`; "
+                      "default panda): its collision geometry, opening and base offset")
     plan.add_argument("--json", action="store_true",
                       help="print the full response as JSON instead of a table")
     plan.add_argument("--save", type=Path, metavar="OUT.json",
@@ -162,6 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     for name, text in (("tasks", "list the tasks and their target regions"),
                        ("models", "list the hosted models"),
+                       ("grippers", "list the hosted grippers and their dimensions"),
                        ("health", "check that the service is live and ready")):
         p = sub.add_parser(name, help=text, description=text)
         if name != "health":
@@ -238,7 +242,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     result: PlanResult = _call(args, lambda c: c.plan(
         cloud.points, args.task, num_grasps=args.num_grasps, refine=not args.no_refine,
         return_affordance=full, model=args.model, mode=args.mode, up=args.up,
-        target=target,
+        target=target, gripper=args.gripper,
         approach=None if args.approach is None else (args.approach[:3], args.approach[3])))
     text = result.response.model_dump_json(indent=2)
     if args.save is not None:
@@ -310,6 +314,22 @@ def cmd_models(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_grippers(args: argparse.Namespace) -> int:
+    body = _call(args, lambda c: c.grippers())
+    if args.json:
+        print(json.dumps(body, indent=2))
+        return EXIT_OK
+    default = body.get("default")
+    for name, d in body.get("grippers", {}).items():
+        mark = " (default)" if name == default else ""
+        palm = "x".join(f"{1000 * v:.0f}" for v in d.get("palm", []))
+        print(f"{name}{mark}: opening {1000 * d['max_opening']:.1f} mm, base to centre "
+              f"{1000 * d['base_to_centre']:.1f} mm, fingers {1000 * d['finger_length']:.1f}"
+              f" x {1000 * d['finger_width']:.1f} x {1000 * d['finger_thickness']:.2f} mm, "
+              f"palm {palm} mm" + (f", mesh {d['mesh']}" if d.get("mesh") else ""))
+    return EXIT_OK
+
+
 def cmd_health(args: argparse.Namespace) -> int:
     def check(c: GraspClient):
         return c.health(), c.ready()
@@ -320,7 +340,8 @@ def cmd_health(args: argparse.Namespace) -> int:
     return EXIT_OK if ready else EXIT_NOT_READY
 
 
-_COMMANDS = {"plan": cmd_plan, "tasks": cmd_tasks, "models": cmd_models, "health": cmd_health}
+_COMMANDS = {"plan": cmd_plan, "tasks": cmd_tasks, "models": cmd_models,
+             "grippers": cmd_grippers, "health": cmd_health}
 
 
 if __name__ == "__main__":

@@ -116,10 +116,14 @@ class GrpcGraspClient:
     def plan(self, points: np.ndarray, task: str, num_grasps: int = 10, refine: bool = True,
              return_affordance: bool = True, model: Optional[str] = None,
              mode: Optional[str] = None, up: Any = None, target: Any = None,
-             approach: Any = None) -> PlanResult:
+             approach: Any = None, gripper: Optional[str] = None) -> PlanResult:
         """Plan grasps for ``points (M, 3)`` (metres, any frame) and a task; the same
         arguments (``up``, ``target``, ``approach``: ``client.http.scene_fields``) and
-        result type as ``GraspClient.plan``."""
+        result type as ``GraspClient.plan``, except that ``gripper`` is a hosted
+        gripper's name only (a description travels over HTTP)."""
+        if gripper is not None and not isinstance(gripper, str):
+            raise ValueError("gripper: over gRPC, give a hosted gripper's name (a "
+                             "description dict travels over HTTP only)")
         pts = np.asarray(points, dtype=np.float32)
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise ValueError(f"points must have shape (M, 3), got {pts.shape}")
@@ -129,7 +133,8 @@ class GrpcGraspClient:
         req = self._pb2.PlanRequest(
             points_f32=points_to_bytes(pts), task=task,
             num_grasps=int(num_grasps), refine=bool(refine),
-            return_affordance=bool(return_affordance), model=model or "", mode=mode or "")
+            return_affordance=bool(return_affordance), model=model or "", mode=mode or "",
+            gripper=gripper or "")
         self._scene(req, scene_fields(len(pts), up, target, approach))
         return PlanResult(response_from_proto(self._call(self._planner.Plan, req)))
 
@@ -189,4 +194,4 @@ def response_from_proto(msg: Any) -> GraspResponse:
                         sha256=msg.model.sha256),
         timing_ms=Timing(preprocess=t.preprocess_ms, inference=t.inference_ms,
                          refine=t.refine_ms, total=t.total_ms),
-        reason=msg.reason or None)
+        reason=msg.reason or None, gripper=msg.gripper or None)

@@ -4,7 +4,7 @@
     with GraspClient("http://127.0.0.1:8000") as c:
         result = c.plan(points, task="handover", num_grasps=5)
         result.poses          # (K, 7) float64, [x, y, z, qw, qx, qy, qz], cloud frame
-        result.base_transforms()  # (K, 4, 4) hand-base (ACRONYM) transforms
+        result.base_transforms()  # (K, 4, 4) gripper-base transforms (Panda: ACRONYM's)
 
 Clouds travel as base64 float32 by default (about 5x smaller than JSON). 503 answers
 (queue full) are retried with exponential backoff, honouring ``Retry-After``.
@@ -193,11 +193,14 @@ class GraspClient(_Base):
     def plan(self, points: np.ndarray, task: str, *, num_grasps: int = 10, refine: bool = True,
              return_affordance: bool = True, model: Optional[str] = None,
              mode: Optional[str] = None, up: Any = None, target: Any = None,
-             approach: Any = None) -> PlanResult:
+             approach: Any = None, gripper: Any = None) -> PlanResult:
         """Plan for ``points (M, 3)``; ``up``, ``target`` and ``approach`` as in
-        :func:`scene_fields` (docs/design.md §9)."""
+        :func:`scene_fields` (docs/design.md §9); ``gripper`` a hosted gripper's name
+        (:meth:`grippers`) or a description dict (``contract.gripper``), None the
+        service's default (``panda``)."""
         body = _request_body(points, task, b64=self.b64, num_grasps=num_grasps, refine=refine,
                              return_affordance=return_affordance, model=model, mode=mode,
+                             gripper=gripper,
                              **scene_fields(len(points), up, target, approach))
         resp = self._send("POST", "/v1/grasp", json=body)
         return PlanResult(GraspResponse.model_validate(resp.json()))
@@ -207,6 +210,10 @@ class GraspClient(_Base):
 
     def models(self) -> dict:
         return self._send("GET", "/v1/models").json()
+
+    def grippers(self) -> dict:
+        """``GET /v1/grippers``: the default gripper and each hosted one's dimensions."""
+        return self._send("GET", "/v1/grippers").json()
 
     def health(self) -> dict:
         return self._send("GET", "/healthz").json()
@@ -249,9 +256,11 @@ class AsyncGraspClient(_Base):
     async def plan(self, points: np.ndarray, task: str, *, num_grasps: int = 10,
                    refine: bool = True, return_affordance: bool = True,
                    model: Optional[str] = None, mode: Optional[str] = None, up: Any = None,
-                   target: Any = None, approach: Any = None) -> PlanResult:
+                   target: Any = None, approach: Any = None,
+                   gripper: Any = None) -> PlanResult:
         body = _request_body(points, task, b64=self.b64, num_grasps=num_grasps, refine=refine,
                              return_affordance=return_affordance, model=model, mode=mode,
+                             gripper=gripper,
                              **scene_fields(len(points), up, target, approach))
         resp = await self._send("POST", "/v1/grasp", json=body)
         return PlanResult(GraspResponse.model_validate(resp.json()))
@@ -261,3 +270,6 @@ class AsyncGraspClient(_Base):
 
     async def models(self) -> dict:
         return (await self._send("GET", "/v1/models")).json()
+
+    async def grippers(self) -> dict:
+        return (await self._send("GET", "/v1/grippers")).json()

@@ -30,9 +30,11 @@ from pathlib import Path
 from typing import Any, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic.json_schema import SkipJsonSchema
 
-__all__ = ["GripperDescription", "GripperFileError", "load_gripper_file", "BUILTIN_FILE",
-           "builtin_grippers", "DEFAULT_GRIPPER", "PANDA_MESH"]
+__all__ = ["BUILTIN_FILE", "DEFAULT_GRIPPER", "GripperDescription", "GripperFileError",
+           "PANDA_MESH", "RequestGripper", "builtin_grippers", "load_gripper_file",
+           "request_gripper"]
 
 #: The gripper a request without ``gripper`` gets.
 DEFAULT_GRIPPER = "panda"
@@ -134,6 +136,32 @@ class GripperDescription(BaseModel):
         """What ``GET /v1/grippers`` lists of it."""
         return self.model_dump(exclude={"mesh"} if self.mesh and self.mesh != PANDA_MESH
                                else set())
+
+
+class RequestGripper(GripperDescription):
+    """A description sent in a request (``gripper``): boxes only. A service reads no
+    file a client names, so ``mesh`` must be absent (null)."""
+
+    mesh: SkipJsonSchema[None] = Field(
+        default=None, description="Not in a request: meshes come from the server's files.")
+
+
+def request_gripper(value: Any) -> RequestGripper:
+    """``value`` (a JSON object) as a :class:`RequestGripper`; raises ``ValueError`` with
+    one line naming the description's field."""
+    if isinstance(value, dict) and value.get("mesh") is not None:
+        raise ValueError("mesh: a request cannot name a mesh (a service reads no file a "
+                         "client names); describe the gripper with boxes, or host it in "
+                         "IGSF_GRIPPERS")
+    try:
+        return RequestGripper.model_validate(value)
+    except ValidationError as exc:
+        parts = []
+        for err in exc.errors():
+            where = ".".join(str(p) for p in err["loc"])
+            msg = str(err["msg"]).removeprefix("Value error, ")
+            parts.append(f"{where}: {msg}" if where else msg)
+        raise ValueError("; ".join(parts)) from None
 
 
 class GripperFileError(ValueError):

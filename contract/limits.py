@@ -59,12 +59,15 @@ class ServerLimits:
     models : hosted model name -> the modes it offers (:func:`modes_for`)
     default_model : the model a request without ``model`` gets
     max_points : the most points a cloud may have
+    grippers : the gripper names a request may give (``GET /v1/grippers``); None: any
+        name passes the edge and the planner judges it
     """
 
     tasks: tuple[str, ...]
     models: Mapping[str, tuple[str, ...]]
     default_model: str
     max_points: int = DEFAULT_MAX_POINTS
+    grippers: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.default_model not in self.models:

@@ -22,6 +22,7 @@ from pydantic import (
 )
 from pydantic.json_schema import SkipJsonSchema
 
+from .gripper import DEFAULT_GRIPPER, RequestGripper, request_gripper
 from .limits import (
     DEFAULT_NUM_GRASPS, MAX_COORD, MAX_GRASPS, MIN_GRASPS, MIN_POINTS, MODES, ServerLimits,
 )
@@ -55,6 +56,8 @@ def _server_schema(schema: dict[str, Any], cls: type) -> None:
         return
     props["task"]["enum"] = list(limits.tasks)
     props["model"]["anyOf"][0]["enum"] = list(limits.models)
+    if limits.grippers is not None:
+        props["gripper"]["anyOf"][0]["enum"] = list(limits.grippers)
     if "points" in props:
         props["points"]["maxItems"] = limits.max_points
         props["points_b64"]["maxLength"] = limits.max_points * B64_CHARS_PER_POINT
@@ -264,6 +267,23 @@ class GraspOptions(BaseModel):
                                   "point is an obstacle. Absent: the cloud is one object.")
     approach: Optional[Approach] = Field(
         default=None, description="Only grasps approaching within this cone.")
+    gripper: str | RequestGripper = Field(
+        default=DEFAULT_GRIPPER,
+        description="The gripper to plan for: a hosted one's name (GET /v1/grippers), or "
+                    "a description of its boxes (docs/design.md §2.1). Its geometry drives "
+                    "the collision and width checks and `base_transform`; grasps wider "
+                    "than its max_opening are never returned.")
+
+    @field_validator("gripper", mode="before")
+    @classmethod
+    def _gripper(cls, v: Any) -> Any:
+        if isinstance(v, dict):
+            return request_gripper(v)
+        if isinstance(v, str) and cls._limits is not None and \
+                cls._limits.grippers is not None and v not in cls._limits.grippers:
+            raise ValueError(f"unknown gripper {v!r}; hosted grippers: "
+                             f"{', '.join(cls._limits.grippers)} (GET /v1/grippers)")
+        return v
 
     @field_validator("up")
     @classmethod
@@ -412,7 +432,8 @@ class GraspRequest(GraspOptions):
 class Grasp(BaseModel):
     pose: list[float] = Field(min_length=7, max_length=7,
                               description="[x, y, z, qw, qx, qy, qz], cloud frame, grasp centre.")
-    width: float = Field(description="Predicted opening (m), at most 0.08.")
+    width: float = Field(description="Predicted opening (m), at most 0.08 and at most "
+                                     "the gripper's max_opening.")
     stability: float = Field(description="S(G), predicted probability the grasp holds.")
     affordance: float = Field(description="A(G), task affordance between the finger pads.")
     score: float = Field(description="Ranking score S + λA − γθ (igsf mode; S + λA with γ = 0).")
@@ -423,7 +444,9 @@ class Grasp(BaseModel):
     refined: bool = Field(description="True when the refinement moved this grasp.")
     collision_free: bool = Field(description="No hand collision with the observed cloud.")
     inside: bool = Field(description="Grasp centre inside the cloud's convex hull.")
-    base_transform: list[list[float]] = Field(description="4x4 hand-base transform (ACRONYM).")
+    base_transform: list[list[float]] = Field(
+        description="4x4 transform of the gripper's base: the pose moved back by its "
+                    "base_to_centre along the approach (the Panda's 0.1034 m: ACRONYM's).")
 
 
 class AffordanceMap(BaseModel):
@@ -455,6 +478,8 @@ class Frame(BaseModel):
 
 class GraspResponse(BaseModel):
     grasps: list[Grasp] = Field(description="Sorted best first.")
+    gripper: Optional[str] = Field(default=None,
+                                   description="The name of the gripper planned for.")
     frame: Optional[Frame] = Field(default=None,
                                    description="The gravity direction the plan used.")
     affordance: Optional[AffordanceMap] = None

@@ -41,7 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         settings = Settings(**overrides)
     except ValidationError as exc:
-        print(f"igsf serve: bad setting: {exc}", file=sys.stderr)
+        from .errors import readable_errors
+
+        print(f"igsf serve: bad setting: {readable_errors(exc.errors())}", file=sys.stderr)
         return 2
     if settings.random_init is None and not Path(settings.weights).is_file():
         print(f"igsf serve: weights file {settings.weights} not found (set IGSF_WEIGHTS or "

@@ -36,6 +36,7 @@ class Planned:
 
     output : the planner's ``PlanOutput`` (numpy arrays in the cloud's frame)
     task : the task planned for
+    gripper : the name of the gripper planned for
     model : ``{"name", "version", "sha256"}`` of the model that planned
     return_affordance : whether the answer carries the per-point maps
     total_ms : time from the request's arrival at the service to the plan's end
@@ -46,6 +47,7 @@ class Planned:
     model: dict
     return_affordance: bool
     total_ms: float
+    gripper: str = "panda"
 
 
 class PlanService:
@@ -67,6 +69,8 @@ class PlanService:
             if planners is None and settings.worker_mode == "process" else None)
         self.metrics = metrics
         self.limits = limits or server_limits(settings, planners)
+        #: The hosted gripper descriptions by name (``GET /v1/grippers``).
+        self.grippers = settings.gripper_descriptions()
         self.request_model: type[GraspRequest] = GraspRequest.for_server(self.limits)
         self.options_model: type[GraspOptions] = GraspOptions.for_server(self.limits)
         self.batchers: dict[str, MicroBatcher] = {}
@@ -139,7 +143,8 @@ class PlanService:
                         target=target,
                         approach=(None if opts.approach is None else
                                   (np.asarray(opts.approach.direction, np.float64),
-                                   float(opts.approach.max_angle_deg))))
+                                   float(opts.approach.max_angle_deg))),
+                        gripper=opts.gripper)
         batcher = self.batchers[name]
         self.metrics.queue_depth.set(batcher.depth)
         try:
@@ -160,4 +165,6 @@ class PlanService:
         self.metrics.grasps.inc(len(out.poses))
         return Planned(output=out, task=opts.task, model=dict(self.planners[name].info),
                        return_affordance=opts.return_affordance,
-                       total_ms=(time.perf_counter() - t_start) * 1000.0)
+                       total_ms=(time.perf_counter() - t_start) * 1000.0,
+                       gripper=opts.gripper if isinstance(opts.gripper, str)
+                       else opts.gripper.name)

@@ -47,7 +47,7 @@ def request_from_proto(msg: igsf_pb2.PlanRequest, svc: PlanService
     (None without a target) of a proto request; raises
     ``ApiError(422)`` naming the field. Proto defaults: ``num_grasps`` 0 and unset
     ``refine`` / ``return_affordance`` mean the contract's defaults, "" model or mode
-    the server's."""
+    the server's, "" gripper the default (panda)."""
     fields = {
         "task": msg.task,
         "num_grasps": msg.num_grasps or DEFAULT_NUM_GRASPS,
@@ -61,6 +61,7 @@ def request_from_proto(msg: igsf_pb2.PlanRequest, svc: PlanService
         "approach": ({"direction": list(msg.approach.direction),
                       "max_angle_deg": msg.approach.max_angle_deg}
                      if msg.HasField("approach") else None),
+        **({"gripper": msg.gripper} if msg.gripper else {}),
     }
     try:
         opts = svc.options_model(**fields)
@@ -97,6 +98,7 @@ def response_to_proto(planned: Planned) -> igsf_pb2.PlanResponse:
     """The planner's arrays as a proto answer: grasps best first, float32 fields."""
     out = planned.output
     msg = igsf_pb2.PlanResponse(task=planned.task, reason=out.reason or "",
+                                gripper=planned.gripper,
                                 model=igsf_pb2.ModelInfo(**planned.model),
                                 frame=igsf_pb2.Frame(up=np.asarray(out.up, np.float64),
                                                      up_source=out.up_source))

@@ -52,7 +52,8 @@ def load_planners(settings: Settings) -> dict[str, Any]:
     from model.planner import Planner
     from model.weights import read_card
 
-    kw = dict(device=settings.device, ontology=settings.ontology)
+    kw = dict(device=settings.device, ontology=settings.ontology,
+              grippers=settings.gripper_descriptions())
     planners: dict[str, Any] = {}
     if settings.random_init:
         planners[settings.default_model] = Planner.random_init(settings.random_init, **kw)
@@ -94,4 +95,5 @@ def server_limits(settings: Settings, planners: dict[str, Any] | None = None) ->
         default = settings.default_model
         tasks = tuple(Ontology.load(settings.ontology).tasks)
     return ServerLimits(tasks=tasks, models=models, default_model=default,
-                        max_points=settings.max_points)
+                        max_points=settings.max_points,
+                        grippers=tuple(settings.gripper_descriptions()))

@@ -51,6 +51,7 @@ def to_response(planned) -> GraspResponse:
         points=maps[0].tolist(), task=maps[1].tolist(),
         regions={r: m.tolist() for r, m in maps[2].items()})
     frame = Frame(up=[float(x) for x in out.up], up_source=out.up_source)
-    return GraspResponse(grasps=grasps, frame=frame, affordance=aff, task=planned.task,
+    return GraspResponse(grasps=grasps, gripper=planned.gripper, frame=frame,
+                         affordance=aff, task=planned.task,
                          model=ModelInfo(**planned.model), timing_ms=timing(planned),
                          reason=out.reason)

@@ -65,6 +65,23 @@ class Settings(BaseSettings):
                     "GIL lets them plan on about one core).")
     deadline_s: float = Field(default=30.0, gt=0.0)
     ontology: Path | None = Field(default=None, description="Task ontology JSON file.")
+    grippers: Path | None = Field(
+        default=None, description="A JSON file of more gripper descriptions (a list, or "
+                                  "{\"grippers\": [...]}; docs/design.md §2.1), hosted beside "
+                                  "the built-in panda and robotiq_2f85.")
+
+    @field_validator("grippers")
+    @classmethod
+    def _gripper_file(cls, v: Path | None) -> Path | None:
+        """Read and check the file now, so that a bad one stops the service at start."""
+        if v is not None:
+            gripper_descriptions(v)
+        return v
+
+    def gripper_descriptions(self) -> dict:
+        """Every hosted gripper description by name: the built-in ones, then the
+        ``IGSF_GRIPPERS`` file's."""
+        return gripper_descriptions(self.grippers)
 
     @field_validator("api_key")
     @classmethod
@@ -82,6 +99,24 @@ class Settings(BaseSettings):
                     f"come from its weights card (\"planner\": {{\"{key}\": ...}} in the "
                     f"JSON beside the .safetensors); unset {var}")
         return self
+
+
+def gripper_descriptions(path: Path | None) -> dict:
+    """The built-in descriptions plus those of the file at ``path`` (None: none). Raises
+    ``ValueError`` naming the file, the gripper and the field; a file may not redefine a
+    built-in name."""
+    from contract.gripper import builtin_grippers, load_gripper_file
+
+    out = builtin_grippers()
+    if path is None:
+        return out
+    own = load_gripper_file(path)
+    clash = sorted(set(own) & set(out))
+    if clash:
+        raise ValueError(f"gripper file {path}: {', '.join(clash)} is a built-in gripper "
+                         "name; give yours another name")
+    out.update(own)
+    return out
 
 
 @lru_cache

@@ -41,7 +41,7 @@ class Approach(_message.Message):
     def __init__(self, direction: _Optional[_Iterable[float]] = ..., max_angle_deg: _Optional[float] = ...) -> None: ...
 
 class PlanRequest(_message.Message):
-    __slots__ = ("points_f32", "task", "num_grasps", "refine", "return_affordance", "model", "mode", "up", "target", "approach")
+    __slots__ = ("points_f32", "task", "num_grasps", "refine", "return_affordance", "model", "mode", "up", "target", "approach", "gripper")
     POINTS_F32_FIELD_NUMBER: _ClassVar[int]
     TASK_FIELD_NUMBER: _ClassVar[int]
     NUM_GRASPS_FIELD_NUMBER: _ClassVar[int]
@@ -52,6 +52,7 @@ class PlanRequest(_message.Message):
     UP_FIELD_NUMBER: _ClassVar[int]
     TARGET_FIELD_NUMBER: _ClassVar[int]
     APPROACH_FIELD_NUMBER: _ClassVar[int]
+    GRIPPER_FIELD_NUMBER: _ClassVar[int]
     points_f32: bytes
     task: str
     num_grasps: int
@@ -62,7 +63,8 @@ class PlanRequest(_message.Message):
     up: _containers.RepeatedScalarFieldContainer[float]
     target: Target
     approach: Approach
-    def __init__(self, points_f32: _Optional[bytes] = ..., task: _Optional[str] = ..., num_grasps: _Optional[int] = ..., refine: _Optional[bool] = ..., return_affordance: _Optional[bool] = ..., model: _Optional[str] = ..., mode: _Optional[str] = ..., up: _Optional[_Iterable[float]] = ..., target: _Optional[_Union[Target, _Mapping]] = ..., approach: _Optional[_Union[Approach, _Mapping]] = ...) -> None: ...
+    gripper: str
+    def __init__(self, points_f32: _Optional[bytes] = ..., task: _Optional[str] = ..., num_grasps: _Optional[int] = ..., refine: _Optional[bool] = ..., return_affordance: _Optional[bool] = ..., model: _Optional[str] = ..., mode: _Optional[str] = ..., up: _Optional[_Iterable[float]] = ..., target: _Optional[_Union[Target, _Mapping]] = ..., approach: _Optional[_Union[Approach, _Mapping]] = ..., gripper: _Optional[str] = ...) -> None: ...
 
 class Frame(_message.Message):
     __slots__ = ("up", "up_source")
@@ -119,7 +121,7 @@ class Timing(_message.Message):
     def __init__(self, preprocess_ms: _Optional[float] = ..., inference_ms: _Optional[float] = ..., refine_ms: _Optional[float] = ..., total_ms: _Optional[float] = ...) -> None: ...
 
 class PlanResponse(_message.Message):
-    __slots__ = ("grasps", "task", "model", "timing", "affordance_points_f32", "task_map_f32", "reason", "frame")
+    __slots__ = ("grasps", "task", "model", "timing", "affordance_points_f32", "task_map_f32", "reason", "frame", "gripper")
     GRASPS_FIELD_NUMBER: _ClassVar[int]
     TASK_FIELD_NUMBER: _ClassVar[int]
     MODEL_FIELD_NUMBER: _ClassVar[int]
@@ -128,6 +130,7 @@ class PlanResponse(_message.Message):
     TASK_MAP_F32_FIELD_NUMBER: _ClassVar[int]
     REASON_FIELD_NUMBER: _ClassVar[int]
     FRAME_FIELD_NUMBER: _ClassVar[int]
+    GRIPPER_FIELD_NUMBER: _ClassVar[int]
     grasps: _containers.RepeatedCompositeFieldContainer[Grasp]
     task: str
     model: ModelInfo
@@ -136,4 +139,5 @@ class PlanResponse(_message.Message):
     task_map_f32: bytes
     reason: str
     frame: Frame
-    def __init__(self, grasps: _Optional[_Iterable[_Union[Grasp, _Mapping]]] = ..., task: _Optional[str] = ..., model: _Optional[_Union[ModelInfo, _Mapping]] = ..., timing: _Optional[_Union[Timing, _Mapping]] = ..., affordance_points_f32: _Optional[bytes] = ..., task_map_f32: _Optional[bytes] = ..., reason: _Optional[str] = ..., frame: _Optional[_Union[Frame, _Mapping]] = ...) -> None: ...
+    gripper: str
+    def __init__(self, grasps: _Optional[_Iterable[_Union[Grasp, _Mapping]]] = ..., task: _Optional[str] = ..., model: _Optional[_Union[ModelInfo, _Mapping]] = ..., timing: _Optional[_Union[Timing, _Mapping]] = ..., affordance_points_f32: _Optional[bytes] = ..., task_map_f32: _Optional[bytes] = ..., reason: _Optional[str] = ..., frame: _Optional[_Union[Frame, _Mapping]] = ..., gripper: _Optional[str] = ...) -> None: ...

@@ -1,5 +1,5 @@
 """Probes and what the service hosts: ``/healthz``, ``/readyz``, ``/v1/models``,
-``/v1/tasks``, ``/metrics``."""
+``/v1/tasks``, ``/v1/grippers``, ``/metrics``."""
 from __future__ import annotations
 
 from fastapi import APIRouter, Request
@@ -42,6 +42,18 @@ async def models(svc: PlanServiceDep) -> dict:
 async def tasks(svc: PlanServiceDep) -> dict:
     """Each task's target regions, in the ontology's order of preference."""
     return {"tasks": svc.default.task_targets()}
+
+
+@router.get("/v1/grippers", summary="Hosted grippers", responses=AUTH_ERRORS)
+async def grippers(svc: PlanServiceDep) -> dict:
+    """The default gripper's name and, per hosted gripper (the built-in ones and those of
+    ``IGSF_GRIPPERS``), its dimensions in metres: max_opening, finger_length,
+    finger_width, finger_thickness, palm [x, y, z], base_to_centre, mesh and source
+    (docs/design.md §2.1)."""
+    from contract.gripper import DEFAULT_GRIPPER
+
+    return {"default": DEFAULT_GRIPPER,
+            "grippers": {n: d.summary() for n, d in svc.grippers.items()}}
 
 
 @router.get("/metrics", summary="Prometheus metrics", response_class=PlainTextResponse)
