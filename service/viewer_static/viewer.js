@@ -3,9 +3,11 @@
 //
 // Conventions (docs/design.md §2): a pose is [x, y, z, qw, qx, qy, qz], metres, scalar-first
 // quaternion, in the frame of the cloud sent; grasp frame +z = approach, +x = closing;
-// the hand base sits HAND_DEPTH behind the grasp centre along z.
+// the hand base sits HAND_DEPTH behind the grasp centre along z (another gripper's: its
+// base_to_centre, from GET /v1/grippers).
 //
-// URL query presets: example, task, mode, model, num_grasps, shown, refine=0|1, autorun=1.
+// URL query presets: example, task, mode, model, gripper, num_grasps, shown, refine=0|1,
+// autorun=1.
 "use strict";
 
 (function () {
@@ -17,7 +19,18 @@
 
   const $ = (id) => document.getElementById(id);
   const state = { cloud: null, cloudName: "", response: null, selected: 0, tasks: {},
-                  busy: false };
+                  grippers: {}, busy: false };
+  /** The outline's dimensions (m) of the gripper an answer was planned for: the Panda's
+   *  constants, or those of a description from GET /v1/grippers. */
+  function outlineDims(name) {
+    const d = state.grippers[name];
+    if (!name || name === "panda" || !d) {
+      return { depth: HAND_DEPTH, palmZ: FINGER_JOINT_Z - HAND_DEPTH, tipZ: PAD_HALF_LENGTH,
+               maxOpening: MAX_OPENING };
+    }
+    return { depth: d.base_to_centre, palmZ: d.palm[2] - d.base_to_centre,
+             tipZ: d.palm[2] + d.finger_length - d.base_to_centre, maxOpening: d.max_opening };
+  }
 
   // ------------------------------------------------------------------ geometry
   /** Rotation matrix (rows) of a scalar-first unit quaternion [w, x, y, z]. */
@@ -31,16 +44,17 @@
     ];
   }
 
-  /** The Panda outline of one grasp as polylines in the cloud frame: [[base, palm],
-   *  [left tip, left palm, right palm, right tip]], each point [x, y, z]. */
-  function gripperLines(pose, width) {
+  /** The gripper outline of one grasp as polylines in the cloud frame: [[base, palm],
+   *  [left tip, left palm, right palm, right tip]], each point [x, y, z]; ``dims`` from
+   *  outlineDims (default: the Panda's). */
+  function gripperLines(pose, width, dims) {
+    const { depth, palmZ, tipZ, maxOpening } = dims || outlineDims("panda");
     const R = quatToMatrix(pose[3], pose[4], pose[5], pose[6]);
-    const half = Math.min(Math.max(width, 0), MAX_OPENING) / 2;
+    const half = Math.min(Math.max(width, 0), maxOpening) / 2;
     const at = (gx, gy, gz) => [0, 1, 2].map(
       (i) => pose[i] + R[i][0] * gx + R[i][1] * gy + R[i][2] * gz);
-    const palmZ = FINGER_JOINT_Z - HAND_DEPTH, tipZ = PAD_HALF_LENGTH;
     return [
-      [at(0, 0, -HAND_DEPTH), at(0, 0, palmZ)],
+      [at(0, 0, -depth), at(0, 0, palmZ)],
       [at(-half, 0, tipZ), at(-half, 0, palmZ), at(half, 0, palmZ), at(half, 0, tipZ)],
     ];
   }
@@ -324,10 +338,11 @@
 
   function gripperTrace(grasps, indices, colour, width, name) {
     const xs = [], ys = [], zs = [], text = [];
+    const dims = outlineDims(state.response && state.response.gripper);
     for (const i of indices) {
       const g = grasps[i];
       const label = `#${i + 1} score ${fmt(g.score, 3)} · width ${fmt(g.width * 1000, 1)} mm`;
-      for (const line of gripperLines(g.pose, g.width)) {
+      for (const line of gripperLines(g.pose, g.width, dims)) {
         for (const p of line) { xs.push(p[0]); ys.push(p[1]); zs.push(p[2]); text.push(label); }
         xs.push(null); ys.push(null); zs.push(null); text.push(null);
       }
@@ -468,10 +483,20 @@
   }
 
   async function loadServiceInfo() {
-    const [tasks, models] = await Promise.all([
+    const [tasks, models, grippers] = await Promise.all([
       api("v1/tasks", { headers: headers(false) }),
       api("v1/models", { headers: headers(false) }),
+      api("v1/grippers", { headers: headers(false) }),
     ]);
+    state.grippers = grippers.grippers || {};
+    const gsel = $("gripper");
+    const gkeep = gsel.value;
+    gsel.innerHTML = "";
+    for (const name of Object.keys(state.grippers)) {
+      const d = state.grippers[name];
+      gsel.add(new Option(`${name} (${(d.max_opening * 1000).toFixed(0)} mm)`, name));
+    }
+    gsel.value = gkeep && state.grippers[gkeep] ? gkeep : (grippers.default || "panda");
     state.tasks = tasks.tasks;
     const sel = $("task");
     const keep = sel.value;
@@ -512,6 +537,7 @@
       mode: $("mode").value,
     };
     if ($("model").value) body.model = $("model").value;
+    if ($("gripper").value) body.gripper = $("gripper").value;
     showError("");
     state.busy = true;
     updateRunButton();
@@ -604,6 +630,7 @@
       showTaskInfo();
     }
     if (q.has("model")) $("model").value = q.get("model");
+    if (q.has("gripper")) $("gripper").value = q.get("gripper");
     if (q.has("example")) {
       $("example").value = q.get("example");
       await guarded(() => loadExample(q.get("example")));
