@@ -92,6 +92,19 @@ def build_parser() -> argparse.ArgumentParser:
         default="arm",
         help="the Panda arm (the protocol) or the floating hand (quick runs)",
     )
+    r.add_argument(
+        "--gripper",
+        default="panda",
+        help="the gripper the service plans for and the floating hand is built from: panda "
+        "(default), robotiq_2f85, or one of --gripper-file (--mode floating for any but "
+        "panda; docs/design.md §2.1)",
+    )
+    r.add_argument(
+        "--gripper-file",
+        default=None,
+        help="a JSON file of gripper descriptions (the service must host the same file: "
+        "IGSF_GRIPPERS)",
+    )
     r.add_argument("--workers", type=int, default=1, help="parallel trial processes")
     r.add_argument("--num-grasps", type=int, default=10, help="grasps asked for per trial")
     r.add_argument("--seed", type=int, default=0, help="base seed of every trial seed")
@@ -157,6 +170,8 @@ def cmd_run(args) -> int:
         )
         trial = TrialConfig(
             robot=args.mode,
+            gripper=args.gripper,
+            gripper_file=args.gripper_file,
             num_grasps=args.num_grasps,
             cloud_points=args.cloud_points,
             ontology=args.ontology,

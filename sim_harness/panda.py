@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from model.geometry import flip_about_approach
+from model.geometry import HAND_DEPTH, flip_about_approach
 from model.gripper import urdf_hand_pose
 
 from .scene import ROBOT_BASE, Scene
@@ -168,24 +168,26 @@ def _smooth(s: float) -> float:
     return s * s * (3.0 - 2.0 * s)
 
 
-def _hand_path(centre_T: np.ndarray, start: np.ndarray, n: int) -> list:
+def _hand_path(centre_T: np.ndarray, start: np.ndarray, n: int,
+               depth: float = HAND_DEPTH) -> list:
     """Hand-link poses along a straight line of the grasp centre from
-    ``centre_T + start`` to ``centre_T`` in ``n`` steps (``n + 1`` poses)."""
+    ``centre_T + start`` to ``centre_T`` in ``n`` steps (``n + 1`` poses); ``depth`` the
+    gripper's base-to-centre offset."""
     out = []
     for k in range(n + 1):
         t = np.array(centre_T, dtype=np.float64, copy=True)
         t[:3, 3] = t[:3, 3] + (1.0 - k / n) * np.asarray(start)
-        pos, q = urdf_hand_pose(t)
+        pos, q = urdf_hand_pose(t, depth)
         out.append((pos, q))
     return out
 
 
-def _lift_path(centre_T: np.ndarray, height: float, n: int) -> list:
+def _lift_path(centre_T: np.ndarray, height: float, n: int, depth: float = HAND_DEPTH) -> list:
     out = []
     for k in range(1, n + 1):
         t = np.array(centre_T, dtype=np.float64, copy=True)
         t[2, 3] += height * k / n
-        out.append(urdf_hand_pose(t))
+        out.append(urdf_hand_pose(t, depth))
     return out
 
 
@@ -196,6 +198,8 @@ class _Robot:
     cfg: ControlConfig
     body: int
     fingers: tuple[int, int]
+    #: Each finger's joint position when open (m; the Panda's 0.04).
+    finger_open: float = FINGER_OPEN
 
     def check(self, centre_T: np.ndarray, full: bool = True) -> Reach:
         """Reach of a grasp, trying its 180° twin when the grasp itself fails.
@@ -235,12 +239,12 @@ class _Robot:
     def open_fingers(self) -> None:
         p, kw = self.scene.p, self.scene.kw
         for j in self.fingers:
-            p.resetJointState(self.body, j, FINGER_OPEN, 0.0, **kw)
+            p.resetJointState(self.body, j, self.finger_open, 0.0, **kw)
             p.setJointMotorControl2(
                 self.body,
                 j,
                 p.POSITION_CONTROL,
-                targetPosition=FINGER_OPEN,
+                targetPosition=self.finger_open,
                 force=self.cfg.grip_force,
                 **kw,
             )
@@ -566,16 +570,27 @@ class PandaArm(_Robot):
 
 
 class FloatingHand(_Robot):
-    """The Panda hand alone, driven by a fixed constraint (call after ``scene.reset()``)."""
+    """The Panda hand alone, driven by a fixed constraint (call after ``scene.reset()``);
+    with a box ``description`` (``contract.gripper``, no mesh) the gripper built from it
+    instead (``model.data.physics.gripper_urdf_text``: palm + two prismatic fingers,
+    driven and closed by force the same way)."""
 
-    def __init__(self, scene: Scene, cfg: ControlConfig | None = None):
-        from model.data.physics import hand_urdf_path
+    def __init__(self, scene: Scene, cfg: ControlConfig | None = None, description=None):
+        from model.data.physics import gripper_urdf_path, hand_urdf_path
 
         p, kw = scene.p, scene.kw
         self.scene, self.cfg = scene, cfg or ControlConfig()
         self._parked = ([0.0, 0.0, 2.0], [1.0, 0.0, 0.0, 0.0])  # upside down, far above
+        panda = description is None or description.mesh == "franka_panda"
+        if not panda and description.mesh is not None:
+            raise ValueError(f"gripper {description.name!r}: the floating harness builds "
+                             "box grippers (a description without mesh) or the Panda")
+        joint_names = (("panda_finger_joint1", "panda_finger_joint2") if panda
+                       else ("finger_joint1", "finger_joint2"))
+        self.depth = HAND_DEPTH if panda else float(description.base_to_centre)
+        self.finger_open = FINGER_OPEN if panda else float(description.max_opening) / 2.0
         self.body = p.loadURDF(
-            str(hand_urdf_path()),
+            str(hand_urdf_path() if panda else gripper_urdf_path(description)),
             basePosition=self._parked[0],
             baseOrientation=self._parked[1],
             useFixedBase=False,
@@ -586,7 +601,7 @@ class FloatingHand(_Robot):
             p.getJointInfo(self.body, j, **kw)[1].decode(): j
             for j in range(p.getNumJoints(self.body, **kw))
         }
-        self.fingers = (names["panda_finger_joint1"], names["panda_finger_joint2"])
+        self.fingers = (names[joint_names[0]], names[joint_names[1]])
         for link in (-1,) + self.fingers:
             p.changeDynamics(self.body, link, lateralFriction=1.0, **kw)
         self.constraint = p.createConstraint(
@@ -627,8 +642,8 @@ class FloatingHand(_Robot):
     def _check_one(self, centre_T: np.ndarray, flipped: bool, full: bool = True) -> Reach:
         cfg = self.cfg
         z = centre_T[:3, 2]
-        approach = _hand_path(centre_T, -cfg.pregrasp * z, cfg.approach_waypoints)
-        lift = _lift_path(centre_T, cfg.lift_height, cfg.lift_waypoints)
+        approach = _hand_path(centre_T, -cfg.pregrasp * z, cfg.approach_waypoints, self.depth)
+        lift = _lift_path(centre_T, cfg.lift_height, cfg.lift_waypoints, self.depth)
         reach = Reach(
             centre_T=centre_T,
             flipped=flipped,
@@ -683,10 +698,15 @@ class FloatingHand(_Robot):
         self._follow(reach.approach[-1:] + reach.lift, seconds, on_step)
 
 
-def make_robot(kind: str, scene: Scene, cfg: ControlConfig | None = None) -> _Robot:
-    """``"arm"`` (the default of the protocol) or ``"floating"``."""
+def make_robot(kind: str, scene: Scene, cfg: ControlConfig | None = None,
+               gripper=None) -> _Robot:
+    """``"arm"`` (the default of the protocol) or ``"floating"``; ``gripper`` a
+    ``contract.gripper.GripperDescription`` for the floating hand (None: the Panda's)."""
     if kind == "arm":
+        if gripper is not None and gripper.mesh != "franka_panda":
+            raise ValueError(f"gripper {gripper.name!r}: the arm carries the Panda hand; "
+                             "another gripper runs with the floating hand (--mode floating)")
         return PandaArm(scene, cfg)
     if kind == "floating":
-        return FloatingHand(scene, cfg)
+        return FloatingHand(scene, cfg, gripper)
     raise ValueError(f"unknown robot mode {kind!r}; use 'arm' or 'floating'")

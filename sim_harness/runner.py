@@ -109,6 +109,7 @@ def make_specs(cfg: RunConfig) -> list[TrialSpec]:
                         m.refine,
                         cfg.trial.robot,
                         cfg.run_name,
+                        gripper=cfg.trial.gripper,
                     )
                 )
     return specs
@@ -283,7 +284,9 @@ def run(cfg: RunConfig) -> dict:
             bar.close()
     wall = time.perf_counter() - t0
     summary = {
-        "run": run_name(cfg.run_name or cfg.method.name, cfg.trial.robot),
+        "run": run_name(cfg.run_name or cfg.method.name,
+                        cfg.trial.robot if cfg.trial.gripper == "panda"
+                        else f"{cfg.trial.robot}:{cfg.trial.gripper}"),
         "method": cfg.method.name,
         "robot": cfg.trial.robot,
         "workers": cfg.workers,

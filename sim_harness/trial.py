@@ -63,14 +63,23 @@ class TrialSpec:
     #: The name the trials report under instead of the method's (``--run-name``), for
     #: runs of one method against services with different settings.
     label: Optional[str] = None
+    #: The gripper the service plans for and the floating hand is built from
+    #: (``TrialConfig.gripper``).
+    gripper: str = "panda"
+
+    @property
+    def robot_tag(self) -> str:
+        """The robot, with the gripper when it is not the Panda: ``floating:robotiq_2f85``."""
+        return self.robot if self.gripper == "panda" else f"{self.robot}:{self.gripper}"
 
     @property
     def run(self) -> str:
-        return run_name(self.label or self.method, self.robot)
+        return run_name(self.label or self.method, self.robot_tag)
 
     @property
     def key(self) -> str:
-        return trial_key(self.label or self.method, self.object, self.task, self.index, self.robot)
+        return trial_key(self.label or self.method, self.object, self.task, self.index,
+                         self.robot_tag)
 
 
 def run_name(method: str, robot: str = "arm") -> str:
@@ -100,14 +109,36 @@ class TrialConfig:
     #: Points of the cloud saved per trial under ``clouds/`` (0 = none).
     cloud_points: int = 2048
     ontology: Optional[str] = None
+    #: The gripper (a built-in description's name, or one of ``gripper_file``): the
+    #: service plans for it and the floating hand is built from it; the arm carries the
+    #: Panda hand only.
+    gripper: str = "panda"
+    gripper_file: Optional[str] = None
 
     def __post_init__(self) -> None:
         if self.robot not in ("arm", "floating"):
             raise ValueError(f"TrialConfig.robot must be 'arm' or 'floating', got {self.robot!r}")
+        desc = self.gripper_description()
+        if self.robot == "arm" and desc.mesh != "franka_panda":
+            raise ValueError(f"gripper {self.gripper!r}: the arm carries the Panda hand; "
+                             "run another gripper with the floating hand (--mode floating)")
         if not 1 <= self.num_grasps <= 100:
             raise ValueError(f"TrialConfig.num_grasps must lie in 1..100, got {self.num_grasps}")
         if self.cloud_points < 0:
             raise ValueError(f"TrialConfig.cloud_points must be >= 0, got {self.cloud_points}")
+
+    def gripper_description(self):
+        """The ``contract.gripper.GripperDescription`` of :attr:`gripper`; ValueError
+        naming the known ones for an unknown name."""
+        from contract.gripper import builtin_grippers, load_gripper_file
+
+        known = builtin_grippers()
+        if self.gripper_file is not None:
+            known.update(load_gripper_file(self.gripper_file))
+        if self.gripper not in known:
+            raise ValueError(f"unknown gripper {self.gripper!r}; known grippers: "
+                             f"{', '.join(known)}")
+        return known[self.gripper]
 
 
 @dataclass
@@ -147,6 +178,7 @@ class ServicePlanner:
                 return_affordance=False,
                 model=spec.model,
                 mode=spec.mode,
+                gripper=None if spec.gripper == "panda" else spec.gripper,
             )
         except GraspServiceError as e:
             if 400 <= e.status < 500 and e.status not in (401, 404):
@@ -208,11 +240,14 @@ class TrialRunner:
         self.robot = None
 
     def _hand(self):
-        """The Panda hand's collision meshes (for the paper-definition TA), made once."""
+        """The gripper's collision geometry (for the paper-definition TA), made once: the
+        Panda hand's meshes, or the boxes of the trial's gripper."""
         if getattr(self, "_panda_hand", None) is None:
-            from model.gripper import PandaHand
+            from model.gripper import PandaHand, build_gripper
 
-            self._panda_hand = PandaHand()
+            desc = self.cfg.gripper_description()
+            self._panda_hand = (PandaHand() if desc.mesh == "franka_panda"
+                                else build_gripper(desc))
         return self._panda_hand
 
     def close(self) -> None:
@@ -234,7 +269,9 @@ class TrialRunner:
         """Fresh world, robot parked, object placed at a random pose and settled."""
         sc = self.cfg.scene
         self.scene.reset()
-        self.robot = make_robot(self.cfg.robot, self.scene, self.cfg.control)
+        desc = self.cfg.gripper_description()
+        self.robot = make_robot(self.cfg.robot, self.scene, self.cfg.control,
+                                None if desc.mesh == "franka_panda" else desc)
         x = rng.uniform(*sc.object_x)
         y = rng.uniform(*sc.object_y)
         yaw = rng.uniform(-np.pi, np.pi)
@@ -309,6 +346,7 @@ class TrialRunner:
             "mode": spec.mode,
             "refine": spec.refine,
             "robot": self.cfg.robot,
+            "gripper": self.cfg.gripper,
             "object": hobj.name,
             "category": hobj.category,
             "object_folder": str(spec.object_folder),

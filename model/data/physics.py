@@ -175,6 +175,73 @@ def hand_urdf_text(mesh_dir: str | Path | None = None, finger_effort: float = 70
     )
 
 
+def gripper_urdf_text(description, finger_effort: float = 70.0) -> str:
+    """A floating gripper built from a box description (``contract.gripper``): the palm
+    box as the base link ``gripper_base`` and two prismatic finger boxes, in the Panda
+    hand link's axes so that :func:`model.gripper.urdf_hand_pose` (with the description's
+    ``base_to_centre``) places it: the fingers slide along the link's ``±y`` (the grasp's
+    ``±x``), joint ``finger_joint1`` (``+y``) and ``finger_joint2`` (``-y``), limits
+    ``0..max_opening/2``, each joint's value the distance of its finger's inner face
+    from the approach axis. Every inertial origin at its link frame (docs/design.md
+    §10); contact settings as the Panda hand's."""
+    d = description
+    px, py, pz = (float(v) for v in d.palm)
+    tx, wy, fl = float(d.finger_thickness), float(d.finger_width), float(d.finger_length)
+    half = float(d.max_opening) / 2.0
+    contact = (
+        '<contact><friction_anchor/><stiffness value="30000.0"/><damping value="1000.0"/>'
+        '<spinning_friction value="0.1"/><lateral_friction value="1.0"/></contact>'
+    )
+
+    def finger_link(name: str, side: float) -> str:
+        return (
+            f'<link name="{name}">{contact}'
+            '<inertial><origin xyz="0 0 0"/><mass value="0.05"/>'
+            '<inertia ixx="2e-5" ixy="0" ixz="0" iyy="2e-5" iyz="0" izz="1e-5"/></inertial>'
+            f'<collision><origin xyz="0 {side * tx / 2.0} {fl / 2.0}"/>'
+            f'<geometry><box size="{wy} {tx} {fl}"/></geometry></collision></link>'
+        )
+
+    def joint(name: str, child: str, axis: str) -> str:
+        return (
+            f'<joint name="{name}" type="prismatic"><parent link="gripper_base"/>'
+            f'<child link="{child}"/><origin rpy="0 0 0" xyz="0 0 {pz}"/>'
+            f'<axis xyz="{axis}"/><limit effort="{finger_effort}" lower="0.0" '
+            f'upper="{half}" velocity="0.2"/></joint>'
+        )
+
+    # hand-link axes: x_hand = -y_grasp, y_hand = x_grasp, so the palm's grasp x/y swap
+    return (
+        f'<?xml version="1.0"?><robot name="{d.name}_floating">'
+        f'<link name="gripper_base">{contact}'
+        '<inertial><origin xyz="0 0 0"/><mass value="0.8"/>'
+        '<inertia ixx="3e-3" ixy="0" ixz="0" iyy="3e-3" iyz="0" izz="3e-3"/></inertial>'
+        f'<collision><origin xyz="0 0 {pz / 2.0}"/>'
+        f'<geometry><box size="{py} {px} {pz}"/></geometry></collision></link>'
+        + finger_link("finger_left", 1.0)
+        + finger_link("finger_right", -1.0)
+        + joint("finger_joint1", "finger_left", "0 1 0")
+        + joint("finger_joint2", "finger_right", "0 -1 0")
+        + "</robot>"
+    )
+
+
+_GRIPPER_URDFS: dict[str, Path] = {}
+
+
+def gripper_urdf_path(description) -> Path:
+    """:func:`gripper_urdf_text` of ``description``, written once per process and
+    description into a temporary folder."""
+    key = description.model_dump_json()
+    path = _GRIPPER_URDFS.get(key)
+    if path is None or not path.is_file():
+        folder = Path(tempfile.mkdtemp(prefix="igsf_gripper_"))
+        path = folder / f"{description.name}_floating.urdf"
+        path.write_text(gripper_urdf_text(description))
+        _GRIPPER_URDFS[key] = path
+    return path
+
+
 _HAND_URDF: Path | None = None
 
 
