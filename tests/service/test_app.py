@@ -222,3 +222,76 @@ def test_a_planner_failure_is_json_with_a_reason(settings, planner, mug_cloud, e
         assert c.get("/readyz").status_code == 200  # one failed request, service still up
     if status == 500:
         assert "planning failed" in caplog.text
+
+
+# ------------------------------------------------------------------ grippers
+def test_grippers_are_listed_with_their_dimensions(client):
+    r = client.get("/v1/grippers")
+    assert r.status_code == 200
+    body = r.json()
+    assert body["default"] == "panda"
+    g = body["grippers"]["robotiq_2f85"]
+    assert g["max_opening"] == 0.085 and g["base_to_centre"] == 0.13 and len(g["palm"]) == 3
+    assert body["grippers"]["panda"]["base_to_centre"] == 0.1034
+
+
+def test_a_gripper_by_name_drives_base_transform(client, mug_cloud):
+    r = client.post("/v1/grasp", json=body(mug_cloud, num_grasps=3, gripper="robotiq_2f85",
+                                            return_affordance=False))
+    assert r.status_code == 200, r.text
+    res = GraspResponse.model_validate(r.json())
+    assert res.gripper == "robotiq_2f85"
+    for g in res.grasps:
+        t = np.asarray(g.base_transform)
+        np.testing.assert_allclose(t[:3, 3], np.asarray(g.pose[:3]) - 0.13 * t[:3, 2], atol=1e-5)
+    r = client.post("/v1/grasp", json=body(mug_cloud, num_grasps=3, return_affordance=False))
+    assert r.json()["gripper"] == "panda"
+
+
+@pytest.mark.parametrize("gripper, fragment", [
+    ("nope", "gripper: unknown gripper 'nope'; hosted grippers: panda, robotiq_2f85"),
+    ({"name": "g", "max_opening": 0.05, "finger_length": 0.04, "finger_width": -0.02,
+      "finger_thickness": 0.01, "palm": [0.1, 0.05, 0.03], "base_to_centre": 0.06},
+     "gripper: finger_width: Input should be greater than 0"),
+    ({"name": "g", "max_opening": 0.05, "finger_length": 0.04, "finger_width": 0.02,
+      "finger_thickness": 0.01, "palm": [0.1, 0.05, 0.0], "base_to_centre": 0.06},
+     "gripper: palm: every palm edge must be a finite size"),
+])
+def test_a_bad_gripper_is_422_naming_the_field(client, mug_cloud, gripper, fragment):
+    r = client.post("/v1/grasp", json=body(mug_cloud, gripper=gripper))
+    assert r.status_code == 422
+    assert fragment in r.json()["detail"]
+
+
+def test_an_inline_box_gripper_is_planned_for(client, mug_cloud):
+    desc = {"name": "narrow", "max_opening": 0.03, "finger_length": 0.04,
+            "finger_width": 0.02, "finger_thickness": 0.01, "palm": [0.06, 0.04, 0.03],
+            "base_to_centre": 0.05}
+    r = client.post("/v1/grasp", json=body(mug_cloud, gripper=desc, mode="random",
+                                            num_grasps=4, return_affordance=False))
+    assert r.status_code == 200, r.text
+    res = r.json()
+    assert res["gripper"] == "narrow"
+    assert all(g["width"] <= 0.03 for g in res["grasps"])
+
+
+def test_igsf_grippers_file(tmp_path, settings, planner):
+    from service.settings import Settings
+
+    good = tmp_path / "mine.json"
+    good.write_text('[{"name": "mine", "max_opening": 0.05, "finger_length": 0.04, '
+                    '"finger_width": 0.02, "finger_thickness": 0.01, '
+                    '"palm": [0.1, 0.05, 0.03], "base_to_centre": 0.06}]')
+    s = settings.model_copy(update={"grippers": good})
+    with TestClient(create_app(s, planners={"igsf": planner})) as c:
+        assert "mine" in c.get("/v1/grippers").json()["grippers"]
+    bad = tmp_path / "bad.json"
+    bad.write_text('[{"name": "bad", "max_opening": -0.05, "finger_length": 0.04, '
+                   '"finger_width": 0.02, "finger_thickness": 0.01, '
+                   '"palm": [0.1, 0.05, 0.03], "base_to_centre": 0.06}]')
+    with pytest.raises(ValueError, match=r"gripper 'bad': max_opening: Input should be greater"):
+        Settings(random_init="compact", grippers=bad)
+    clash = tmp_path / "clash.json"
+    clash.write_text(good.read_text().replace('"mine"', '"panda"'))
+    with pytest.raises(ValueError, match="built-in gripper name"):
+        Settings(random_init="compact", grippers=clash)
