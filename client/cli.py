@@ -286,6 +286,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if args.json and args.format not in (None, "json"):
         raise _Fail(f"--json and --format {args.format} disagree; give one",
                     EXIT_BAD_INPUT)
+    if args.gripper not in (None, "panda") and (fmt in ("ros", "ros-json")
+                                                or args.mcap_out is not None):
+        raise _Fail(f"--format ros and --mcap-out describe the Panda hand's links and "
+                    f"outline; for --gripper {args.gripper} use --format json (each grasp's "
+                    f"base_transform is that gripper's)", EXIT_BAD_INPUT)
     cloud = _load(args)
     note = f"read {len(cloud.points)} points from {args.cloud} ({cloud.format})"
     if cloud.dropped:

@@ -479,7 +479,11 @@ def test_bad_inputs_give_one_line(offline_cli, tmp_path):
     np.save(npy, pts[np.isfinite(pts).all(1)])
     for argv, text in (([junk], "cannot open as a recording"),
                        ([tmp_path / "missing.mcap"], "no such file"),
-                       ([npy, "--topic", "/points"], "--topic only apply to recordings")):
+                       ([npy, "--topic", "/points"], "--topic only apply to recordings"),
+                       ([npy, "--gripper", "robotiq_2f85", "--format", "ros"],
+                        "describe the Panda hand's links"),
+                       ([npy, "--gripper", "robotiq_2f85", "--mcap-out", tmp_path / "o.mcap"],
+                        "use --format json")):
         code, out, err = offline_cli("plan", *argv, "--task", "pour")
         assert code == cli.EXIT_BAD_INPUT and err.count("\n") == 1, err
         assert text in err and "Traceback" not in err, err
