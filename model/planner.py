@@ -34,7 +34,14 @@ from .pipeline.feasibility import select_feasible, select_unfiltered
 from .pipeline.network import run_network
 from .pipeline.frame import SceneFrame, scene_frame
 from .pipeline.preprocess import degenerate_reason, prepare
-from .pipeline.ranking import ANTIPODAL_WEIGHT, CONTACT_WEIGHT, DEFAULT_LAM, full_scorer, rank
+from .pipeline.ranking import (
+    ANTIPODAL_WEIGHT,
+    CONTACT_HEAD_WEIGHT,
+    CONTACT_WEIGHT,
+    DEFAULT_LAM,
+    full_scorer,
+    rank,
+)
 from .pipeline.refinement import refine_and_check
 from .pipeline.response import to_output
 from .plan_types import PlanItem, PlanOutput, empty_output
@@ -66,7 +73,9 @@ class Planner:
                  lam: float = DEFAULT_LAM, candidates_per_request: int = 32,
                  hand: Optional[Gripper] = None, num_queries: Optional[int] = None,
                  antipodal_weight: float = ANTIPODAL_WEIGHT,
-                 contact_weight: float = CONTACT_WEIGHT, grippers: Optional[dict] = None):
+                 contact_weight: float = CONTACT_WEIGHT,
+                 contact_head_weight: float = CONTACT_HEAD_WEIGHT,
+                 grippers: Optional[dict] = None):
         from .ontology import Ontology
 
         if device == "auto":
@@ -92,6 +101,15 @@ class Planner:
                              f"S + lam*A + mu*A_c) must be a finite number >= 0, got "
                              f"{contact_weight}")
         self.contact_weight = float(contact_weight)
+        if not (np.isfinite(contact_head_weight) and contact_head_weight >= 0):
+            raise ValueError(f"contact_head_weight (the weight of the contact stream's P_c "
+                             f"in the ranking) must be a finite number >= 0, got "
+                             f"{contact_head_weight}")
+        if contact_head_weight > 0 and net.grasp_field.contact is None:
+            raise ValueError(f"contact_head_weight {contact_head_weight} needs a network "
+                             f"with the contact stream (a -contact config); "
+                             f"{getattr(net.cfg, 'variant', 'this network')!r} has none")
+        self.contact_head_weight = float(contact_head_weight)
         self.candidates_per_request = candidates_per_request
         self.hand = hand or PandaHand()
         if grippers is None:
@@ -262,7 +280,8 @@ class Planner:
         # 2. network
         t0 = time.perf_counter()
         nets = run_network(self.net, prepared, device=self.device,
-                           num_queries=self.num_queries)
+                           num_queries=self.num_queries,
+                           with_contacts=self.contact_head_weight > 0)
         t_inf = (time.perf_counter() - t0) * 1000.0 / len(live)
         # 3.-7. per cloud
         for prep, net, frame, i in zip(prepared, nets, frames, live, strict=True):
@@ -282,20 +301,23 @@ class Planner:
         must be valid."""
         recipe = RECIPES[item.mode]
         full = recipe is FULL
-        # θ and A_c are measured for every candidate only when the full model ranks by
-        # them; the ranking counts a term only where it was measured, so the paper's
+        # θ, A_c and P_c are measured for every candidate only when the full model ranks
+        # by them; the ranking counts a term only where it was measured, so the paper's
         # ranking (and every baseline) scores without them.
         hand = self.gripper_for(item.gripper)
         scene = make_scene(prep, net, item.task, ontology=self.ontology, hand=hand,
                            up=item.up, with_normals=full and self.antipodal_weight > 0,
-                           rank_contacts=full and self.contact_weight > 0, frame=frame)
+                           rank_contacts=full and self.contact_weight > 0,
+                           rank_contact_stream=full and self.contact_head_weight > 0,
+                           frame=frame)
         # 3. candidates
         cands = (recipe.propose(scene, item) if recipe.propose is not None
                  else network_candidates(scene, net))
         # a grasp wider than the gripper opens is never returned
         cands = within_opening(cands, hand.max_opening)
         # 4. ranking
-        score = recipe.score or full_scorer(self.lam, self.antipodal_weight, self.contact_weight)
+        score = recipe.score or full_scorer(self.lam, self.antipodal_weight, self.contact_weight,
+                                            self.contact_head_weight)
         ranked = rank(cands, score)
         if not recipe.feasible_only:  # a baseline reported as drawn: flags, no filter
             return to_output(select_unfiltered(ranked, scene, item.num_grasps), scene, item)

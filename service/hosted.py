@@ -21,7 +21,8 @@ from contract.limits import ServerLimits, modes_for
 from .settings import Settings
 
 #: The keys of a card's "planner" section: arguments of ``model.planner.Planner``.
-PLANNER_SETTINGS = ("lam", "antipodal_weight", "contact_weight", "num_queries")
+PLANNER_SETTINGS = ("lam", "antipodal_weight", "contact_weight", "contact_head_weight",
+                    "num_queries")
 
 
 def planner_settings(card: dict) -> dict[str, Any]:

@@ -26,10 +26,13 @@ def task_map(ontology, probs: Optional[np.ndarray], task: str) -> Optional[np.nd
 
 def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, hand,
                up: Optional[np.ndarray] = None, with_normals: bool = False,
-               rank_contacts: bool = False, frame: Optional[SceneFrame] = None) -> Scene:
+               rank_contacts: bool = False, rank_contact_stream: bool = False,
+               frame: Optional[SceneFrame] = None) -> Scene:
     """The scene of one cloud; ``with_normals`` estimates its surface normals (for a
     ranking that weighs the contact angle), ``rank_contacts`` gives every candidate its
-    contact affordance (for a ranking that weighs it). With a rotated ``frame``
+    contact affordance and ``rank_contact_stream`` its ``P_c`` (the contact stream's
+    probability that both fingers touch the task's targets; needs
+    ``net.contact_logits``), for a ranking that weighs them. With a rotated ``frame``
     (:func:`model.pipeline.frame.scene_frame`) ``up`` is ignored: the frame's is ``+z``,
     and its obstacles, support height and approach cone enter the constraints."""
     from ..contacts import estimate_normals
@@ -45,7 +48,14 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
             approach=frame.approach)
     else:
         constraints = Constraints(pts, hand, up=up)
+    p_c = None
+    if rank_contact_stream:
+        if net.contact_logits is None:
+            raise ValueError("ranking by the contact stream needs a network with one")
+        p_c = _contact_probability(net.contact_logits,
+                                   _targets(ontology, net.region_probs, task))
     return Scene(points=pts, centroid=prepared.centroid, task=task, task_map=tmap,
+                 contact_probability_of=p_c,
                  region_probs=net.region_probs, refine_params=ontology.refine_params(task),
                  constraints=constraints, frame=frame,
                  normals=estimate_normals(pts) if with_normals else None,
@@ -71,6 +81,23 @@ def within_opening(cands: Candidates, max_opening: float) -> Candidates:
     return kept
 
 
+def _targets(ontology, probs: Optional[np.ndarray], task: str) -> tuple[str, ...]:
+    """The task's target regions on this object, as :func:`task_map` counts them."""
+    if probs is None:
+        return ontology.targets(task)
+    return ontology.select_targets(task, ontology.present_regions(probs))
+
+
+def _contact_probability(logits_of, targets: tuple[str, ...]):
+    from ..grasp_field import contact_target_probability
+
+    def p_c(poses: np.ndarray, widths: np.ndarray) -> np.ndarray:
+        return np.asarray(contact_target_probability(logits_of(poses, widths), targets),
+                          dtype=np.float64)
+
+    return p_c
+
+
 def network_candidates(scene: Scene, net: NetworkOutput) -> Candidates:
     """One candidate per grasp-field query: its pose (canonical quaternion), predicted
     width (the full opening without a width head) and stability, ``A(G)``, and ``θ(G)``
@@ -85,4 +112,7 @@ def network_candidates(scene: Scene, net: NetworkOutput) -> Candidates:
                       contact_angles=(scene.contact_angles(poses)
                                       if scene.normals is not None else None),
                       contact_affordance=(scene.contact_affordance(poses)
-                                          if scene.rank_contacts else None))
+                                          if scene.rank_contacts else None),
+                      contact_probability=(scene.contact_probability_of(poses, w)
+                                           if scene.contact_probability_of is not None
+                                           else None))

@@ -1,9 +1,11 @@
 """Stage 4, ranking: one score per candidate, and the candidates best first.
 
-The full model's score is :func:`ranking_score`, ``S(G) + λ·A(G) + μ·A_c(G) − γ·θ(G)``:
-paper eq. 5, the contact affordance ``A_c`` (the task affordance where each finger pad
-touches first, the worse of the two, so that a grasp straddling the target region and
-another scores low) and the antipodal term θ, both of :mod:`model.contacts`. The
+The full model's score is :func:`ranking_score`,
+``S(G) + λ·A(G) + μ·A_c(G) + ν·P_c(G) − γ·θ(G)``: paper eq. 5, the contact affordance
+``A_c`` (the task affordance where each finger pad touches first, the worse of the two,
+so that a grasp straddling the target region and another scores low) and the antipodal
+term θ, both of :mod:`model.contacts`, and ``P_c``, the learned contact stream's
+probability that both fingers touch the task's target regions. The
 refinement stage scores the grasps it moves again with the same function, after it has
 measured their ``A(G)`` (and ``θ(G)``, ``A_c(G)``) anew, so every term here must be a
 function of the :class:`Candidates` record.
@@ -34,22 +36,31 @@ ANTIPODAL_WEIGHT = 0.0
 Scorer = Callable[[Candidates], np.ndarray]
 
 
-def ranking_score(c: Candidates, *, lam: float, gamma: float, mu: float = 0.0) -> np.ndarray:
-    """``S + λ·A + μ·A_c − γ·θ`` of each candidate ``(K,)``, float64. ``A_c`` and ``θ``
-    count only when the candidates carry them (the planner measures them only for
-    ``μ > 0`` and ``γ > 0``)."""
+#: ν, the weight of ``P_c`` (the contact stream's probability that both fingers touch
+#: the task's target regions, :func:`model.grasp_field.contact_target_probability`);
+#: 0 here, set per card (``planner.contact_head_weight``) for weights with the stream.
+CONTACT_HEAD_WEIGHT = 0.0
+
+
+def ranking_score(c: Candidates, *, lam: float, gamma: float, mu: float = 0.0,
+                  nu: float = 0.0) -> np.ndarray:
+    """``S + λ·A + μ·A_c + ν·P_c − γ·θ`` of each candidate ``(K,)``, float64. ``A_c``,
+    ``P_c`` and ``θ`` count only when the candidates carry them (the planner measures
+    them only for ``μ > 0``, ``ν > 0`` and ``γ > 0``)."""
     score = c.stability + lam * c.affordance
     if c.contact_affordance is not None:
         score = score + mu * c.contact_affordance
+    if c.contact_probability is not None:
+        score = score + nu * c.contact_probability
     if c.contact_angles is not None:
         score = score - gamma * c.contact_angles
     return score
 
 
-def full_scorer(lam: float, gamma: float, mu: float = 0.0) -> Scorer:
-    """The full model's scorer with weights ``λ``, ``γ`` and ``μ``."""
+def full_scorer(lam: float, gamma: float, mu: float = 0.0, nu: float = 0.0) -> Scorer:
+    """The full model's scorer with weights ``λ``, ``γ``, ``μ`` and ``ν``."""
     def score(c: Candidates) -> np.ndarray:
-        return ranking_score(c, lam=lam, gamma=gamma, mu=mu)
+        return ranking_score(c, lam=lam, gamma=gamma, mu=mu, nu=nu)
 
     return score
 

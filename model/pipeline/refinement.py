@@ -70,7 +70,8 @@ def _refine_chunk(cands: Candidates, scene: Scene, params: RefineParams, region:
                region=region)
     moved = r.refined
     aff, theta, ac = cands.affordance, cands.contact_angles, cands.contact_affordance
-    if moved.any():  # only the moved grasps have a new A(G) (and θ, A_c, if ranked)
+    pc = cands.contact_probability
+    if moved.any():  # only the moved grasps have a new A(G) (and θ, A_c, P_c, if ranked)
         aff = aff.copy()
         aff[moved] = scene.affordance(r.poses[moved], w[moved])
         if theta is not None:
@@ -79,8 +80,11 @@ def _refine_chunk(cands: Candidates, scene: Scene, params: RefineParams, region:
         if ac is not None:
             ac = ac.copy()
             ac[moved] = scene.contact_affordance(r.poses[moved])
+        if pc is not None:
+            pc = pc.copy()
+            pc[moved] = scene.contact_probability_of(r.poses[moved], w[moved])
     out = replace(cands, poses=r.poses, affordance=aff, contact_angles=theta,
-                  contact_affordance=ac)
+                  contact_affordance=ac, contact_probability=pc)
     out = replace(out, scores=score(out))
     return Checked(out, moved, r.collision_free, r.inside, r.above_support)
 

@@ -38,6 +38,10 @@ class NetworkOutput:
     stability: np.ndarray               # (Q,) S(G) in [0, 1] (sigmoid of the logits)
     widths: Optional[np.ndarray]        # (Q,) predicted opening, or None (no width head)
     region_probs: Optional[np.ndarray]  # (N, R) P(region | point), or None (no affordance)
+    #: The contact stream on this cloud, when asked for and the network has one:
+    #: ``(poses (K, 4, 4), widths (K,)) -> logits (K, 2, R + 1)`` of where each finger
+    #: of each grasp will touch.
+    contact_logits: Optional[Callable[[np.ndarray, np.ndarray], np.ndarray]] = None
 
 
 @dataclass
@@ -63,6 +67,9 @@ class Scene:
     #: Whether the ranking weighs the contact affordance ``A_c`` (then every candidate
     #: gets one, and a refined one gets it again).
     rank_contacts: bool = False
+    #: ``P_c``, the contact stream's probability that both fingers touch the task's
+    #: target regions: ``(poses (K, 4, 4), widths (K,)) -> (K,)``, when it is ranked.
+    contact_probability_of: Optional[Callable[[np.ndarray, np.ndarray], np.ndarray]] = None
     #: The request's frame and scene (:mod:`model.pipeline.frame`); with a rotation,
     #: ``points`` are in its gravity frame and the response maps the answer back.
     frame: Optional[Any] = None  # a model.pipeline.frame.SceneFrame
@@ -119,6 +126,7 @@ class Candidates:
     tier: Optional[np.ndarray] = None            # (K,) int
     reason: Optional[str] = None
     contact_affordance: Optional[np.ndarray] = None  # (K,) A_c(G), when it is ranked
+    contact_probability: Optional[np.ndarray] = None  # (K,) P_c(G), when it is ranked
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -132,7 +140,8 @@ class Candidates:
                        stability=self.stability[idx], affordance=self.affordance[idx],
                        contact_angles=pick(self.contact_angles), scores=pick(self.scores),
                        tier=pick(self.tier),
-                       contact_affordance=pick(self.contact_affordance))
+                       contact_affordance=pick(self.contact_affordance),
+                       contact_probability=pick(self.contact_probability))
 
     @staticmethod
     def empty() -> "Candidates":
@@ -172,7 +181,7 @@ class Checked:
         cands = Candidates(np.concatenate([c.poses for c in cs]), cat("widths"),
                            cat("stability"), cat("affordance"), cat("contact_angles"),
                            cat("scores"), cat("tier"), cs[0].reason,
-                           cat("contact_affordance"))
+                           cat("contact_affordance"), cat("contact_probability"))
         return Checked(cands, *(np.concatenate([getattr(p, f) for p in parts])
                                 for f in ("refined", "collision_free", "inside",
                                           "above_support")), reason=reason)

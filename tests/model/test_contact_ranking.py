@@ -88,3 +88,65 @@ def test_the_contact_weight_must_be_finite_and_not_negative():
     for bad in (-0.5, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="contact_weight"):
             Planner(net, contact_weight=bad)
+
+
+def _contact_planner(weight, seed=0):
+    import torch
+
+    from model.config import get_config
+    from model.igsf import IGSF
+
+    torch.manual_seed(seed)
+    return Planner(IGSF(get_config("compact-contact")), contact_head_weight=weight)
+
+
+def test_the_contact_stream_term_is_measured_for_every_candidate_and_ranks(cloud):
+    """With ν > 0 every candidate and every refined grasp carries P_c, the stream's
+    probability for exactly the poses ranked; ν changes the order, ν = 0 leaves it."""
+    from model.grasp_field import contact_target_probability
+    from model.pipeline.candidates import make_scene, network_candidates
+    from model.pipeline.network import run_network
+    from model.pipeline.preprocess import prepare
+
+    pl = _contact_planner(5.0)
+    prep = prepare(np.asarray(cloud, np.float32), pl.num_points, 0.0)
+    net = run_network(pl.net, [prep], device=pl.device, num_queries=64, with_contacts=True)[0]
+    assert net.contact_logits is not None
+    scene = make_scene(prep, net, "handover", ontology=pl.ontology, hand=pl.hand,
+                       rank_contact_stream=True)
+    cands = network_candidates(scene, net)
+    assert cands.contact_probability.shape == (64,)
+    assert np.all((cands.contact_probability >= 0) & (cands.contact_probability <= 1))
+    # P_c of the first grasps, scored one by one: the same as in the batch
+    one = scene.contact_probability_of(cands.poses[:1], cands.widths[:1])
+    np.testing.assert_allclose(one, cands.contact_probability[:1], rtol=1e-5, atol=1e-6)
+    targets = pl.ontology.select_targets("handover", pl.ontology.present_regions(net.region_probs))
+    direct = contact_target_probability(net.contact_logits(cands.poses, cands.widths), targets)
+    np.testing.assert_allclose(direct, cands.contact_probability, rtol=1e-6)
+    # ν reorders the candidates; without P_c measured the term is absent
+    from dataclasses import replace
+
+    from model.pipeline.ranking import best_first, ranking_score
+
+    plain = ranking_score(cands, lam=1.0, gamma=0.0, nu=0.0)
+    heavy = ranking_score(cands, lam=1.0, gamma=0.0, nu=50.0)
+    np.testing.assert_allclose(heavy - plain, 50.0 * cands.contact_probability)
+    assert not np.array_equal(best_first(plain), best_first(heavy))
+    unmeasured = replace(cands, contact_probability=None)
+    np.testing.assert_array_equal(ranking_score(unmeasured, lam=1.0, gamma=0.0, nu=50.0), plain)
+    # the planner end to end: the answer is the same shape with or without the term
+    on = _contact_planner(5.0).plan(cloud, "handover", num_grasps=10)
+    off = _contact_planner(0.0).plan(cloud, "handover", num_grasps=10)
+    assert on.poses.shape[1:] == off.poses.shape[1:] == (7,)
+    # a network without the stream refuses ν > 0
+    import torch
+
+    from model.config import get_config
+    from model.igsf import IGSF
+
+    with pytest.raises(ValueError, match="contact stream"):
+        Planner(IGSF(get_config("compact")), contact_head_weight=1.0)
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ValueError, match="contact_head_weight"):
+            Planner(IGSF(get_config("compact-contact")), contact_head_weight=bad)
+    torch.manual_seed(0)
