@@ -30,6 +30,8 @@ CONFIGS = {
     "20 N, still 0.5 s": SimConfig(grip_force=20.0, hold_time=0.5, **STILL),
     "40 N, still 0.5 s (label version 4)": SimConfig(grip_force=40.0, hold_time=0.5, **STILL),
     "40 N, lift 1 s, still 1 s": SimConfig(grip_force=40.0, lift_time=1.0, hold_time=1.0, **STILL),
+    "40 N, still 5 s": SimConfig(grip_force=40.0, hold_time=5.0, **STILL),
+    "40 N, lift 1 s, still 5 s": SimConfig(grip_force=40.0, lift_time=1.0, hold_time=5.0, **STILL),
     "40 N, lift 1 s, mild shake, 1 s": SimConfig(grip_force=40.0, lift_time=1.0, hold_time=1.0,
                                                  shake_time=0.4, shake_translation=0.01,
                                                  shake_rotation=0.15),
