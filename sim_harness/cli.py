@@ -5,7 +5,9 @@
         --server-env IGSF_GRPC_PORT=0 --method igsf --trials 1 --out results/smoke
     igsf-harness run --server URL --method task_agnostic --workers 2 --out results/ta
     igsf-harness run --server URL --objects my_scans/ --tasks pour,handover --mode floating ...
-    igsf-harness report results/igsf results/ta --out reports/
+    igsf-harness run --server URL --clutter 5 --out results/clutter    # 2-5 objects per scene
+    igsf-harness run --server URL --approach-cone 60 --run-name igsf_cone --out results/cone
+    igsf-harness report results/igsf results/clutter results/ta --out reports/
 
 ``run`` is resumable: run the same command again and finished trials are skipped.
 """
@@ -108,6 +110,37 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--ontology", default=None, help="task ontology JSON (default: model/ontology.json)"
     )
+    r.add_argument(
+        "--clutter",
+        default=None,
+        metavar="K|LOW-HIGH",
+        help="clutter trials: 2 to K (or LOW to HIGH) objects per scene, the trial's object "
+        "the target and its neighbours drawn from the run's other objects; the whole scene "
+        "goes to the service in the camera frame with the target's mask (reported as "
+        "METHOD+clutter)",
+    )
+    r.add_argument(
+        "--no-up-share",
+        type=float,
+        default=0.2,
+        help="with --clutter: share of trials sent without `up`, so the service estimates "
+        "it from the table (default 0.2)",
+    )
+    r.add_argument(
+        "--approach-cone",
+        type=float,
+        default=None,
+        metavar="DEG",
+        help="send approach = {direction: from the robot base toward the object, tilted "
+        "down by --approach-tilt, max_angle_deg: DEG} (default: no cone)",
+    )
+    r.add_argument(
+        "--approach-tilt",
+        type=float,
+        default=45.0,
+        metavar="DEG",
+        help="downward tilt of the cone's axis from the horizontal (90: straight down)",
+    )
     r.add_argument("--limit", type=int, default=None, help="run at most N trials (smoke tests)")
     r.add_argument("--out", type=Path, required=True, help="result folder")
     r.add_argument("--report", action="store_true", help="write OUT/report after the run")
@@ -132,6 +165,7 @@ def _env(pairs: list[str]) -> dict:
 
 def cmd_run(args) -> int:
     from .camera import CameraConfig
+    from .clutter import ApproachCone, ClutterConfig, parse_clutter
     from .methods import resolve
     from .objects import prepare, resolve_object_folders, test_object_folders
     from .panda import ControlConfig
@@ -166,7 +200,16 @@ def cmd_run(args) -> int:
                 )
             ),
             control=ControlConfig(grip_force=args.grip_force),
+            clutter=None
+            if args.clutter is None
+            else ClutterConfig(objects=parse_clutter(args.clutter), no_up_share=args.no_up_share),
+            approach=None
+            if args.approach_cone is None
+            else ApproachCone(args.approach_cone, args.approach_tilt),
         )
+        if trial.clutter is not None and len(folders) < 2:
+            raise ValueError("--clutter needs at least two objects (the neighbours are the "
+                             "run's other objects)")
     except ValueError as e:
         raise SystemExit(f"igsf-harness: {e}") from None
     prepare(folders, workers=args.workers, progress=not args.no_progress)

@@ -223,7 +223,7 @@ class _Robot:
         """Name of the first obstacle the robot penetrates now, or ''."""
         sc = self.scene
         tol = -self.cfg.collision_tol
-        for name, other in (("table", sc.table), ("object", sc.body)):
+        for name, other in sc.obstacles():
             if other < 0:
                 continue
             for c in sc.closest(self.body, other, 0.0):
@@ -503,7 +503,7 @@ class PandaArm(_Robot):
         try:
             for k, (pos, orn) in enumerate(approach):
                 p.resetBasePositionAndOrientation(self._ghost, list(pos), list(orn), **kw)
-                for name, other in (("table", self.scene.table), ("object", self.scene.body)):
+                for name, other in self.scene.obstacles():
                     if other < 0:
                         continue
                     for c in self.scene.closest(self._ghost, other, 0.0):

@@ -25,6 +25,7 @@ from typing import Callable, Optional, Sequence
 
 from model.data.lifetime import PDEATHSIG_WORKS, die_with_parent, sigterm_exits
 
+from .clutter import choose_neighbours
 from .methods import Method
 from .trial import (
     TrialConfig,
@@ -89,26 +90,37 @@ class RunConfig:
 
 
 def make_specs(cfg: RunConfig) -> list[TrialSpec]:
-    """Every trial of the run, grouped by object (a worker keeps its objects loaded)."""
+    """Every trial of the run, grouped by object (a worker keeps its objects loaded). In
+    a clutter run each trial's neighbours are drawn from the run's other objects, from
+    the trial's seed (so the same objects list gives the same scenes)."""
     specs = []
     m = cfg.method
-    for folder in cfg.objects:
+    clutter = cfg.trial.clutter
+    folders = [str(f) for f in cfg.objects]
+    if clutter is not None and len(folders) < 2:
+        raise ValueError("a clutter run needs at least two objects (neighbours are drawn "
+                         "from the run's other objects)")
+    for folder in folders:
         name = json.loads((Path(folder) / "object.json").read_text())["name"]
         for task in cfg.tasks:
             for i in range(cfg.trials):
+                seed = trial_seed(name, task, i, cfg.seed)
+                near = () if clutter is None else tuple(
+                    choose_neighbours(seed, folder, folders, clutter.objects))
                 specs.append(
                     TrialSpec(
-                        str(folder),
+                        folder,
                         name,
                         task,
                         i,
-                        trial_seed(name, task, i, cfg.seed),
+                        seed,
                         m.name,
                         m.model,
                         m.mode,
                         m.refine,
                         cfg.trial.robot,
                         cfg.run_name,
+                        near,
                     )
                 )
     return specs
@@ -283,7 +295,8 @@ def run(cfg: RunConfig) -> dict:
             bar.close()
     wall = time.perf_counter() - t0
     summary = {
-        "run": run_name(cfg.run_name or cfg.method.name, cfg.trial.robot),
+        "run": run_name(cfg.run_name or cfg.method.name, cfg.trial.robot,
+                        cfg.trial.clutter is not None),
         "method": cfg.method.name,
         "robot": cfg.trial.robot,
         "workers": cfg.workers,

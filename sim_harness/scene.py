@@ -1,4 +1,5 @@
-"""The PyBullet scene of one trial: floor, table, robot, one object, one depth camera.
+"""The PyBullet scene of one trial: floor, table, robot, one object (and, in a clutter
+trial, its neighbours), one depth camera.
 
 World frame: metres, ``z`` up, the floor plane at ``z = 0``. The table is a static box
 whose top is at ``TABLE_TOP`` (0.4 m), spanning ``x`` in [0.15, 0.95] and ``y`` in
@@ -111,6 +112,24 @@ def _matrix(pos, orn_xyzw) -> np.ndarray:
     return t
 
 
+@dataclass
+class SceneCapture:
+    """One whole-scene depth image (a clutter trial) as a cloud.
+
+    points : (P, 3) float32, world frame, with depth noise (every body the camera saw
+        within ``max_depth``: table, floor, objects)
+    body : (P,) int64, the body each point belongs to (the segmentation mask's value)
+    pixels : (P, 2) int64 (u, v)
+    camera_T : (4, 4) camera-to-world, OpenCV axes
+    """
+
+    points: np.ndarray
+    body: np.ndarray
+    pixels: np.ndarray
+    camera_T: np.ndarray
+    seconds: float
+
+
 class Scene:
     """One PyBullet DIRECT client and the bodies of the current trial.
 
@@ -130,7 +149,11 @@ class Scene:
         self.kw = {"physicsClientId": self.cid}
         self.plane = self.table = self.body = -1
         self.object: HarnessObject | None = None
+        #: A clutter trial's other objects: (object, body id), dynamic like the target.
+        self.neighbours: list[tuple[HarnessObject, int]] = []
         self._visual_cache: dict[str, tuple[list, list]] = {}
+        #: body -> (start position (3,), largest distance from it so far), while tracked
+        self._tracked: dict[int, tuple[np.ndarray, float]] = {}
 
     def close(self) -> None:
         if self.p.isConnected(self.cid):
@@ -158,10 +181,41 @@ class Scene:
         p.changeDynamics(self.table, -1, lateralFriction=cfg.table_friction, **kw)
         self.body = -1
         self.object = None
+        self.neighbours = []
+        self._tracked = {}
 
     def step(self, n: int = 1) -> None:
         for _ in range(int(n)):
             self.p.stepSimulation(**self.kw)
+            if self._tracked:
+                self._track()
+
+    def track_neighbours(self) -> None:
+        """From now on, record how far each neighbour's centre of mass gets from where it
+        is now (the largest distance over every later step; :meth:`neighbour_moves`)."""
+        self._tracked = {
+            b: (np.asarray(self.p.getBasePositionAndOrientation(b, **self.kw)[0]), 0.0)
+            for _, b in self.neighbours
+        }
+
+    def _track(self) -> None:
+        for b, (p0, far) in self._tracked.items():
+            d = float(np.linalg.norm(
+                np.asarray(self.p.getBasePositionAndOrientation(b, **self.kw)[0]) - p0))
+            if d > far:
+                self._tracked[b] = (p0, d)
+
+    def neighbour_moves(self) -> list[float]:
+        """Per neighbour (in :attr:`neighbours` order), the largest distance (m) its
+        centre of mass got from where it was at :meth:`track_neighbours`."""
+        return [self._tracked[b][1] if b in self._tracked else 0.0 for _, b in self.neighbours]
+
+    def obstacles(self) -> list[tuple[str, int]]:
+        """What the robot must not collide with, by name: the table, the object and, in a
+        clutter trial, each neighbour (``neighbour <name>``)."""
+        out = [("table", self.table), ("object", self.body)]
+        out += [(f"neighbour {h.name}", b) for h, b in self.neighbours]
+        return out
 
     def steps(self, seconds: float) -> int:
         return int(round(seconds * self.cfg.rate))
@@ -170,6 +224,18 @@ class Scene:
     def place_object(self, hobj: HarnessObject, pose: np.ndarray) -> int:
         """Add the object with its object frame at world ``pose (4, 4)`` (only the object
         frame: the mesh rests on its ``z = 0``). Returns the body id."""
+        self.body = self._add_body(hobj, pose)
+        self.object = hobj
+        return self.body
+
+    def place_neighbour(self, hobj: HarnessObject, pose: np.ndarray) -> int:
+        """Add another object (a clutter trial's neighbour), dynamic like the target, with
+        its object frame at world ``pose (4, 4)``. Returns the body id."""
+        body = self._add_body(hobj, pose)
+        self.neighbours.append((hobj, body))
+        return body
+
+    def _add_body(self, hobj: HarnessObject, pose: np.ndarray) -> int:
         p, kw = self.p, self.kw
         col = p.createCollisionShape(p.GEOM_MESH, fileName=str(hobj.pieces), **kw)
         if col < 0:
@@ -180,7 +246,7 @@ class Scene:
         )
         pose = np.asarray(pose, dtype=np.float64)
         com_world = pose[:3, :3] @ hobj.com + pose[:3, 3]
-        self.body = p.createMultiBody(
+        body = p.createMultiBody(
             baseMass=hobj.obj.mass,
             baseCollisionShapeIndex=col,
             baseVisualShapeIndex=vis,
@@ -190,7 +256,7 @@ class Scene:
             **kw,
         )
         p.changeDynamics(
-            self.body,
+            body,
             -1,
             lateralFriction=hobj.obj.friction,
             spinningFriction=0.001,
@@ -199,17 +265,18 @@ class Scene:
             **kw,
         )
         # The base pose is the inertial frame's (docs/design.md §10): set it explicitly.
-        p.resetBasePositionAndOrientation(self.body, com_world.tolist(), _xyzw(pose[:3, :3]), **kw)
-        self.object = hobj
-        return self.body
+        p.resetBasePositionAndOrientation(body, com_world.tolist(), _xyzw(pose[:3, :3]), **kw)
+        return body
 
     def _visual(self, hobj: HarnessObject) -> tuple[list, list]:
         key = str(hobj.folder)
         if key not in self._visual_cache:
+            if len(self._visual_cache) >= 8:  # a clutter scene holds up to a few objects
+                self._visual_cache.pop(next(iter(self._visual_cache)))
             m = hobj.obj.mesh
-            self._visual_cache = {
-                key: (np.asarray(m.vertices).tolist(), np.asarray(m.faces).reshape(-1).tolist())
-            }
+            self._visual_cache[key] = (
+                np.asarray(m.vertices).tolist(), np.asarray(m.faces).reshape(-1).tolist()
+            )
         return self._visual_cache[key]
 
     def object_pose(self) -> np.ndarray:
@@ -230,19 +297,21 @@ class Scene:
         return (np.asarray(points_world, dtype=np.float64).reshape(-1, 3) - t[:3, 3]) @ t[:3, :3]
 
     def settle(self, seconds: float | None = None, max_speed: float = 1e-3) -> float:
-        """Step until the object rests (or ``seconds``). Returns the simulated time."""
+        """Step until the object (and every neighbour) rests (or ``seconds``). Returns the
+        simulated time."""
         seconds = self.cfg.settle_time if seconds is None else seconds
         n = self.steps(seconds)
+        bodies = [self.body] + [b for _, b in self.neighbours]
         done = 0
         while done < n:
             self.step(12)
             done += 12
-            lin, ang = self.p.getBaseVelocity(self.body, **self.kw)
-            if (
-                np.linalg.norm(lin) < max_speed
-                and np.linalg.norm(ang) < 10 * max_speed
-                and done >= 24
-            ):
+            resting = True
+            for b in bodies:
+                lin, ang = self.p.getBaseVelocity(b, **self.kw)
+                resting &= bool(np.linalg.norm(lin) < max_speed
+                                and np.linalg.norm(ang) < 10 * max_speed)
+            if resting and done >= 24:
                 break
         return done / self.cfg.rate
 
@@ -323,6 +392,36 @@ class Scene:
             points=pts.astype(np.float32),
             pixels=pix,
             camera_T=np.asarray(camera_T, dtype=np.float64),
+            seconds=time.perf_counter() - t0,
+        )
+
+    def capture_scene(
+        self,
+        camera_T: np.ndarray,
+        rng: np.random.Generator,
+        stride: int = 2,
+        max_depth: float = 1.5,
+    ) -> SceneCapture:
+        """Render the whole image and back-project every ``stride``-th pixel (in u and v)
+        that sees a body within ``max_depth`` along the optical axis, as a depth camera
+        driver publishes a scene; depth noise as in :meth:`capture`. Each point keeps the
+        body the segmentation mask gives it (the target's mask for the request)."""
+        import time
+
+        t0 = time.perf_counter()
+        depth, seg, view, proj = self.render(camera_T)
+        grid = np.zeros(seg.shape, dtype=bool)
+        grid[::stride, ::stride] = True
+        pts, pix = backproject(depth, grid & (seg >= 0), view, proj)
+        pts = add_depth_noise(pts, camera_T, self.cfg.camera.depth_noise, rng)
+        cam = np.asarray(camera_T, dtype=np.float64)
+        near = (pts - cam[:3, 3]) @ cam[:3, 2] <= max_depth
+        pts, pix = pts[near], pix[near]
+        return SceneCapture(
+            points=pts.astype(np.float32),
+            body=seg[pix[:, 1], pix[:, 0]].astype(np.int64),
+            pixels=pix,
+            camera_T=cam,
             seconds=time.perf_counter() - t0,
         )
 

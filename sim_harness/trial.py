@@ -15,6 +15,12 @@
 Everything random comes from ``numpy.random.default_rng(seed)`` in a fixed order, and the
 physics starts from ``resetSimulation`` every time, so a trial is a pure function of its
 spec (and the planner's answer, which the service makes deterministic).
+
+A clutter trial (``TrialConfig.clutter``, a spec with ``neighbours``; ``clutter.py``)
+places the neighbours from a stream of its own, so the target's pose and the camera are
+the single-object trial's; it renders the whole scene, sends it in the camera's optical
+frame with the target's mask (and ``up``, in most trials), maps the poses back to the
+world and records how far each neighbour moved.
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 
@@ -39,9 +45,22 @@ from .metrics import (
     target_distance,
     task_aligned,
 )
+from .clutter import (
+    CLUTTER_TAG,
+    ApproachCone,
+    ClutterConfig,
+    angle_deg,
+    direction_to_camera,
+    footprint_radius,
+    place_neighbours,
+    points_to_camera,
+    poses_to_world,
+    sends_up,
+    stream,
+)
 from .objects import HarnessObject
 from .panda import ControlConfig, Reach, make_robot
-from .scene import ROBOT_BASE, TABLE_TOP, Scene, SceneConfig, pose7_from_matrix
+from .scene import ROBOT_BASE, TABLE_TOP, Capture, Scene, SceneConfig, pose7_from_matrix
 from .camera import random_viewpoint
 
 
@@ -63,20 +82,25 @@ class TrialSpec:
     #: The name the trials report under instead of the method's (``--run-name``), for
     #: runs of one method against services with different settings.
     label: Optional[str] = None
+    #: A clutter trial's other objects (folders); empty for the protocol's single object.
+    neighbours: tuple[str, ...] = ()
 
     @property
     def run(self) -> str:
-        return run_name(self.label or self.method, self.robot)
+        return run_name(self.label or self.method, self.robot, bool(self.neighbours))
 
     @property
     def key(self) -> str:
-        return trial_key(self.label or self.method, self.object, self.task, self.index, self.robot)
+        return trial_key(self.label or self.method, self.object, self.task, self.index,
+                         self.robot, bool(self.neighbours))
 
 
-def run_name(method: str, robot: str = "arm") -> str:
+def run_name(method: str, robot: str = "arm", clutter: bool = False) -> str:
     """How results are grouped: the method, tagged with the robot unless it is the arm
-    (the protocol's): ``igsf``, ``igsf@floating``."""
-    return method if robot == "arm" else f"{method}@{robot}"
+    (the protocol's), and with ``+clutter`` for clutter trials: ``igsf``,
+    ``igsf@floating``, ``igsf+clutter``."""
+    name = method if robot == "arm" else f"{method}@{robot}"
+    return name + CLUTTER_TAG if clutter else name
 
 
 def check_run_name(name: Optional[str]) -> Optional[str]:
@@ -87,8 +111,9 @@ def check_run_name(name: Optional[str]) -> Optional[str]:
     return name
 
 
-def trial_key(method: str, obj: str, task: str, index: int, robot: str = "arm") -> str:
-    return f"{run_name(method, robot)}|{obj}|{task}|{index}"
+def trial_key(method: str, obj: str, task: str, index: int, robot: str = "arm",
+              clutter: bool = False) -> str:
+    return f"{run_name(method, robot, clutter)}|{obj}|{task}|{index}"
 
 
 @dataclass(frozen=True)
@@ -100,6 +125,10 @@ class TrialConfig:
     #: Points of the cloud saved per trial under ``clouds/`` (0 = none).
     cloud_points: int = 2048
     ontology: Optional[str] = None
+    #: Clutter trials (``clutter.py``); None: the protocol's single object.
+    clutter: Optional[ClutterConfig] = None
+    #: Ask for grasps approaching from the robot's side; None: no ``approach`` sent.
+    approach: Optional[ApproachCone] = None
 
     def __post_init__(self) -> None:
         if self.robot not in ("arm", "floating"):
@@ -121,8 +150,11 @@ class PlanReply:
     error: Optional[str] = None
 
 
-#: A planner: (cloud (P, 3) float32 world frame, spec, num_grasps) -> PlanReply.
-Planner = Callable[[np.ndarray, TrialSpec, int], PlanReply]
+#: A planner: (cloud (P, 3) float32 world frame, spec, num_grasps) -> PlanReply, poses in
+#: the cloud's frame. Clutter trials and approach cones also pass the request's ``up``,
+#: ``target`` (a bool mask) and ``approach`` (``(direction, max_angle_deg)``) as keywords
+#: (those given only); the cloud is then in the camera's optical frame.
+Planner = Callable[..., PlanReply]
 
 
 class ServicePlanner:
@@ -135,7 +167,8 @@ class ServicePlanner:
         self.url = url
         self.client = GraspClient(url, api_key=api_key, timeout=timeout, retries=6)
 
-    def __call__(self, points: np.ndarray, spec: TrialSpec, num_grasps: int) -> PlanReply:
+    def __call__(self, points: np.ndarray, spec: TrialSpec, num_grasps: int,
+                 **scene) -> PlanReply:
         from client import GraspServiceError
 
         try:
@@ -147,6 +180,7 @@ class ServicePlanner:
                 return_affordance=False,
                 model=spec.model,
                 mode=spec.mode,
+                **scene,
             )
         except GraspServiceError as e:
             if 400 <= e.status < 500 and e.status not in (401, 404):
@@ -171,6 +205,9 @@ class ServicePlanner:
             "timing_ms": r.timing_ms.model_dump(),
             "reason": r.reason,
         }
+        if scene and r.frame is not None:  # rows without scene fields stay as they were
+            info["frame"] = {"up": [round(v, 6) for v in r.frame.up],
+                             "up_source": r.frame.up_source}
         return PlanReply(res.poses, grasps=grasps, info=info)
 
     def close(self) -> None:
@@ -224,14 +261,23 @@ class TrialRunner:
     def object(self, folder: str | Path) -> HarnessObject:
         key = str(Path(folder).resolve())
         if key not in self._objects:
-            if len(self._objects) >= 8:
+            if len(self._objects) >= 16:  # a clutter scene holds up to a few objects
                 self._objects.pop(next(iter(self._objects)))
             self._objects[key] = HarnessObject.load(folder)
         return self._objects[key]
 
     # ------------------------------------------------------------------ setup
-    def setup(self, hobj: HarnessObject, rng: np.random.Generator) -> dict:
-        """Fresh world, robot parked, object placed at a random pose and settled."""
+    def setup(
+        self,
+        hobj: HarnessObject,
+        rng: np.random.Generator,
+        neighbours: Sequence[HarnessObject] = (),
+        placement_rng: Optional[np.random.Generator] = None,
+    ) -> dict:
+        """Fresh world, robot parked, object placed at a random pose (and the neighbours
+        around it, drawn from ``placement_rng``, without overlap) and settled. Neighbours
+        that found no free spot are left out; the placed ones are tracked from here on
+        (``Scene.track_neighbours``)."""
         sc = self.cfg.scene
         self.scene.reset()
         self.robot = make_robot(self.cfg.robot, self.scene, self.cfg.control)
@@ -242,8 +288,33 @@ class TrialRunner:
         pose[:3, :3] = _rz(yaw)
         pose[:3, 3] = [x, y, TABLE_TOP + sc.drop_height]
         self.scene.place_object(hobj, pose)
+        spots = []
+        if neighbours:
+            if self.cfg.clutter is None:
+                raise ValueError("neighbours need TrialConfig.clutter")
+            spots = place_neighbours(
+                placement_rng if placement_rng is not None else rng,
+                (x, y),
+                footprint_radius(hobj.obj.mesh.vertices),
+                [footprint_radius(n.obj.mesh.vertices) for n in neighbours],
+                self.cfg.clutter,
+            )
+            for n, spot in zip(neighbours, spots, strict=True):
+                if spot is not None:
+                    t = np.eye(4)
+                    t[:3, :3] = _rz(spot[2])
+                    t[:3, 3] = [spot[0], spot[1], TABLE_TOP + sc.drop_height]
+                    self.scene.place_neighbour(n, t)
         settled = self.scene.settle()
-        return {"x": x, "y": y, "yaw": yaw, "settle_s": settled}
+        out = {"x": x, "y": y, "yaw": yaw, "settle_s": settled}
+        if neighbours:
+            self.scene.track_neighbours()
+            out["neighbours"] = [
+                {"name": n.name, "placed": s is not None,
+                 **({"x": _r(s[0]), "y": _r(s[1]), "yaw": _r(s[2])} if s else {})}
+                for n, s in zip(neighbours, spots, strict=True)
+            ]
+        return out
 
     # ------------------------------------------------------------------ trial
     def run(self, spec: TrialSpec) -> dict:
@@ -257,8 +328,13 @@ class TrialRunner:
         t0 = time.perf_counter()
         timings: dict[str, float] = {}
         hobj = self.object(spec.object_folder)
+        clutter = self.cfg.clutter if spec.neighbours else None
+        if spec.neighbours and clutter is None:
+            raise ValueError("a spec with neighbours needs TrialConfig.clutter")
+        neighbours = [self.object(f) for f in spec.neighbours]
         rng = np.random.default_rng(spec.seed)
-        placed = self.setup(hobj, rng)
+        placed = self.setup(hobj, rng, neighbours, stream(spec.seed, 3))
+        placed_neighbours = placed.pop("neighbours", None)
         start = self.scene.object_pose()
         timings["setup"] = time.perf_counter() - t0
 
@@ -270,19 +346,60 @@ class TrialRunner:
             self.cfg.scene.camera,
             clear=lambda eye, tgt: self.scene.clear_view(eye, tgt, self.robot.body),
         )
-        cap = self.scene.capture(cam_T, rng)
+        fields: dict = {}
+        if clutter is None:
+            cap = self.scene.capture(cam_T, rng)
+            cloud = cap.points
+        else:
+            whole = self.scene.capture_scene(cam_T, rng, clutter.stride, clutter.max_depth)
+            mask = whole.body == self.scene.body
+            # The row and the saved cloud hold the target's points (world frame); the
+            # request holds the whole scene in the camera's optical frame.
+            cap = Capture(whole.points[mask], whole.pixels[mask], whole.camera_T, whole.seconds)
+            cloud = points_to_camera(whole.points, cam_T).astype(np.float32)
+            true_up = direction_to_camera(np.array([0.0, 0.0, 1.0]), cam_T)
+            up_sent = sends_up(spec.seed, clutter.no_up_share)
+            fields["target"] = mask
+            if up_sent:
+                fields["up"] = true_up
         timings["render"] = cap.seconds
         row = self._base_row(spec, hobj, start, placed, cap)
         row["cloud_file"] = self._save_cloud(spec, cap.points)
+        if self.cfg.approach is not None:
+            cone = self.cfg.approach
+            axis = cone.direction(ROBOT_BASE, start[:3, 3])
+            row["approach"] = {"direction": _pts(axis, 5), "max_angle_deg": cone.max_angle_deg,
+                               "tilt_deg": cone.tilt_deg}
+            sent = axis if clutter is None else direction_to_camera(axis, cam_T)
+            fields["approach"] = (sent, cone.max_angle_deg)
 
         t = time.perf_counter()
         if len(cap.points) == 0:
-            reply = PlanReply(np.zeros((0, 7)), error="the camera saw no object pixels")
+            what = "object" if clutter is None else "target"
+            reply = PlanReply(np.zeros((0, 7)), error=f"the camera saw no {what} pixels")
         else:
-            reply = self.planner(cap.points, spec, self.cfg.num_grasps)
+            reply = self.planner(cloud, spec, self.cfg.num_grasps, **fields)
         timings["plan"] = time.perf_counter() - t
+        if clutter is not None:
+            # Poses come back in the camera's optical frame: the arm executes world poses.
+            reply.poses = poses_to_world(reply.poses, cam_T)
+            if reply.grasps:  # stand-in planners return poses only
+                for g, pw in zip(reply.grasps, reply.poses, strict=True):
+                    g["pose"] = _pts(pw, 6)
         row["plan"] = {"n_grasps": int(len(reply.poses)), "error": reply.error, **reply.info}
         row["returned"] = reply.grasps or [{"pose": _pts(p, 6)} for p in reply.poses]
+        if clutter is not None:
+            frame = reply.info.get("frame")
+            row["scene"] = {
+                "kind": "clutter",
+                "objects": 1 + sum(n["placed"] for n in placed_neighbours),
+                "cloud_points": int(len(cloud)),
+                "cloud_frame": "camera",
+                "up_sent": up_sent,
+                "up_true": _pts(true_up, 6),
+                "up_source": frame["up_source"] if frame else None,
+                "up_error_deg": _r(angle_deg(frame["up"], true_up), 4) if frame else None,
+            }
 
         t = time.perf_counter()
         chosen, top = self.choose(reply.poses)
@@ -292,6 +409,14 @@ class TrialRunner:
         row.update(self.execute_chosen(chosen, hobj, start))
         timings["execute"] = time.perf_counter() - t
         row["flags"] = self.flags(row, hobj, spec.task, start, reply.poses)
+        if clutter is not None:
+            moves = iter(self.scene.neighbour_moves())
+            for n in placed_neighbours:
+                n["moved_m"] = _r(next(moves), 5) if n["placed"] else None
+            row["neighbours"] = placed_neighbours
+            moved = [n["moved_m"] for n in placed_neighbours if n["placed"]]
+            row["flags"]["neighbour_moved_m"] = max(moved, default=0.0)
+            row["flags"]["neighbour_disturbed"] = bool(max(moved, default=0.0) > clutter.disturbed)
         timings["total"] = time.perf_counter() - t0
         row["timings"] = {k: round(v, 4) for k, v in timings.items()}
         return row
@@ -526,7 +651,12 @@ class TrialRunner:
 
 
 def trial_config_dict(cfg: TrialConfig) -> dict:
-    """The config as plain JSON (for the run's ``config.json``)."""
+    """The config as plain JSON (for the run's ``config.json``). Clutter and the approach
+    cone appear only when set, so a single-object run's config is what it always was
+    (and its folders resume)."""
     d = asdict(cfg)
     d["scene"]["camera"]["intrinsics"] = cfg.scene.camera.intrinsics.as_array().tolist()
+    for k in ("clutter", "approach"):
+        if d[k] is None:
+            del d[k]
     return d
