@@ -19,6 +19,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Optional
 
+from .clutter import CLUTTER_TAG
+
 
 @dataclass(frozen=True)
 class Method:
@@ -93,10 +95,13 @@ def resolve(
 
 
 def label(name: str) -> str:
-    """Display name; ``igsf@floating`` -> ``IGSF (ours), floating hand``."""
-    base, _, robot = name.partition("@")
+    """Display name; ``igsf@floating`` -> ``IGSF (ours), floating hand``;
+    ``igsf+clutter`` -> ``IGSF (ours), clutter``."""
+    clutter = name.endswith(CLUTTER_TAG)
+    base, _, robot = name.removesuffix(CLUTTER_TAG).partition("@")
     m = METHODS.get(base)
     text = m.label if m else base
-    return (
+    text = (
         f"{text}, {robot} hand" if robot == "floating" else (f"{text}, {robot}" if robot else text)
     )
+    return f"{text}, clutter" if clutter else text

@@ -37,6 +37,12 @@ ordered list; mode ``first_present`` keeps the first one the object carries (doc
 mode ``any`` keeps every one it carries. A pair whose object carries none of its task's
 regions has no TA, pose MSE or precision (NaN, left out of the means).
 
+Clutter trials (``--clutter``) add two per-trial measures, summarised over trials by
+``clutter_summary``: "neighbour disturbed" (a neighbour's centre of mass got farther than
+2 cm from where it rested, at any step of the trial) and the plane estimate's error (the
+angle between the ``up`` the service used and the true one, in views sent without
+``up``).
+
 Aggregation: every metric is a per-pair value (percent over the pair's trials, or over its
 successful trials for pose MSE and precision), then mean ± std over pairs.
 """
@@ -310,3 +316,34 @@ def _summary_of(table: dict) -> dict:
         out["precision"][f"{d:.2f}"] = mu
         out["precision_std"][f"{d:.2f}"] = sd
     return out
+
+
+#: The plane estimate counts as right within this angle (docs/design.md §7).
+UP_TOLERANCE_DEG = 2.0
+
+
+def clutter_summary(rows: Sequence[dict]) -> dict:
+    """What clutter trials add, over a run's ``ok`` rows that have a ``scene``: ``trials``,
+    ``objects_mean`` (objects per scene), ``disturbed`` (% of trials with a neighbour
+    moved > 2 cm), ``moved_median_m`` / ``moved_max_m`` (each trial's farthest-moved
+    neighbour), ``up_views`` (views sent without ``up`` whose estimate came back),
+    ``up_within`` (% of them within ``UP_TOLERANCE_DEG``), ``up_error_median_deg`` /
+    ``up_error_max_deg``. NaN where there is nothing to count."""
+    rs = [r for r in rows if r.get("status", "ok") == "ok" and r.get("scene")]
+    moved = np.array([r["flags"].get("neighbour_moved_m") or 0.0 for r in rs], dtype=np.float64)
+    est = np.array([r["scene"]["up_error_deg"] for r in rs
+                    if r["scene"].get("up_source") == "estimated"
+                    and r["scene"].get("up_error_deg") is not None], dtype=np.float64)
+    nan = math.nan
+    return {
+        "trials": len(rs),
+        "objects_mean": float(np.mean([r["scene"]["objects"] for r in rs])) if rs else nan,
+        "disturbed": 100.0 * float(np.mean([bool(r["flags"].get("neighbour_disturbed"))
+                                            for r in rs])) if rs else nan,
+        "moved_median_m": float(np.median(moved)) if len(moved) else nan,
+        "moved_max_m": float(moved.max()) if len(moved) else nan,
+        "up_views": int(len(est)),
+        "up_within": 100.0 * float(np.mean(est <= UP_TOLERANCE_DEG)) if len(est) else nan,
+        "up_error_median_deg": float(np.median(est)) if len(est) else nan,
+        "up_error_max_deg": float(est.max()) if len(est) else nan,
+    }

@@ -5,7 +5,9 @@ Holm-Bonferroni, a failure breakdown, Markdown + PNG plots + ``summary.json``.
 ``summary.json`` maps every method name to at least ``trials``, ``gsr``, ``ta``,
 ``inside``, ``kinematic_validity`` (percent, 0-100, mean over object-task pairs) and
 ``pose_mse`` (m²), plus their ``*_std`` over pairs, the spatial precision, per-task
-numbers and the run's wall time. NaN (undefined, e.g. no ground truth) is written as null.
+numbers and the run's wall time; a clutter run (``METHOD+clutter``) adds ``clutter``
+(``metrics.clutter_summary``: neighbours disturbed, the plane estimate's error). NaN
+(undefined, e.g. no ground truth) is written as null.
 """
 
 from __future__ import annotations
@@ -19,8 +21,16 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from .clutter import CLUTTER_TAG
 from .methods import ABLATION_REFERENCE, MAIN_METHODS, NETWORK_ABLATIONS, label
-from .metrics import PRECISION_THRESHOLDS, metric_values, pair_table, summarize
+from .metrics import (
+    PRECISION_THRESHOLDS,
+    UP_TOLERANCE_DEG,
+    clutter_summary,
+    metric_values,
+    pair_table,
+    summarize,
+)
 from .runner import RUNS_FILE, latest_rows, read_rows
 from .stats import format_p, paired_tests
 
@@ -128,7 +138,8 @@ def _run_of(row: dict) -> str:
 
 
 def _base(name: str) -> str:
-    return name.split("@", 1)[0]
+    """The method of a run name: ``igsf@floating``, ``igsf+clutter`` -> ``igsf``."""
+    return name.split("@", 1)[0].removesuffix(CLUTTER_TAG)
 
 
 def _order(methods: Sequence[str]) -> list[str]:
@@ -150,6 +161,8 @@ def build_report(folders: Sequence[str | Path], out: str | Path, *, figures: boo
     tables = {m: pair_table(by[m]) for m in methods}
     for m in methods:
         summaries[m].update(_run_info(m, by[m], runs))
+        if m.endswith(CLUTTER_TAG):
+            summaries[m]["clutter"] = clutter_summary(by[m])
     summary = {m: summaries[m] for m in methods}
     (out / "summary.json").write_text(json.dumps(_nan_to_none(summary), indent=2) + "\n")
 
@@ -322,6 +335,8 @@ def _markdown(folders, methods, S, tables, tests, ref, by, runs, tasks) -> str:
                 )
         L.append("")
 
+    L.extend(_clutter_section(methods, S, tables))
+
     L.append(
         "## Table 4: spatial precision (% of successful trials within d of the target "
         "region's centroid)\n"
@@ -438,11 +453,69 @@ def _markdown(folders, methods, S, tables, tests, ref, by, runs, tasks) -> str:
     return "\n".join(L) + "\n"
 
 
+def _clutter_section(methods: Sequence[str], S: dict, tables: dict) -> list[str]:
+    """Single object and clutter side by side, with what clutter adds; nothing without
+    clutter runs."""
+    clutter = [m for m in methods if m.endswith(CLUTTER_TAG)]
+    if not clutter:
+        return []
+    L = ["## Single object and clutter\n"]
+    L.append(
+        "Clutter trials (`--clutter`) put the trial's object among neighbours drawn from the "
+        "other test objects, send the whole scene in the camera's optical frame with the "
+        "target's mask, and map the poses back to the world frame (docs/design.md §7). "
+        "The target's pose and the camera are the single-object trial's (same seeds). "
+        "*Δ paired* is the mean over the object-task pairs both runs have of clutter minus "
+        "single object.\n"
+    )
+    L.append("| run | trials | objects / scene | GSR (%) | TA (%) | TA, paper's def. (%) "
+             "| INSIDE (%) | kin. validity (%) | neighbour disturbed > 2 cm (%) "
+             "| neighbour moved, median / max (mm) |")
+    L.append("|---|---|---|---|---|---|---|---|---|---|")
+    metrics = ("gsr", "ta", "ta_paper", "inside", "kinematic_validity")
+    for c in clutter:
+        single = c.removesuffix(CLUTTER_TAG)
+        for m in ([single] if single in S else []) + [c]:
+            s = S[m]
+            cs = s.get("clutter")
+            cells = [_fmt(s.get(k, math.nan), s.get(k + "_std", math.nan)) for k in metrics]
+            L.append(
+                f"| {label(m)} | {s['trials']} | "
+                + (f"{cs['objects_mean']:.2f}" if cs else "1")
+                + " | " + " | ".join(cells) + " | "
+                + (f"{_fmt(cs['disturbed'])} | {_fmt(1000 * cs['moved_median_m'])} / "
+                   f"{_fmt(1000 * cs['moved_max_m'])}" if cs else "— | —")
+                + " |"
+            )
+        if single in S:
+            common = sorted(set(tables[single]) & set(tables[c]))
+            diffs = []
+            for k in metrics:
+                d = [tables[c][p][k] - tables[single][p][k] for p in common]
+                d = [v for v in d if math.isfinite(v)]
+                diffs.append(f"{np.mean(d):+.1f}" if d else "n/a")
+            L.append(f"| Δ paired ({len(common)} pairs) | | | " + " | ".join(diffs) + " | | |")
+    L.append("")
+    L.append("The service's plane estimate (views sent without `up`; the angle between the "
+             "`frame.up` it used and the true up, camera frame):\n")
+    L.append(f"| run | views | within {UP_TOLERANCE_DEG:g}° (%) | median error (°) "
+             "| max error (°) |")
+    L.append("|---|---|---|---|---|")
+    for c in clutter:
+        cs = S[c]["clutter"]
+        L.append(f"| {label(c)} | {cs['up_views']} | {_fmt(cs['up_within'])} "
+                 f"| {_fmt(cs['up_error_median_deg'], digits=3)} "
+                 f"| {_fmt(cs['up_error_max_deg'], digits=3)} |")
+    L.append("")
+    return L
+
+
 def _reason_class(reason: str) -> str:
     if not reason:
         return "ok"
     if reason.startswith("collision"):
-        return "collision with " + ("table" if "table" in reason else "object")
+        what = "table" if "table" in reason else "neighbour" if "neighbour" in reason else "object"
+        return "collision with " + what
     if "joint limits" in reason:
         return "IK: joint limits"
     if "residual" in reason:

@@ -87,3 +87,36 @@ def test_unknown_model_is_refused_readably(service, tmp_path, cylinder_folder):
 
     with pytest.raises(SystemExit, match="hosts"):
         main(_run_args(service.url, [cylinder_folder], tmp_path / "x", "no_such_model"))
+
+
+def test_a_clutter_trial_against_the_service(service, tmp_path, cylinder_folder, box_folder):
+    """Two objects, one trial: the scene in the camera frame with the target's mask and no
+    `up` (the service estimates it from the table), the poses back in the world frame,
+    and the report's clutter section."""
+    from sim_harness.cli import main
+
+    out = tmp_path / "clutter"
+    args = _run_args(service.url, [cylinder_folder, box_folder], out, "random")
+    args += ["--clutter", "2", "--no-up-share", "1", "--limit", "1"]
+    assert main(args) == 0
+    (row,) = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
+    assert row["status"] == "ok" and row["run"] == "random+clutter", row
+    assert row["plan"]["error"] is None and row["plan"]["n_grasps"] >= 1
+    sc = row["scene"]
+    assert sc["objects"] == 2 and sc["cloud_frame"] == "camera" and not sc["up_sent"]
+    assert row["plan"]["frame"]["up_source"] == "estimated" == sc["up_source"]
+    assert sc["up_error_deg"] < 2.0
+    # The answer was mapped back to the world: the returned grasps sit at the target.
+    start = row["object_start"][:3]
+    for g in row["returned"]:
+        assert abs(g["pose"][0] - start[0]) < 0.15 and abs(g["pose"][1] - start[1]) < 0.15
+        assert 0.38 < g["pose"][2] < 0.6
+    assert row["neighbours"][0]["moved_m"] is not None
+    assert isinstance(row["flags"]["neighbour_disturbed"], bool)
+    rep = tmp_path / "report"
+    assert main(["report", str(out), "--out", str(rep), "--no-figures"]) == 0
+    s = json.loads((rep / "summary.json").read_text())["random+clutter"]
+    assert s["clutter"]["trials"] == 1 and s["clutter"]["up_views"] == 1
+    assert s["clutter"]["up_within"] == 100.0
+    md = (rep / "report.md").read_text()
+    assert "Single object and clutter" in md and "Random, clutter" in md
