@@ -137,9 +137,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--approach-tilt",
         type=float,
-        default=45.0,
+        default=90.0,
         metavar="DEG",
-        help="downward tilt of the cone's axis from the horizontal (90: straight down)",
+        help="downward tilt of the cone's axis from the horizontal (default 90: straight "
+        "down, which measured best; less tilts it toward the robot's side)",
     )
     r.add_argument("--limit", type=int, default=None, help="run at most N trials (smoke tests)")
     r.add_argument("--out", type=Path, required=True, help="result folder")

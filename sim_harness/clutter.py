@@ -16,7 +16,7 @@ are conservative for long objects; what counts is that no two meshes touch at pl
 An approach cone (``--approach-cone``) asks for grasps whose approach (``+z`` of the
 grasp frame, palm to object) lies within ``max_angle_deg`` of a direction from the
 robot's side: horizontal from the robot base toward the object, tilted ``tilt_deg``
-downward.
+downward (default 90: straight down, which measured best).
 """
 
 from __future__ import annotations
@@ -188,12 +188,13 @@ def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 # ------------------------------------------------------------------ approach cones
 @dataclass(frozen=True)
 class ApproachCone:
-    """Grasps approaching from the robot's side: the cone's axis is horizontal from the
-    robot base toward the object, tilted ``tilt_deg`` downward (90 = straight down);
-    ``max_angle_deg`` is its half-angle."""
+    """Grasps the arm can reach: the cone's axis is horizontal from the robot base toward
+    the object, tilted ``tilt_deg`` downward; ``max_angle_deg`` is its half-angle. The
+    default, straight down (90), did best of the axes measured (docs/results.md): the arm
+    misses near-horizontal approaches from either side, not those from the far side."""
 
     max_angle_deg: float
-    tilt_deg: float = 45.0
+    tilt_deg: float = 90.0
 
     def __post_init__(self) -> None:
         if not 0.0 < self.max_angle_deg <= 180.0:

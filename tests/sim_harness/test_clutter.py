@@ -238,3 +238,35 @@ def test_a_clutter_trial_end_to_end(cylinder_folder, box_folder, tmp_path):
     assert one["placement"]["x"] == row["placement"]["x"]
     assert np.allclose(one["camera"]["T"], row["camera"]["T"], atol=1e-3)
     assert "scene" not in one and "neighbours" not in one and "frame" not in one["plan"]
+
+
+def test_the_cone_goes_out_in_the_cloud_frame(cylinder_folder, box_folder):
+    """A single-object trial sends the cone's axis in the world frame (its cloud's), a
+    clutter trial in the camera frame; both are the world's straight down by default."""
+    sent = {}
+
+    def planner(points, spec, k, **fields):
+        sent[bool(spec.neighbours)] = fields
+        return PlanReply(np.zeros((0, 7)))
+
+    seed = trial_seed("cyl_test", "lift", 0)
+    rows = {}
+    for clutter in (False, True):
+        cfg = TrialConfig(robot="floating", approach=ApproachCone(60.0),
+                          clutter=ClutterConfig() if clutter else None)
+        r = TrialRunner(cfg, planner)
+        try:
+            rows[clutter] = r.run(TrialSpec(
+                str(cylinder_folder), "cyl_test", "lift", 0, seed, robot="floating",
+                neighbours=(str(box_folder),) if clutter else ()))
+        finally:
+            r.close()
+    assert set(sent[False]) == {"approach"}
+    direction, angle = sent[False]["approach"]
+    assert angle == 60.0 and np.allclose(direction, [0, 0, -1])
+    cam = np.asarray(rows[True]["camera"]["T"])
+    direction, angle = sent[True]["approach"]
+    assert np.allclose(cam[:3, :3] @ direction, [0, 0, -1], atol=1e-5)
+    for row in rows.values():
+        assert row["approach"] == {"direction": [0.0, 0.0, -1.0], "max_angle_deg": 60.0,
+                                   "tilt_deg": 90.0}
