@@ -32,6 +32,12 @@ CONFIGS = {
     "40 N, lift 1 s, still 1 s": SimConfig(grip_force=40.0, lift_time=1.0, hold_time=1.0, **STILL),
     "40 N, still 5 s": SimConfig(grip_force=40.0, hold_time=5.0, **STILL),
     "40 N, lift 1 s, still 5 s": SimConfig(grip_force=40.0, lift_time=1.0, hold_time=5.0, **STILL),
+    "40 N, still 0.5 s, closing as the harness (0.1 m/s, 0.8 s)": SimConfig(
+        grip_force=40.0, hold_time=0.5, close_speed=0.1, close_time=0.8, **STILL),
+    "40 N, still 0.5 s, 50 solver iterations (the harness's)": SimConfig(
+        grip_force=40.0, hold_time=0.5, solver_iterations=50, **STILL),
+    "40 N, still 0.5 s, both": SimConfig(grip_force=40.0, hold_time=0.5, close_speed=0.1,
+                                         close_time=0.8, solver_iterations=50, **STILL),
     "40 N, lift 1 s, mild shake, 1 s": SimConfig(grip_force=40.0, lift_time=1.0, hold_time=1.0,
                                                  shake_time=0.4, shake_translation=0.01,
                                                  shake_rotation=0.15),
