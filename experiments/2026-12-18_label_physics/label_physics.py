@@ -22,8 +22,8 @@ from model.data.mesh import LabelledObject
 from model.data.physics import SimConfig, verify_grasps
 from model.geometry import quat_to_matrix
 
-STILL = dict(shake_time=0.0, shake_translation=0.0, shake_rotation=0.0)
-SHAKE = dict(shake_time=0.4, shake_translation=0.025, shake_rotation=0.5)
+STILL = dict(shake_time=0.0, shake_translation=0.0, shake_rotation=0.0, table=False)
+SHAKE = dict(shake_time=0.4, shake_translation=0.025, shake_rotation=0.5, table=False)
 CONFIGS = {
     "20 N, shake (label version 3)": SimConfig(grip_force=20.0, hold_time=0.1, **SHAKE),
     "40 N, shake": SimConfig(grip_force=40.0, hold_time=0.1, **SHAKE),
@@ -38,9 +38,12 @@ CONFIGS = {
         grip_force=40.0, hold_time=0.5, solver_iterations=50, **STILL),
     "40 N, still 0.5 s, both": SimConfig(grip_force=40.0, hold_time=0.5, close_speed=0.1,
                                          close_time=0.8, solver_iterations=50, **STILL),
+    "40 N, still 0.5 s, on a table under gravity (label version 5)": SimConfig(),
+    "the same, closing and lifting as the harness": SimConfig(close_speed=0.1, close_time=0.8,
+                                                              lift_time=1.0),
     "40 N, lift 1 s, mild shake, 1 s": SimConfig(grip_force=40.0, lift_time=1.0, hold_time=1.0,
                                                  shake_time=0.4, shake_translation=0.01,
-                                                 shake_rotation=0.15),
+                                                 shake_rotation=0.15, table=False),
 }
 
 

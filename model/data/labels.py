@@ -26,7 +26,7 @@ from .success import DEFAULT_RULE, SuccessRule
 #: times more often per unit area on these regions.
 TASK_REGION_BOOST = {"handle": 3.0, "rim": 3.0, "spout": 3.0}
 #: Label files written under an older rule are labelled again (``is_complete``).
-LABEL_VERSION = 4
+LABEL_VERSION = 5
 
 _SUCCESS = "grasps/qualities/flex/object_in_gripper"
 

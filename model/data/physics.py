@@ -1,5 +1,5 @@
-"""Physics check of grasp labels in PyBullet (docs/design.md §6): close, lift against
-gravity, shake, hold; ``object_in_gripper`` is 1 when the shared success rule
+"""Physics check of grasp labels in PyBullet (docs/design.md §6): close on the object
+standing on a table, lift against gravity, (shake,) hold; ``object_in_gripper`` is 1 when the shared success rule
 (``success.py``, the harness's too) says held and lifted level.
 
 The object is a dynamic multibody made of convex pieces (``coacd``, cached in the
@@ -277,6 +277,10 @@ class SimConfig:
     shake_translation: float = 0.0  # m amplitude (0.025 m: peak ~0.9 g at 3 Hz)
     shake_rotation: float = 0.0     # rad amplitude, about the closing axis and the vertical
     hold_time: float = 0.5
+    #: Close on the object standing on a table (its top at the object frame's z = 0) under
+    #: gravity, as the harness does; False: close in zero gravity, no table.
+    table: bool = True
+    table_friction: float = 0.6     # the harness's
     hand_force: float = 500.0       # N, the constraint driving the hand
     solver_iterations: int = 30
 
@@ -386,6 +390,12 @@ class _Scene:
         self.fingers = [names["panda_finger_joint1"], names["panda_finger_joint2"]]
         for link in [-1] + self.fingers:
             p.changeDynamics(self.hand, link, lateralFriction=1.0, **kw)
+        self.table = -1
+        if cfg.table:
+            box = p.createCollisionShape(p.GEOM_BOX, halfExtents=[1.0, 1.0, 0.05], **kw)
+            self.table = p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=box,
+                                           basePosition=[0.0, 0.0, -0.05], **kw)
+            p.changeDynamics(self.table, -1, lateralFriction=cfg.table_friction, **kw)
         self.constraint = p.createConstraint(
             parentBodyUniqueId=self.hand, parentLinkIndex=-1, childBodyUniqueId=-1,
             childLinkIndex=-1, jointType=p.JOINT_FIXED, jointAxis=[0, 0, 0],
@@ -449,7 +459,7 @@ class _Scene:
         nan2 = np.full((2, 3), np.nan)
         pos, orn = urdf_hand_pose(centre_T)
         pos, orn = pos.tolist(), orn.tolist()
-        p.setGravity(0, 0, 0, **kw)
+        p.setGravity(0, 0, -9.81 if cfg.table else 0.0, **kw)
         p.resetBasePositionAndOrientation(self.body, self.com.tolist(), [0, 0, 0, 1], **kw)
         p.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0], **kw)
         p.resetBasePositionAndOrientation(self.hand, pos, orn, **kw)

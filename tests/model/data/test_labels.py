@@ -256,7 +256,7 @@ def test_label_object_writes_acronym_layout(small_folder):
         level = held & (rise >= rule["level_fraction"] * hand_rise) & (turn <= rule["max_turn_deg"])
         np.testing.assert_array_equal(ok.astype(bool), level)
         assert np.all(turn >= 0) and np.all(hand_rise[held] > 0.09)  # lifted 0.1 m
-        assert int(f.attrs["igsf_label_version"]) == LABEL_VERSION == 4
+        assert int(f.attrs["igsf_label_version"]) == LABEL_VERSION == 5
     # Stored in the hand-base convention: the centre is HAND_DEPTH along the approach.
     centres = base_to_centre(t)[:, :3, 3]
     assert np.allclose(centres, contacts.mean(axis=1), atol=1e-6)
