@@ -257,6 +257,10 @@ def test_label_object_writes_acronym_layout(small_folder):
         np.testing.assert_array_equal(ok.astype(bool), level)
         assert np.all(turn >= 0) and np.all(hand_rise[held] > 0.09)  # lifted 0.1 m
         assert int(f.attrs["igsf_label_version"]) == LABEL_VERSION == 5
+        # The harness's physics: 40 N, the object on a table, no shake.
+        sim = json.loads(f.attrs["igsf_sim_config"])
+        assert sim["grip_force"] == 40.0 and sim["table"] is True
+        assert sim["shake_translation"] == sim["shake_rotation"] == 0.0
     # Stored in the hand-base convention: the centre is HAND_DEPTH along the approach.
     centres = base_to_centre(t)[:, :3, 3]
     assert np.allclose(centres, contacts.mean(axis=1), atol=1e-6)
