@@ -31,8 +31,8 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
     """The scene of one cloud; ``with_normals`` estimates its surface normals (for a
     ranking that weighs the contact angle), ``rank_contacts`` gives every candidate its
     contact affordance and ``rank_contact_stream`` its ``P_c`` (the contact stream's
-    probability that both fingers touch the task's targets; needs
-    ``net.contact_logits``), for a ranking that weighs them. With a rotated ``frame``
+    probability that both fingers touch the task's targets, from ``net.contact_logits``;
+    unmeasured without them), for a ranking that weighs them. With a rotated ``frame``
     (:func:`model.pipeline.frame.scene_frame`) ``up`` is ignored: the frame's is ``+z``,
     and its obstacles, support height and approach cone enter the constraints."""
     from ..contacts import estimate_normals
@@ -48,10 +48,8 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
             approach=frame.approach)
     else:
         constraints = Constraints(pts, hand, up=up)
-    p_c = None
-    if rank_contact_stream:
-        if net.contact_logits is None:
-            raise ValueError("ranking by the contact stream needs a network with one")
+    p_c = None  # unmeasured without the stream's output (e.g. a caller's own NetworkOutput)
+    if rank_contact_stream and net.contact_logits is not None:
         p_c = _contact_probability(net.contact_logits,
                                    _targets(ontology, net.region_probs, task))
     return Scene(points=pts, centroid=prepared.centroid, task=task, task_map=tmap,

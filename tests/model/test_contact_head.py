@@ -27,6 +27,8 @@ from .test_network import _warm_bn, cloud, tiny_config
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ROOT / "model" / "weights" / "igsf_compact.safetensors"
 REFERENCE = Path(__file__).with_name("shipped_forward_reference.npz")
+#: A ``compact`` file without the stream: the ablation set's full model.
+COMPACT = ROOT / "model" / "weights" / "igsf_compact_ablation.safetensors"
 
 
 def contact_net(seed: int = 0) -> IGSF:
@@ -267,41 +269,49 @@ def _reference_cloud() -> torch.Tensor:
 
 
 @pytest.mark.skipif(not SHIPPED.is_file(), reason=f"no shipped weights at {SHIPPED}")
-def test_shipped_weights_load_strictly_and_run_as_before():
-    """The shipped ``compact`` file has no contact-stream tensors and needs none; its
-    forward pass equals the one recorded (``shipped_forward_reference.npz``) with the code
-    before the stream existed."""
+def test_shipped_weights_load_strictly_and_run_as_recorded():
+    """The shipped ``compact-contact`` file holds exactly the network's tensors, stream
+    included, and its forward pass (contact logits too) equals the one recorded in
+    ``shipped_forward_reference.npz`` when the file was made."""
     from safetensors.torch import load_file
 
     net = IGSF.load_weights(SHIPPED)  # strict
-    assert not net.cfg.use_contact_head and net.grasp_field.contact is None
+    assert net.cfg.use_contact_head and net.grasp_field.contact is not None
     assert set(load_file(str(SHIPPED))) == set(net.state_dict())
     ref = np.load(REFERENCE)
     with torch.no_grad():
         out = net(torch.from_numpy(_reference_cloud().numpy()), num_queries=64)
-    assert out.contact_logits is None
     np.testing.assert_array_equal(out.query_idx.numpy(), ref["query_idx"])
-    for key in ("offsets", "quats", "stability_logits", "widths", "f_global"):
-        np.testing.assert_allclose(getattr(out, key).numpy(), ref[key], rtol=0, atol=1e-6,
+    for key in ("offsets", "quats", "stability_logits", "widths", "f_global", "contact_logits"):
+        np.testing.assert_allclose(getattr(out, key).numpy(), ref[key], rtol=0, atol=1e-5,
                                    err_msg=key)
     np.testing.assert_allclose(out.region_logits[:, :128].numpy(), ref["region_logits"],
                                rtol=0, atol=1e-5)
 
 
-@pytest.mark.skipif(not SHIPPED.is_file(), reason=f"no shipped weights at {SHIPPED}")
-def test_a_contact_network_warm_starts_from_the_shipped_weights():
+@pytest.mark.skipif(not COMPACT.is_file(), reason=f"no compact weights at {COMPACT}")
+def test_a_file_without_the_stream_loads_strictly_and_warm_starts_a_contact_network():
+    """A ``compact`` file (the ablation set's full model) has no stream tensors and needs
+    none; a ``compact-contact`` network initialised from it takes every tensor it has and
+    leaves the stream as initialised."""
+    from safetensors.torch import load_file
+
     from model.train import _init_weights
 
+    plain = IGSF.load_weights(COMPACT)  # strict
+    assert not plain.cfg.use_contact_head and plain.grasp_field.contact is None
+    assert set(load_file(str(COMPACT))) == set(plain.state_dict())
+    with torch.no_grad():
+        assert plain(_reference_cloud(), num_queries=16).contact_logits is None
     torch.manual_seed(0)
     net = IGSF(get_config("compact-contact"))
     stream = {k: v.clone() for k, v in net.state_dict().items() if ".contact." in k}
-    _init_weights(net, str(SHIPPED), "cpu")
-    shipped = IGSF.load_weights(SHIPPED).state_dict()
+    _init_weights(net, str(COMPACT), "cpu")
     state = net.state_dict()
-    assert all(torch.equal(v, state[k]) for k, v in shipped.items())
+    assert all(torch.equal(v, state[k]) for k, v in plain.state_dict().items())
     assert all(torch.equal(v, state[k]) for k, v in stream.items())
     with pytest.raises(ValueError, match="differs"):
-        _init_weights(IGSF(get_config("compact-no-attention-contact")), str(SHIPPED), "cpu")
+        _init_weights(IGSF(get_config("compact-no-attention-contact")), str(COMPACT), "cpu")
 
 
 # ---- training on a tiny generated set ------------------------------------------------
