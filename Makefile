@@ -39,7 +39,7 @@ lint: $(STAMP)
 
 ## Labels under the shared success rule (model/data/success.py), 1,000 candidates per object
 ## and 16 views (the shipped v3 weights learned 600-candidate labels of the old rule).
-## The 50 fixed test objects, labelled and rendered (about an hour with 2 workers).
+## The 50 fixed test objects, labelled and rendered (about 20 min with 2 workers at ~40 s per object).
 data-test: $(STAMP)
 	$(BIN)/igsf-data all --split test --out $(DATA)/test --workers $(WORKERS) --views 16 --candidates 1000
 
@@ -53,7 +53,7 @@ data-test-dense: $(STAMP)
 data-val: $(STAMP)
 	$(BIN)/igsf-data all --split val --count 50 --out $(DATA)/val --workers $(WORKERS) --views 16 --candidates 1000
 
-## The training set: 400 objects (its first 300 are stage 1's; 5-8 h with 2 workers).
+## The training set: 400 objects (labels of version 5: about 2.2 h with 2 workers; 112 objects took 37 min).
 data-train: $(STAMP)
 	$(BIN)/igsf-data all --split train --count 400 --out $(DATA)/train --workers $(WORKERS) --views 16 --candidates 1000
 
