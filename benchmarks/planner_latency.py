@@ -83,6 +83,9 @@ def main() -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--compare-queries", default="",
                    help="with --weights: also time these grasp-field query counts, e.g. 256")
+    p.add_argument("--baseline", type=Path, default=None,
+                   help="with --weights: also time these weights in the same run (e.g. the "
+                        "previous version), for a ratio on the same machine state")
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/planner_latency"))
     a = p.parse_args()
     torch.set_num_threads(a.threads)
@@ -97,6 +100,8 @@ def main() -> int:
         for q in (int(x) for x in a.compare_queries.split(",") if x):
             base = planners[a.weights.stem]  # the same network, another query count
             planners[f"{a.weights.stem} ({q} queries)"] = Planner(base.net, num_queries=q)
+        if a.baseline:
+            planners[f"{a.baseline} (baseline)"] = Planner.from_weights(a.baseline)
     else:
         planners = {c: Planner.random_init(c) for c in a.configs.split(",")}
     for name, planner in planners.items():
@@ -137,6 +142,12 @@ def main() -> int:
             lines.append(f"| {name} | {b['batch']} | {b['clouds_per_s']:.1f} |")
     lines += ["", f"Target (issue B): compact p50 < {TARGET_P50_MS_20K:.0f} ms for a 20k-point "
               "raw cloud."]
+    if a.weights and a.baseline:
+        new, old = runs[a.weights.stem], runs[f"{a.baseline} (baseline)"]
+        ratio = new["cloud_20000"]["p50_ms"] / old["cloud_20000"]["p50_ms"]
+        result["p50_ratio_20000_vs_baseline"] = ratio
+        a.out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
+        lines += ["", f"p50 of the 20k-point cloud, {a.weights.stem} / baseline: {ratio:.2f}"]
     a.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print(f"wrote {a.out}.json and .md")
     return 0
