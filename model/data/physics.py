@@ -132,6 +132,24 @@ def convex_pieces(obj: LabelledObject, folder: str | Path, *, force: bool = Fals
 
 
 # --------------------------------------------------------------------- the hand
+#: The stock Panda URDF's contact settings, for every link of a floating hand.
+_CONTACT = (
+    '<contact><friction_anchor/><stiffness value="30000.0"/><damping value="1000.0"/>'
+    '<spinning_friction value="0.1"/><lateral_friction value="1.0"/></contact>'
+)
+
+
+def _finger_joint(name: str, parent: str, child: str, z: float, axis: str, effort: float,
+                  upper: float) -> str:
+    """A prismatic finger joint ``z`` in front of the ``parent`` link, along ``axis``."""
+    return (
+        f'<joint name="{name}" type="prismatic"><parent link="{parent}"/>'
+        f'<child link="{child}"/><origin rpy="0 0 0" xyz="0 0 {z}"/>'
+        f'<axis xyz="{axis}"/><limit effort="{effort}" lower="0.0" upper="{upper}" '
+        'velocity="0.2"/></joint>'
+    )
+
+
 def hand_urdf_text(mesh_dir: str | Path | None = None, finger_effort: float = 70.0) -> str:
     """A floating Panda hand: ``panda_hand`` (base) + the two prismatic fingers of the
     stock URDF, meshes by absolute path, every inertial origin at its link frame.
@@ -139,14 +157,10 @@ def hand_urdf_text(mesh_dir: str | Path | None = None, finger_effort: float = 70
     ``0..0.04``; contact settings (lateral friction 1.0 etc.) as in the stock URDF."""
     d = Path(mesh_dir) if mesh_dir is not None else panda_mesh_dir()
     hand, finger = d / "hand.obj", d / "finger.obj"
-    contact = (
-        '<contact><friction_anchor/><stiffness value="30000.0"/><damping value="1000.0"/>'
-        '<spinning_friction value="0.1"/><lateral_friction value="1.0"/></contact>'
-    )
 
     def finger_link(name: str, yaw: float) -> str:
         return (
-            f'<link name="{name}">{contact}'
+            f'<link name="{name}">{_CONTACT}'
             '<inertial><origin xyz="0 0 0"/><mass value="0.1"/>'
             '<inertia ixx="2e-5" ixy="0" ixz="0" iyy="2e-5" iyz="0" izz="1e-5"/></inertial>'
             f'<collision><origin rpy="0 0 {yaw}" xyz="0 0 0"/>'
@@ -154,16 +168,11 @@ def hand_urdf_text(mesh_dir: str | Path | None = None, finger_effort: float = 70
         )
 
     def joint(name: str, child: str, axis: str) -> str:
-        return (
-            f'<joint name="{name}" type="prismatic"><parent link="panda_hand"/>'
-            f'<child link="{child}"/><origin rpy="0 0 0" xyz="0 0 {FINGER_JOINT_Z}"/>'
-            f'<axis xyz="{axis}"/><limit effort="{finger_effort}" lower="0.0" upper="0.04" '
-            'velocity="0.2"/></joint>'
-        )
+        return _finger_joint(name, "panda_hand", child, FINGER_JOINT_Z, axis, finger_effort, 0.04)
 
     return (
         '<?xml version="1.0"?><robot name="panda_hand_floating">'
-        f'<link name="panda_hand">{contact}'
+        f'<link name="panda_hand">{_CONTACT}'
         '<inertial><origin xyz="0 0 0"/><mass value="0.81"/>'
         '<inertia ixx="3e-3" ixy="0" ixz="0" iyy="8e-4" iyz="0" izz="3e-3"/></inertial>'
         f'<collision><geometry><mesh filename="{hand}"/></geometry></collision></link>'
@@ -188,14 +197,10 @@ def gripper_urdf_text(description, finger_effort: float = 70.0) -> str:
     px, py, pz = (float(v) for v in d.palm)
     tx, wy, fl = float(d.finger_thickness), float(d.finger_width), float(d.finger_length)
     half = float(d.max_opening) / 2.0
-    contact = (
-        '<contact><friction_anchor/><stiffness value="30000.0"/><damping value="1000.0"/>'
-        '<spinning_friction value="0.1"/><lateral_friction value="1.0"/></contact>'
-    )
 
     def finger_link(name: str, side: float) -> str:
         return (
-            f'<link name="{name}">{contact}'
+            f'<link name="{name}">{_CONTACT}'
             '<inertial><origin xyz="0 0 0"/><mass value="0.05"/>'
             '<inertia ixx="2e-5" ixy="0" ixz="0" iyy="2e-5" iyz="0" izz="1e-5"/></inertial>'
             f'<collision><origin xyz="0 {side * tx / 2.0} {fl / 2.0}"/>'
@@ -203,17 +208,12 @@ def gripper_urdf_text(description, finger_effort: float = 70.0) -> str:
         )
 
     def joint(name: str, child: str, axis: str) -> str:
-        return (
-            f'<joint name="{name}" type="prismatic"><parent link="gripper_base"/>'
-            f'<child link="{child}"/><origin rpy="0 0 0" xyz="0 0 {pz}"/>'
-            f'<axis xyz="{axis}"/><limit effort="{finger_effort}" lower="0.0" '
-            f'upper="{half}" velocity="0.2"/></joint>'
-        )
+        return _finger_joint(name, "gripper_base", child, pz, axis, finger_effort, half)
 
     # hand-link axes: x_hand = -y_grasp, y_hand = x_grasp, so the palm's grasp x/y swap
     return (
         f'<?xml version="1.0"?><robot name="{d.name}_floating">'
-        f'<link name="gripper_base">{contact}'
+        f'<link name="gripper_base">{_CONTACT}'
         '<inertial><origin xyz="0 0 0"/><mass value="0.8"/>'
         '<inertia ixx="3e-3" ixy="0" ixz="0" iyy="3e-3" iyz="0" izz="3e-3"/></inertial>'
         f'<collision><origin xyz="0 0 {pz / 2.0}"/>'
