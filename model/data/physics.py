@@ -1,6 +1,7 @@
 """Physics check of grasp labels in PyBullet (docs/design.md §6): close on the object
-standing on a table, lift against gravity, (shake,) hold; ``object_in_gripper`` is 1 when the shared success rule
-(``success.py``, the harness's too) says held and lifted level.
+standing on a table, lift against gravity, (shake,) hold; ``object_in_gripper`` is 1
+when the shared success rule (``success.py``, the harness's too) says held and lifted
+level.
 
 The object is a dynamic multibody made of convex pieces (``coacd``, cached in the
 object folder as ``collision.obj``: one ``o`` group per piece, which PyBullet loads as
