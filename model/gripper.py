@@ -184,6 +184,10 @@ class Gripper:
     def _open(self, width) -> float:
         return self.max_opening if width is None else width
 
+    def _openings(self, width, m: int) -> np.ndarray:
+        """``width`` (None: fully open) as ``(m,)`` openings within this gripper's."""
+        return _widths(self._open(width), m, self.max_opening)
+
     def base_transforms(self, centre_T: np.ndarray) -> np.ndarray:
         """The gripper's base (flange side) for grasp-centre transforms ``(..., 4, 4)``:
         the same rotation, ``depth`` back along ``z``."""
@@ -207,7 +211,7 @@ class Gripper:
 
     def part_meshes(self, width: float | None = None) -> dict[str, trimesh.Trimesh]:
         """The three rigid parts (``PARTS``) in the grasp frame at an opening ``width``."""
-        width = float(_widths(self._open(width), 1, self.max_opening)[0])
+        width = float(self._openings(width, 1)[0])
         left = self._left0.copy()
         left.apply_translation([width / 2.0, 0.0, 0.0])
         right = self._right0.copy()
@@ -237,7 +241,7 @@ class Gripper:
         hull) reaches at each pose: the hand clears a plane ``p · up = h`` when this is
         ``>= h``."""
         poses, single = _as_poses(poses)
-        w = _widths(self._open(width), len(poses), self.max_opening)
+        w = self._openings(width, len(poses))
         up = np.asarray(up, dtype=np.float64)
         local_up = np.einsum("i,mik->mk", up, poses[:, :3, :3])  # R^T up, (M, 3)
         base = poses[:, :3, 3] @ up
@@ -272,7 +276,7 @@ class Gripper:
 
         poses, single = _as_poses(poses)
         m = len(poses)
-        w = _widths(self._open(width), m, self.max_opening)
+        w = self._openings(width, m)
         hit = np.zeros(m, dtype=bool)
         if m == 0:
             return hit
@@ -349,7 +353,7 @@ class Gripper:
         """
         poses, single = _as_poses(poses)
         m = len(poses)
-        w = _widths(self._open(width), m, self.max_opening)
+        w = self._openings(width, m)
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         out = np.zeros(m, dtype=bool)
         if len(pts) == 0 or m == 0:
@@ -419,7 +423,7 @@ class Gripper:
         Shapes: pose (4, 4) -> (P,) bool; poses (M, 4, 4) -> (M, P) bool; points (P, 3).
         """
         poses, single = _as_poses(pose)
-        w = _widths(self._open(width), len(poses), self.max_opening)
+        w = self._openings(width, len(poses))
         # float32 (sub-micrometre at these sizes): the (P, M) planes are the cost of
         # ranking a thousand candidates, and half the bytes is twice the speed.
         pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
@@ -439,7 +443,7 @@ class Gripper:
         Shapes: pose (4, 4) -> (4, 2, 3); poses (M, 4, 4) -> (M, 4, 2, 3), pose frame.
         """
         poses, single = _as_poses(pose)
-        w = _widths(self._open(width), len(poses), self.max_opening)
+        w = self._openings(width, len(poses))
         palm = self.palm_z
         tip = self.finger_tip_z
         segs = np.zeros((len(poses), 4, 2, 3))
