@@ -50,8 +50,9 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
         constraints = Constraints(pts, hand, up=up)
     p_c = None  # unmeasured without the stream's output (e.g. a caller's own NetworkOutput)
     if rank_contact_stream and net.contact_logits is not None:
-        p_c = _contact_probability(net.contact_logits,
-                                   _targets(ontology, net.region_probs, task))
+        targets = (ontology.targets(task) if net.region_probs is None
+                   else ontology.preferred_regions(task, net.region_probs))  # as A_T counts
+        p_c = _contact_probability(net.contact_logits, targets)
     return Scene(points=pts, centroid=prepared.centroid, task=task, task_map=tmap,
                  contact_probability_of=p_c,
                  region_probs=net.region_probs, refine_params=ontology.refine_params(task),
@@ -77,13 +78,6 @@ def within_opening(cands: Candidates, max_opening: float) -> Candidates:
     if len(kept) == 0 and kept.reason is None:
         kept.reason = TOO_WIDE_REASON.format(max_opening)
     return kept
-
-
-def _targets(ontology, probs: Optional[np.ndarray], task: str) -> tuple[str, ...]:
-    """The task's target regions on this object, as :func:`task_map` counts them."""
-    if probs is None:
-        return ontology.targets(task)
-    return ontology.select_targets(task, ontology.present_regions(probs))
 
 
 def _contact_probability(logits_of, targets: tuple[str, ...]):
