@@ -113,20 +113,17 @@ def write_bag(path: Path, kind: str, messages):
     """A recording of ``messages``: [(topic, type, message, log time ns)]. ``kind``:
     ros1, ros2-mcap, ros2-sqlite3."""
     if kind == "ros1":
-        with Writer1(path) as w:
-            conns = {}
-            for topic, typ, msg, t in messages:
-                if topic not in conns:
-                    conns[topic] = w.add_connection(topic, typ, typestore=ROS1)
-                w.write(conns[topic], t, ROS1.serialize_ros1(msg, typ))
-        return path
-    plugin = StoragePlugin.MCAP if kind == "ros2-mcap" else StoragePlugin.SQLITE3
-    with Writer2(path, version=9, storage_plugin=plugin) as w:
+        writer, store, serialize = Writer1(path), ROS1, ROS1.serialize_ros1
+    else:
+        plugin = StoragePlugin.MCAP if kind == "ros2-mcap" else StoragePlugin.SQLITE3
+        writer = Writer2(path, version=9, storage_plugin=plugin)
+        store, serialize = ROS2, ROS2.serialize_cdr
+    with writer as w:
         conns = {}
         for topic, typ, msg, t in messages:
             if topic not in conns:
-                conns[topic] = w.add_connection(topic, typ, typestore=ROS2)
-            w.write(conns[topic], t, ROS2.serialize_cdr(msg, typ))
+                conns[topic] = w.add_connection(topic, typ, typestore=store)
+            w.write(conns[topic], t, serialize(msg, typ))
     return path
 
 

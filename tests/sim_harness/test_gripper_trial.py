@@ -15,6 +15,8 @@ from model.gripper import urdf_hand_pose  # noqa: E402
 from sim_harness.runner import trial_seed  # noqa: E402
 from sim_harness.trial import PlanReply, TrialConfig, TrialRunner, TrialSpec  # noqa: E402
 
+from .test_trial import _run as run_grasp  # noqa: E402
+
 GRIPPER = "robotiq_2f85"
 
 
@@ -33,11 +35,7 @@ def runner():
 
 
 def _run(runner, folder, height, seed=1):
-    hobj = runner.object(folder)
-    runner.setup(hobj, np.random.default_rng(seed))
-    start = runner.scene.object_pose()
-    reach = runner.robot.check(_grasp(start, height))
-    ex = runner.execute(reach, hobj) if reach.ok else None
+    reach, ex, _, _ = run_grasp(runner, folder, lambda start: _grasp(start, height), seed)
     return reach, ex
 
 
