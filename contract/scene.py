@@ -58,11 +58,16 @@ def encode_mask(mask: np.ndarray) -> str:
     return base64.b64encode(np.asarray(mask, dtype=bool).astype(np.uint8).tobytes()).decode()
 
 
-def _quat_matrix(q: Sequence[float]) -> np.ndarray:
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+def quat_matrix(q) -> np.ndarray:
+    """Quaternions ``(..., 4)`` [w, x, y, z] (normalised here) to rotations ``(..., 3, 3)``."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
 
 
 def box_mask(points: np.ndarray, center: Sequence[float], size: Sequence[float],
@@ -70,8 +75,7 @@ def box_mask(points: np.ndarray, center: Sequence[float], size: Sequence[float],
     """Which of ``points (M, 3)`` lie inside the box (boundary included)."""
     r = np.eye(3)
     if quat is not None:
-        q = np.asarray(quat, dtype=np.float64)
-        r = _quat_matrix(q / np.linalg.norm(q))
+        r = quat_matrix(quat)
     local = (np.asarray(points, dtype=np.float64) - np.asarray(center, np.float64)) @ r
     return np.all(np.abs(local) <= 0.5 * np.asarray(size, np.float64), axis=1)
 

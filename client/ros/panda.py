@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from contract.scene import quat_matrix
+
 #: Hand base (flange side) to the grasp centre along +z (m).
 HAND_DEPTH = 0.1034
 #: Largest opening between the finger pads (m); each finger joint's upper limit is half.
@@ -29,18 +31,6 @@ FINGER_JOINT_Z = 0.0584
 FINGER_TIP_Z = 0.008849
 #: ``panda_hand`` in the grasp frame: a turn of -90° about z, quaternion [w, x, y, z].
 HAND_LINK_QUAT = (float(np.sqrt(0.5)), 0.0, 0.0, -float(np.sqrt(0.5)))
-
-
-def quat_matrix(q: np.ndarray) -> np.ndarray:
-    """Unit quaternions ``(..., 4)`` [w, x, y, z] to rotations ``(..., 3, 3)``."""
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
 
 
 def quat_mul(a, b) -> np.ndarray:
