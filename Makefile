@@ -11,7 +11,7 @@ WORKERS ?= 2
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[sim,serve,train,ros,dev]'
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[sim,serve,train,ros,ray,dev]'
 	touch $(STAMP)
 
 setup: $(STAMP)

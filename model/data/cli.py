@@ -9,12 +9,14 @@ so the same command always regenerates the same data.
     igsf-data labels  --root data/train --workers 2           # ACRONYM-style grasps.h5
     igsf-data views   --root data/train --workers 2           # partial views (views.npz)
     igsf-data all     --split train --count 300 --out data/train --workers 2
+    igsf-data all     --split train --count 300 --out /shared/train --ray auto   # docs/ray.md
     igsf-data preview --root data/test --out preview.png
     igsf-data list-test
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import multiprocessing
 import os
@@ -27,6 +29,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from . import ray_backend
 from .lifetime import die_with_parent, sigterm_exits
 from .mesh import is_object_folder
 from .objects import SPLITS
@@ -114,9 +117,10 @@ def _init_worker(parent: int) -> None:
     die_with_parent(parent)
 
 
-def _run_pool(fn, items, workers: int, desc: str, on_result=None) -> list:
+def _run_pool(fn, items, workers: int, desc: str, on_result=None, ray: str | None = None) -> list:
     """Run ``fn(*item)`` over items with a progress bar; workers = 1 runs in-process.
     ``on_result`` sees each result as soon as it is done (so logs survive a stop).
+    ``ray`` (an address, or ``ray_backend.LOCAL``) runs the items as Ray tasks instead.
 
     Stopped (Ctrl-C, SIGTERM), the queued items are dropped and the running workers
     terminated at once: finished objects are kept, and a rerun resumes from them."""
@@ -127,6 +131,9 @@ def _run_pool(fn, items, workers: int, desc: str, on_result=None) -> list:
         if on_result is not None:
             on_result(r)
 
+    if ray is not None:
+        _run_ray(fn, items, workers, desc, done, ray)
+        return results
     if workers <= 1:
         for item in tqdm(items, desc=desc, unit="obj"):
             done(fn(*item))
@@ -148,10 +155,32 @@ def _run_pool(fn, items, workers: int, desc: str, on_result=None) -> list:
     return results
 
 
+def _run_ray(fn, items, workers: int, desc: str, done, address: str) -> None:
+    """``_run_pool`` on Ray: the same units, bar and results. A unit whose worker died on
+    every attempt (or that raised) is named on stderr and fails the command once the
+    other units are done; a rerun resumes from what finished."""
+    failed = []
+    with ray_backend.connected(address, workers, "igsf-data") as ray, \
+            ray_backend.submitted(ray, fn, items) as finished:
+        for item, r in tqdm(finished, total=len(items), desc=desc, unit="obj"):
+            if isinstance(r, ray_backend.Failure):
+                name = getattr(item[0], "name", item[0])
+                tqdm.write(f"igsf-data: {name} failed: {r.error}", file=sys.stderr)
+                failed.append(name)
+            else:
+                done(r)
+    if failed:
+        raise SystemExit(f"igsf-data: {len(failed)} of {len(items)} units failed "
+                         f"({', '.join(map(str, failed[:10]))}"
+                         f"{', ...' if len(failed) > 10 else ''}); the others are on disk, "
+                         "and the same command retries the failed ones")
+
+
 def cmd_objects(args) -> int:
     specs = args.specs
     args.out.mkdir(parents=True, exist_ok=True)
-    rows = _run_pool(_build_one, [(s, args.out) for s in specs], args.workers, "objects")
+    rows = _run_pool(_build_one, [(s, _absolute(args.out)) for s in specs], args.workers,
+                     "objects", ray=args.ray)
     built = sum(1 for _, t in rows if t > 0)
     print(f"{len(specs)} object folders in {args.out} ({built} built, {len(specs) - built} kept)")
     return 0
@@ -170,16 +199,22 @@ def _round_robin(folders: list[Path]) -> list[Path]:
     return order
 
 
+def _absolute(path: Path) -> Path:
+    """A Ray worker (on another node) does not share the driver's working directory: the
+    folders it is given are absolute (the same path on every node; docs/ray.md)."""
+    return path.absolute()
+
+
 def _process_folders(folders: list[Path], stages: StageConfig, workers: int, log: Path,
-                     desc: str) -> int:
-    folders = _round_robin(folders)
+                     desc: str, ray: str | None = None) -> int:
+    folders = _round_robin([_absolute(f) for f in folders])
     with log.open("a") as fh:
         def write(row: dict) -> None:
             fh.write(json.dumps(row) + "\n")
             fh.flush()
 
         rows = _run_pool(_process_one, [(f, stages) for f in folders], workers, desc,
-                         on_result=write)
+                         on_result=write, ray=ray)
     _print_totals(rows)
     return 0
 
@@ -204,14 +239,14 @@ def cmd_labels(args) -> int:
     stages = StageConfig(candidates=args.candidates, render=False)
     folders = _object_folders(args.root)
     return _process_folders(folders, stages, args.workers, args.root / "labels_log.jsonl",
-                            "labels")
+                            "labels", ray=args.ray)
 
 
 def cmd_views(args) -> int:
     stages = StageConfig(views=args.views, label=False)
     folders = _object_folders(args.root)
     return _process_folders(folders, stages, args.workers, args.root / "views_log.jsonl",
-                            "views")
+                            "views", ray=args.ray)
 
 
 def cmd_all(args) -> int:
@@ -219,7 +254,7 @@ def cmd_all(args) -> int:
     stages = StageConfig(candidates=args.candidates, views=args.views)
     folders = [args.out / s.name for s in args.specs]
     return _process_folders(folders, stages, args.workers, args.out / "data_log.jsonl",
-                            "label+views")
+                            "label+views", ray=args.ray)
 
 
 def cmd_preview(args) -> int:
@@ -267,8 +302,8 @@ def cmd_demo(args) -> int:
     for s in specs:
         _build_one(s, args.out)
     stages = StageConfig(candidates=args.candidates, views=2)
-    rows = _run_pool(_process_one, [(args.out / s.name, stages) for s in specs], args.workers,
-                     "demo")
+    rows = _run_pool(_process_one, [(_absolute(args.out / s.name), stages) for s in specs],
+                     args.workers, "demo", ray=args.ray)
     _print_totals(rows)
     preview = args.out / "preview.png"
     cmd_preview(argparse.Namespace(root=args.out, out=preview, max=len(specs), grasps=4))
@@ -321,6 +356,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     def add_workers(sp):
         sp.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+        ray_backend.add_ray_argument(sp, "the objects")
 
     def add_split(sp):
         sp.add_argument("--split", choices=list(SPLITS), required=True)
@@ -422,8 +458,12 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             print(f"igsf-data: {e}", file=sys.stderr)
             return 2
+    ray = getattr(args, "ray", None)
+    if ray is not None:
+        ray_backend.need_ray("igsf-data")  # before any work, not after the objects
     try:
-        with sigterm_exits():
+        with sigterm_exits(), (ray_backend.connected(ray, args.workers, "igsf-data")
+                               if ray is not None else contextlib.nullcontext()):
             return args.fn(args)
     except (KeyboardInterrupt, SystemExit) as stop:
         code = 130 if isinstance(stop, KeyboardInterrupt) else stop.code
