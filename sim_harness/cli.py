@@ -7,6 +7,8 @@
     igsf-harness run --server URL --objects my_scans/ --tasks pour,handover --mode floating ...
     igsf-harness run --server URL --clutter 5 --out results/clutter    # 2-5 objects per scene
     igsf-harness run --server URL --approach-cone 60 --run-name igsf_cone --out results/cone
+    igsf-harness run --server URL --ray auto --objects /shared/test --out /shared/igsf
+    igsf-harness run --spawn-server --ray auto ...    # one service per Ray node (docs/ray.md)
     igsf-harness report results/igsf results/clutter results/ta --out reports/
 
 ``run`` is resumable: run the same command again and finished trials are skipped.
@@ -19,6 +21,8 @@ import json
 import sys
 import time
 from pathlib import Path
+
+from model.data.ray_backend import add_ray_argument, need_ray
 
 from .methods import METHODS
 
@@ -37,7 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     srv.add_argument(
         "--spawn-server",
         action="store_true",
-        help="start the service in a subprocess for this run and stop it after",
+        help="start the service in a subprocess for this run and stop it after (with "
+        "--ray: one on every node, which that node's trials use)",
     )
     r.add_argument(
         "--server-cmd",
@@ -108,6 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
         "IGSF_GRIPPERS)",
     )
     r.add_argument("--workers", type=int, default=1, help="parallel trial processes")
+    add_ray_argument(r, "the trials")
     r.add_argument("--num-grasps", type=int, default=10, help="grasps asked for per trial")
     r.add_argument("--seed", type=int, default=0, help="base seed of every trial seed")
     r.add_argument("--depth-noise", type=float, default=0.001, help="depth noise std (m)")
@@ -197,10 +203,19 @@ def cmd_run(args) -> int:
     from .methods import resolve
     from .objects import prepare, resolve_object_folders, test_object_folders
     from .panda import ControlConfig
-    from .runner import DEFAULT_SERVER_CMD, DEFAULT_TASKS, RunConfig, SpawnedServer, run
+    from .runner import (
+        DEFAULT_SERVER_CMD,
+        DEFAULT_TASKS,
+        NodeServers,
+        RunConfig,
+        SpawnedServer,
+        run,
+    )
     from .scene import SceneConfig
     from .trial import TrialConfig, check_run_name
 
+    if args.ray is not None:
+        need_ray("igsf-harness")  # before the objects are made and a service started
     try:
         w, h = (int(v) for v in args.image.lower().split("x"))
     except ValueError:
@@ -245,7 +260,7 @@ def cmd_run(args) -> int:
     prepare(folders, workers=args.workers, progress=not args.no_progress)
     tasks = args.tasks or list(DEFAULT_TASKS)
 
-    def go(url: str) -> dict:
+    def go(url: str | None, node_servers: NodeServers | None = None) -> dict:
         cfg = RunConfig(
             out=args.out,
             objects=folders,
@@ -261,11 +276,16 @@ def cmd_run(args) -> int:
             limit=args.limit,
             run_name=args.run_name,
             mcap=args.mcap,
+            ray=args.ray,
+            node_servers=node_servers,
         )
         return run(cfg)
 
     try:
-        if args.spawn_server:
+        if args.spawn_server and args.ray is not None:
+            cmd = args.server_cmd or DEFAULT_SERVER_CMD
+            summary = go(None, NodeServers(cmd, _env(args.server_env)))
+        elif args.spawn_server:
             args.out.mkdir(parents=True, exist_ok=True)
             t0 = time.perf_counter()
             with SpawnedServer(

@@ -1,6 +1,7 @@
 """Run the protocol: objects x tasks x trials for one method, in parallel worker
-processes (each with its own PyBullet client and HTTP client), appending one JSON line
-per finished trial to ``<out>/trials.jsonl``.
+processes (each with its own PyBullet client and HTTP client) or as Ray tasks on a
+cluster (``RunConfig.ray``, docs/ray.md), appending one JSON line per finished trial to
+``<out>/trials.jsonl``.
 
 Resumable: a trial whose key (``method|object|task|index``) already has an ``ok`` row is
 skipped; error rows (connection lost, harness crash) are retried. Reproducible: a trial's
@@ -10,6 +11,7 @@ all methods see the same object poses and camera views (paired comparisons).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -19,10 +21,12 @@ import subprocess
 import sys
 import time
 import traceback
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional, Sequence
 
+from model.data import ray_backend
 from model.data.lifetime import PDEATHSIG_WORKS, die_with_parent, sigterm_exits
 
 from .clutter import choose_neighbours
@@ -44,6 +48,16 @@ DEFAULT_TASKS = ("pour", "handover", "drink", "lift", "grasp")
 DEFAULT_SERVER_CMD = (
     "{python} -m uvicorn --factory service.app:create_app --host {host} --port {port}"
 )
+
+
+@dataclass(frozen=True)
+class NodeServers:
+    """``--spawn-server`` on Ray: one service per node of the cluster, started on it for
+    the run (``cmd`` as ``SpawnedServer``'s, ``env`` on top of the node's environment),
+    which that node's trials use at 127.0.0.1."""
+
+    cmd: str = DEFAULT_SERVER_CMD
+    env: dict = field(default_factory=dict)
 
 
 def trial_seed(obj: str, task: str, index: int, base: int = 0) -> int:
@@ -78,6 +92,11 @@ class RunConfig:
     #: A folder for one MCAP recording per trial (``trial.TrialRunner``); None: none.
     #: Not a pinned setting: it changes what is kept, not what a trial measures.
     mcap: Optional[Path] = None
+    #: Run the trials as Ray tasks: a cluster's address, ``auto``, or
+    #: ``ray_backend.LOCAL`` (a local instance of ``workers`` CPUs); None: processes.
+    ray: Optional[str] = None
+    #: With ``ray``, instead of ``server``: a service spawned on every node.
+    node_servers: Optional[NodeServers] = None
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
@@ -90,6 +109,9 @@ class RunConfig:
         if not self.tasks:
             raise ValueError("no tasks to run")
         check_run_name(self.run_name)
+        if self.node_servers is not None and self.ray is None:
+            raise ValueError("a service per node (node_servers) needs ray: without it, "
+                             "use SpawnedServer")
 
 
 def make_specs(cfg: RunConfig) -> list[TrialSpec]:
@@ -198,19 +220,147 @@ def _work(spec: TrialSpec) -> dict:
     try:
         return _RUNNER.run(spec)
     except Exception as e:  # a harness or connection failure: recorded, retried on resume
-        return {
-            "key": spec.key,
-            "status": "error",
-            "run": spec.run,
-            "method": spec.method,
-            "robot": spec.robot,
-            "object": spec.object,
-            "task": spec.task,
-            "trial": spec.index,
-            "seed": spec.seed,
-            "error": f"{type(e).__name__}: {e}",
-            "traceback": traceback.format_exc(limit=6),
-        }
+        return _error_row(spec, f"{type(e).__name__}: {e}", traceback.format_exc(limit=6))
+
+
+def _error_row(spec: TrialSpec, error: str, tb: Optional[str] = None) -> dict:
+    return {
+        "key": spec.key,
+        "status": "error",
+        "run": spec.run,
+        "method": spec.method,
+        "robot": spec.robot,
+        "object": spec.object,
+        "task": spec.task,
+        "trial": spec.index,
+        "seed": spec.seed,
+        "error": error,
+        "traceback": tb,
+    }
+
+
+#: Which run the Ray worker's ``_RUNNER`` was made for (a worker outlives its tasks).
+_RUNNER_RUN: Optional[str] = None
+
+
+def _ray_trial(setup: dict, spec: TrialSpec) -> dict:
+    """One trial as a Ray task. A Ray worker runs many trials of a run: the first builds
+    its runner (what the pool's initializer does), the rest reuse it and its loaded
+    objects. ``setup`` holds ``_init_worker``'s arguments, the run's id, and either the
+    shared service's URL or every node's own (``services``, node id -> URL)."""
+    global _RUNNER, _RUNNER_RUN
+    if _RUNNER_RUN != setup["run"]:
+        import ray
+
+        url = setup["server"]
+        if setup["services"] is not None:
+            url = setup["services"].get(ray.get_runtime_context().get_node_id())
+            if url is None:
+                return _error_row(spec, "no planning service on this Ray node (it joined the "
+                                  "cluster after the run started); run again to resume")
+        if _RUNNER is not None:
+            _RUNNER.close()
+        _RUNNER = None
+        _init_worker(setup["trial"], url, setup["api_key"], setup["out"],
+                     setup["planner_factory"], mcap=setup["mcap"])
+        _RUNNER_RUN = setup["run"]
+    return _work(spec)
+
+
+class _NodeService:
+    """A Ray actor holding one node's ``SpawnedServer`` for a run (``NodeServers``)."""
+
+    def __init__(self, servers: NodeServers, out: str):
+        import ray
+
+        self.node = ray.get_runtime_context().get_node_id()
+        ip = ray.util.get_node_ip_address()
+        self.server = SpawnedServer(servers.cmd, env=servers.env,
+                                    log=Path(out) / f"server-{ip}.log")
+
+    def start(self, method: Method, tasks: Sequence[str], api_key: Optional[str]) -> dict:
+        """Start the service and check it offers the run's method and tasks; the error,
+        if any, as one line (``check_server``'s)."""
+        try:
+            self.server.start()
+            check_server(self.server.url, method, tasks, api_key)
+        except (RuntimeError, TimeoutError, ValueError) as e:
+            self.server.stop()
+            return {"node": self.node, "error": str(e)}
+        return {"node": self.node, "url": self.server.url}
+
+    def stop(self) -> None:
+        self.server.stop()
+
+
+def _start_node_services(ray, cfg: RunConfig) -> tuple[dict, list]:
+    """One ``_NodeService`` on every live node with CPUs: (node id -> URL, the actors).
+    They hold no CPU of Ray's: the trials' CPUs are the ones ``workers`` sizes, and the
+    service shares its node's cores with them (docs/ray.md, sizing)."""
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    actor = ray.remote(num_cpus=0)(_NodeService)
+    actors = [
+        actor.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False))
+        .remote(cfg.node_servers, str(cfg.out))
+        for n in ray.nodes()
+        if n.get("Alive") and n.get("Resources", {}).get("CPU", 0) > 0
+    ]
+    started = ray.get([a.start.remote(cfg.method, list(cfg.tasks), cfg.api_key) for a in actors])
+    bad = [s for s in started if "error" in s]
+    if bad:
+        _stop_node_services(ray, actors)
+        raise RuntimeError(f"the service did not start on {len(bad)} of {len(actors)} Ray "
+                           f"nodes; node {bad[0]['node'][:12]}: {bad[0]['error']}")
+    return {s["node"]: s["url"] for s in started}, actors
+
+
+def _stop_node_services(ray, actors: list) -> None:
+    try:
+        ray.get([a.stop.remote() for a in actors], timeout=30)
+    finally:
+        for a in actors:
+            ray.kill(a)
+
+
+def _absolute_spec(spec: TrialSpec) -> TrialSpec:
+    """A Ray worker, maybe on another node, does not share the driver's working
+    directory: object folders go to it absolute (the same path on every node)."""
+    return dataclasses.replace(
+        spec,
+        object_folder=str(Path(spec.object_folder).absolute()),
+        neighbours=tuple(str(Path(n).absolute()) for n in spec.neighbours),
+    )
+
+
+def _run_on_ray(cfg: RunConfig, todo: Sequence[TrialSpec], mcap: Optional[str], record) -> None:
+    """The trials as Ray tasks (``_ray_trial``). A trial whose worker died on every
+    attempt Ray gave it is recorded as an error row, which a rerun retries."""
+    with ray_backend.connected(cfg.ray, cfg.workers, "igsf-harness") as ray:
+        services, actors = (None, [])
+        if cfg.node_servers is not None:
+            services, actors = _start_node_services(ray, cfg)
+        try:
+            setup = ray.put({
+                "run": uuid.uuid4().hex,
+                "trial": cfg.trial,
+                "server": cfg.server,
+                "services": services,
+                "api_key": cfg.api_key,
+                "out": str(cfg.out.absolute()),
+                "planner_factory": cfg.planner_factory,
+                "mcap": None if mcap is None else str(Path(mcap).absolute()),
+            })
+            units = [(setup, _absolute_spec(s)) for s in todo]
+            with ray_backend.submitted(ray, _ray_trial, units) as finished:
+                for (_, spec), row in finished:
+                    if isinstance(row, ray_backend.Failure):
+                        row = _error_row(spec, f"the Ray worker failed on every attempt: "
+                                               f"{row.error}")
+                    record(row)
+        finally:
+            if actors:
+                _stop_node_services(ray, actors)
 
 
 def _postfix(stats: dict) -> dict:
@@ -224,10 +374,10 @@ def _postfix(stats: dict) -> dict:
 
 def run(cfg: RunConfig) -> dict:
     """Run every unfinished trial; returns counts, wall time and trials per minute."""
-    if cfg.server is None and cfg.planner_factory is None:
+    if cfg.server is None and cfg.planner_factory is None and cfg.node_servers is None:
         raise ValueError("RunConfig.server is not set (a URL, or SpawnedServer(...).url)")
     cfg.out.mkdir(parents=True, exist_ok=True)
-    if cfg.planner_factory is None:
+    if cfg.planner_factory is None and cfg.node_servers is None:
         check_server(cfg.server, cfg.method, cfg.tasks, cfg.api_key)
     specs = make_specs(cfg)
     done = finished_keys(cfg.out)
@@ -271,7 +421,10 @@ def run(cfg: RunConfig) -> dict:
                     bar.update(1)
                     bar.set_postfix(_postfix(stats))
 
-            if cfg.workers == 1 or len(todo) <= 1:
+            if cfg.ray is not None:
+                if todo:  # else no Ray instance to start, nor services to spawn
+                    _run_on_ray(cfg, todo, mcap, record)
+            elif cfg.workers == 1 or len(todo) <= 1:
                 _init_worker(cfg.trial, cfg.server, cfg.api_key, str(cfg.out), cfg.planner_factory,
                              mcap=mcap)
                 try:
