@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import signal
+import threading
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Sequence
 
@@ -25,6 +26,7 @@ LOCAL = "local"
 #: How often the driver wakes from waiting on tasks, so that Ctrl-C and SIGTERM (Python
 #: handlers, run between bytecodes) stop a run at once rather than after the next result.
 _POLL_S = 0.5
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 INSTALL_HINT = "pip install -c constraints.txt -e '.[ray]'"
 
 
@@ -58,10 +60,18 @@ def connected(address: str, workers: int, prog: str) -> Iterator[Any]:
     kwargs: dict = {"include_dashboard": False, "logging_level": logging.WARNING}
     if address == LOCAL:
         kwargs["num_cpus"] = max(1, workers)
+    # ray.init gives the driver a SIGTERM handler of its own, which ends the process at
+    # once: the caller's (``lifetime.sigterm_exits``: cancel the work, keep what is done)
+    # is put back.
+    main = threading.current_thread() is threading.main_thread()
+    handlers = {s: signal.getsignal(s) for s in _STOP_SIGNALS} if main else {}
     try:
         ray.init(address=address, **kwargs)
     except ConnectionError as e:  # no cluster at that address: one line, not a traceback
         raise SystemExit(f"{prog}: could not join the Ray cluster at {address!r}: {e}") from None
+    for s, h in handlers.items():
+        if h is not None:
+            signal.signal(s, h)
     try:
         yield ray
     finally:
@@ -94,6 +104,28 @@ def _unit(fn: Callable, *item):
 
 
 @contextlib.contextmanager
+def _deferred_signals() -> Iterator[None]:
+    """The caller's SIGTERM and SIGHUP handlers, held back while Ray waits. An exception
+    raised by a handler inside ``ray.wait`` (``lifetime.sigterm_exits``' SystemExit(143))
+    comes out of it as Ray's SystemExit(1), which reads as an ordinary failure: the
+    signal is noted there, and its handler runs once the wait has returned."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    noted: list[int] = []
+    held = {s: h for s in (signal.SIGTERM, signal.SIGHUP) if callable(h := signal.getsignal(s))}
+    for s in held:
+        signal.signal(s, lambda signum, _frame: noted.append(signum))
+    try:
+        yield
+    finally:
+        for s, h in held.items():
+            signal.signal(s, h)
+    for s in noted[:1]:
+        held[s](s, None)
+
+
+@contextlib.contextmanager
 def submitted(ray, fn: Callable, items: Sequence[tuple], *, max_retries: int = 3,
               num_cpus: float = 1) -> Iterator[Iterator[tuple]]:
     """Submit ``fn(*item)`` for every item as a Ray task; the block gets an iterator of
@@ -108,7 +140,8 @@ def submitted(ray, fn: Callable, items: Sequence[tuple], *, max_retries: int = 3
 
     def finished() -> Iterator[tuple]:
         while pending:
-            ready, rest = ray.wait(pending, num_returns=len(pending), timeout=_POLL_S)
+            with _deferred_signals():
+                ready, rest = ray.wait(pending, num_returns=len(pending), timeout=_POLL_S)
             pending[:] = rest
             for ref in ready:
                 try:

@@ -7,6 +7,11 @@ import dataclasses
 import functools
 import json
 import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -19,6 +24,8 @@ try:  # the live service's fixture, for the one test that needs it (it skips wit
     from tests.sim_harness.test_live_service import LAUNCHER, _run_args, service  # noqa: F401
 except pytest.skip.Exception:
     service = None
+
+ROOT = Path(__file__).resolve().parents[2]
 ray = pytest.importorskip("ray", reason="Ray is an optional extra "
                           "(pip install -c constraints.txt -e '.[ray]')")
 
@@ -111,3 +118,53 @@ def test_against_a_service_shared_and_spawned_per_node(service, tmp_path, local_
     assert list((tmp_path / "node").glob("server-*.log"))  # the node's service wrote its log
     summaries = [json.loads(x) for x in (tmp_path / "node" / "runs.jsonl").read_text().splitlines()]
     assert summaries[-1]["ran"] == 2
+
+
+def _session(sid: int) -> list[int]:
+    """The processes of a session (a Ray instance's processes stay in its driver's)."""
+    pids = []
+    for d in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            if os.getsid(int(d)) == sid:
+                pids.append(int(d))
+        except OSError:
+            pass
+    return pids
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_sigterm_cancels_the_ray_trials_and_stops_the_instance(tmp_path, cylinder_folder):
+    out = tmp_path / "run"
+    code = textwrap.dedent(f"""
+        from pathlib import Path
+        from sim_harness.methods import resolve
+        from sim_harness.runner import RunConfig, run
+        from sim_harness.trial import TrialConfig
+        from tests.sim_harness.test_runner import top_down_planner
+        run(RunConfig(out=Path({str(out)!r}), objects=[Path({str(cylinder_folder)!r})],
+                      method=resolve("igsf"), tasks=["lift"], trials=500, workers=2,
+                      progress=False, trial=TrialConfig(robot="floating", cloud_points=256),
+                      planner_factory=top_down_planner, ray="local"))
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, start_new_session=True)
+    rows = out / "trials.jsonl"
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None:
+        if rows.is_file() and len(rows.read_text().splitlines()) >= 2:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, "the run ended before it could be stopped"
+    assert len(_session(proc.pid)) > 3  # the driver, Ray's own processes and its workers
+    proc.send_signal(signal.SIGTERM)
+    try:
+        rc = proc.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+    assert rc == 128 + signal.SIGTERM
+    deadline = time.monotonic() + 20
+    while _session(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert _session(proc.pid) == []  # Ray's instance and workers went with it
+    done = read_rows(out)
+    assert 2 <= len(done) < 500 and all(r["status"] == "ok" for r in done)
