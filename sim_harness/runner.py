@@ -306,7 +306,8 @@ def _start_node_services(ray, cfg: RunConfig) -> tuple[dict, list]:
         for n in ray.nodes()
         if n.get("Alive") and n.get("Resources", {}).get("CPU", 0) > 0
     ]
-    started = ray.get([a.start.remote(cfg.method, list(cfg.tasks), cfg.api_key) for a in actors])
+    started = ray_backend.gathered(
+        ray, [a.start.remote(cfg.method, list(cfg.tasks), cfg.api_key) for a in actors])
     bad = [s for s in started if "error" in s]
     if bad:
         _stop_node_services(ray, actors)

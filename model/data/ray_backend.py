@@ -125,6 +125,16 @@ def _deferred_signals() -> Iterator[None]:
         held[s](s, None)
 
 
+def gathered(ray, refs: Sequence) -> list:
+    """``ray.get(refs)``, waited for in short polls that leave Ctrl-C and SIGTERM to the
+    caller's handlers (see ``_deferred_signals``)."""
+    pending = list(refs)
+    while pending:
+        with _deferred_signals():
+            _, pending = ray.wait(pending, num_returns=len(pending), timeout=_POLL_S)
+    return ray.get(list(refs))
+
+
 @contextlib.contextmanager
 def submitted(ray, fn: Callable, items: Sequence[tuple], *, max_retries: int = 3,
               num_cpus: float = 1) -> Iterator[Iterator[tuple]]:
