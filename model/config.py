@@ -33,6 +33,12 @@ A ``-contact`` suffix after any of these names (``compact-contact``,
 (``use_contact_head``): per grasp, which region each finger will touch
 (:class:`model.grasp_field.ContactStream`), trained by the ``contact_ce`` loss term. Off
 in every other config, so their weights files hold no contact-stream tensors.
+
+A ``-held`` suffix (``compact-held``, ...) is the ``-contact`` network whose contact stream
+also judges each grasp (``use_held_head``): the probability that the grasp holds the
+object and lifts it level under the shared success rule, read from the same pad
+descriptors (:class:`model.grasp_field.ContactStream`) and trained by the ``held_bce``
+loss term on labelled grasps, stable and failed, at their exact poses.
 """
 from __future__ import annotations
 
@@ -287,10 +293,13 @@ class LossConfig:
     #: cross-entropy of the contact stream's per-finger touched region (only for networks
     #: with ``use_contact_head``)
     contact_ce: float = 1.0
+    #: binary cross-entropy of the contact stream's held-level judgement of labelled
+    #: grasps (only for networks with ``use_held_head``)
+    held_bce: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("translation", "rotation", "stability", "width", "region_ce",
-                     "region_dice", "contact_ce"):
+                     "region_dice", "contact_ce", "held_bce"):
             _nonneg_float(self, name)
         for name in ("translation_scale", "width_scale", "stability_pos_weight"):
             _pos_float(self, name)
@@ -312,6 +321,10 @@ class IGSFConfig:
     #: True = the grasp field's contact stream: per grasp, the region each finger will
     #: touch (``IGSFOutput.contact_logits``); the ``-contact`` configs
     use_contact_head: bool = False
+    #: True = the contact stream also predicts, per grasp pose, whether it holds the
+    #: object and lifts it level (``IGSF.score_grasps``); needs ``use_contact_head``;
+    #: the ``-held`` configs
+    use_held_head: bool = False
     #: preset / variant name, for model cards and logs
     variant: str = "compact"
 
@@ -326,6 +339,10 @@ class IGSFConfig:
         _bool(self, "use_affordance")
         _bool(self, "multitask")
         _bool(self, "use_contact_head")
+        _bool(self, "use_held_head")
+        if self.use_held_head and not self.use_contact_head:
+            raise ValueError("IGSFConfig.use_held_head needs use_contact_head: the held "
+                             "judgement is read from the contact stream's descriptors")
         if not isinstance(self.variant, str) or not self.variant.strip():
             _fail(self, "variant", self.variant, "a non-empty name")
         if self.affordance.attention_keys > self.encoder.sa_centroids[0]:
@@ -440,26 +457,32 @@ VARIANTS = {
 
 #: Appended to any preset or variant name: the same network with the contact stream.
 CONTACT_SUFFIX = "-contact"
+#: Appended to any preset or variant name: the contact stream with its held judgement.
+HELD_SUFFIX = "-held"
 
 
 def config_names() -> list[str]:
     """Every name :func:`get_config` accepts."""
     base = [p + v for p in PRESETS for v in VARIANTS]
-    return base + [n + CONTACT_SUFFIX for n in base]
+    return (base + [n + CONTACT_SUFFIX for n in base]
+            + [n + HELD_SUFFIX for n in base])
 
 
 def get_config(name: str) -> IGSFConfig:
     """A fresh copy of a named preset (``paper``, ``compact``, ``compact-no-attention``,
-    ``compact-contact``, ...; see :func:`config_names`). Unknown names raise
-    ``ValueError`` listing the known ones."""
-    contact = isinstance(name, str) and name.endswith(CONTACT_SUFFIX)
-    base = name[:-len(CONTACT_SUFFIX)] if contact else name
+    ``compact-contact``, ``compact-held``, ...; see :func:`config_names`). Unknown names
+    raise ``ValueError`` listing the known ones."""
+    held = isinstance(name, str) and name.endswith(HELD_SUFFIX)
+    contact = held or (isinstance(name, str) and name.endswith(CONTACT_SUFFIX))
+    base = (name[:-len(HELD_SUFFIX)] if held
+            else name[:-len(CONTACT_SUFFIX)] if contact else name)
     for preset, make in PRESETS.items():
         for suffix, apply in VARIANTS.items():
             if base == preset + suffix:
                 cfg = make()
                 apply(cfg)
                 cfg.use_contact_head = contact
+                cfg.use_held_head = held
                 cfg.variant = name
                 return cfg
     raise ValueError(f"unknown config {name!r}; known configs: {', '.join(config_names())}")

@@ -112,7 +112,7 @@ class GraspField(nn.Module):
     """
 
     def __init__(self, cfg: GraspFieldConfig, global_dim: int, point_dim: int,
-                 contact: bool = False):
+                 contact: bool = False, held: bool = False):
         super().__init__()
         self.cfg = cfg
         local_dim = point_dim + cfg.posenc_dim
@@ -127,7 +127,8 @@ class GraspField(nn.Module):
         # Built after the pose streams, so that they draw the same initial weights with
         # and without it. Its inputs (features at the fingers, the pose) differ from the
         # other streams', so it is a stream of its own in the single-stream variant too.
-        self.contact = ContactStream(cfg, global_dim, point_dim) if contact else None
+        self.contact = (ContactStream(cfg, global_dim, point_dim, held=held) if contact
+                        else None)
 
     def _init_heads(self) -> None:
         # Start near "no offset, half-open jaws, identity-ish rotation, p = 0.5": small
@@ -206,14 +207,23 @@ class ContactStream(nn.Module):
     by 180° about its approach axis (the same grasp for a parallel jaw) gets its two
     fingers' logits swapped, exactly.
 
+    With ``held=True`` a second :class:`ConditionedMLP` reads the same per-finger
+    descriptions and :meth:`judge` also returns, per grasp, the logit that it holds the
+    object and lifts it level: the mean of the two fingers' outputs, so that it is exactly
+    invariant to the 180° turn as well. Trained on labelled grasps at their exact poses,
+    stable and failed (``losses.held_loss``), it judges any pose, the refined ones too,
+    where the field's ``s(q)`` belongs to a query point.
+
     Shapes: ``f_global (B, G)``, ``points (B, N, 3)``, ``feats (B, N, C)``, ``centres
-    (B, Q, 3)``, ``quats (B, Q, 4)``, ``widths (B, Q)`` -> ``(B, Q, 2, CONTACT_CLASSES)``.
+    (B, Q, 3)``, ``quats (B, Q, 4)``, ``widths (B, Q)`` -> ``(B, Q, 2, CONTACT_CLASSES)``
+    (and :meth:`judge`: that and ``(B, Q)``).
     """
 
     #: pad sites per finger, in units of half the pad length along ``z``
     PAD_SITES = (-1.0, 0.0, 1.0)
 
-    def __init__(self, cfg: GraspFieldConfig, global_dim: int, point_dim: int):
+    def __init__(self, cfg: GraspFieldConfig, global_dim: int, point_dim: int,
+                 held: bool = False):
         super().__init__()
         self.cfg = cfg
         site = point_dim + cfg.posenc_dim
@@ -223,10 +233,33 @@ class ContactStream(nn.Module):
                                   CONTACT_CLASSES)
         nn.init.normal_(self.mlp.out.weight, std=1e-2)
         nn.init.zeros_(self.mlp.out.bias)
+        self.held = (ConditionedMLP(global_dim, in_dim, cfg.hidden, cfg.num_layers, 1)
+                     if held else None)
+        if self.held is not None:
+            nn.init.normal_(self.held.out.weight, std=1e-2)
+            nn.init.zeros_(self.held.out.bias)
 
     def forward(self, f_global: torch.Tensor, points: torch.Tensor, feats: torch.Tensor,
                 centres: torch.Tensor, quats: torch.Tensor,
                 widths: torch.Tensor) -> torch.Tensor:
+        b, q = centres.shape[:2]
+        x = self._describe(points, feats, centres, quats, widths)
+        return self.mlp(f_global, x).reshape(b, q, 2, CONTACT_CLASSES)
+
+    def judge(self, f_global: torch.Tensor, points: torch.Tensor, feats: torch.Tensor,
+              centres: torch.Tensor, quats: torch.Tensor,
+              widths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Contact logits ``(B, Q, 2, CONTACT_CLASSES)`` and held-level logits ``(B, Q)``
+        from one description of the pads. Raises ``ValueError`` without the held MLP."""
+        if self.held is None:
+            raise ValueError("this contact stream has no held judgement (use_held_head)")
+        b, q = centres.shape[:2]
+        x = self._describe(points, feats, centres, quats, widths)
+        contact = self.mlp(f_global, x).reshape(b, q, 2, CONTACT_CLASSES)
+        return contact, self.held(f_global, x).reshape(b, q, 2).mean(-1)
+
+    def _describe(self, points, feats, centres, quats, widths) -> torch.Tensor:
+        """Each finger's description (the class docstring): ``(B, 2 Q, D)``, finger-minor."""
         b, q = centres.shape[:2]
         k = len(self.PAD_SITES)
         ax, az = quat_axes(quats)
@@ -246,7 +279,7 @@ class ContactStream(nn.Module):
         inward = -sign * ax.unsqueeze(2)
         common = torch.cat([enc[:, 2 * k * q:], az, (widths / MAX_OPENING).unsqueeze(-1)], -1)
         x = torch.cat([own, other, common.unsqueeze(2).expand(b, q, 2, -1), inward], -1)
-        return self.mlp(f_global, x.reshape(b, 2 * q, -1)).reshape(b, q, 2, CONTACT_CLASSES)
+        return x.reshape(b, 2 * q, -1)
 
 
 def _interpolate(sites: torch.Tensor, points: torch.Tensor, feats: torch.Tensor,

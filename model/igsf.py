@@ -136,7 +136,8 @@ class IGSF(nn.Module):
         enc = cfg.encoder
         self.encoder = PointNet2Encoder(enc)
         self.grasp_field = GraspField(cfg.grasp_field, enc.global_dim, enc.point_dim,
-                                      contact=cfg.use_contact_head)
+                                      contact=cfg.use_contact_head,
+                                      held=cfg.use_held_head)
         self.affordance = (AffordanceModule(cfg.affordance, enc.point_dim)
                            if cfg.use_affordance else None)
 
@@ -262,6 +263,26 @@ class IGSF(nn.Module):
             enc = self.encoder(points, fps_ordered=fps_ordered)
             feats, f_global = enc.point_feats, enc.f_global
         return self._contacts(f_global, points, feats, poses)
+
+    def judge_grasps(self, points: torch.Tensor, poses: GraspPoses,
+                     output: IGSFOutput | None = None,
+                     fps_ordered: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """The contact stream's contact logits ``(B, K, 2, R + 1)`` and held-level logits
+        ``(B, K)`` (the grasp holds the object and lifts it level, the shared success
+        rule) of any ``K`` grasps per cloud, as :meth:`score_contacts`. Raises
+        ``ValueError`` for a network without the held judgement (``use_held_head``)."""
+        if self.grasp_field.contact is None or self.grasp_field.contact.held is None:
+            raise ValueError(f"config {self.cfg.variant!r} has no held judgement "
+                             "(use_held_head is off)")
+        if output is not None and output.point_feats is not None:
+            feats, f_global = output.point_feats, output.f_global
+        else:
+            enc = self.encoder(points, fps_ordered=fps_ordered)
+            feats, f_global = enc.point_feats, enc.f_global
+        return self.grasp_field.contact.judge(f_global, points, feats,
+                                              poses.centres.to(points.dtype),
+                                              poses.quats.to(points.dtype),
+                                              poses.widths.to(points.dtype))
 
     # ---- bookkeeping -----------------------------------------------------------------
     @property

@@ -17,6 +17,10 @@
   positive queries whose grasp's label records where its fingers touched
   (``grasp_touched_valid``). The stream is fed that labelled grasp's pose
   (:func:`contact_teacher_poses`), so it learns where the fingers of a given grasp land.
+- ``L_held`` (networks with the held judgement, weight ``held_bce``): binary
+  cross-entropy of the stream's held-level logit over labelled grasps at their exact
+  poses, stable and failed (the dataset's ``held_*`` items, :func:`held_poses`), plus the
+  contact cross-entropy of those grasps' fingers (failed grasps too), in ``contact_ce``.
 
 Targets are per input point, as the dataset stores them; the query targets are
 gathered at ``output.query_idx``.
@@ -36,7 +40,7 @@ from .ops import gather_points
 
 __all__ = ["quat_multiply", "flip_about_approach", "rotation_loss", "dice_loss",
            "igsf_loss", "contact_loss", "contact_teacher_poses", "TARGET_KEYS",
-           "CONTACT_TARGET_KEYS"]
+           "CONTACT_TARGET_KEYS", "held_poses", "held_loss"]
 
 #: Per-point target tensors the loss reads (B batch, N points)
 TARGET_KEYS = ("grasp_pos", "grasp_neg", "grasp_offset", "grasp_quat", "grasp_width", "regions")
@@ -161,6 +165,24 @@ def contact_teacher_poses(targets: Mapping[str, torch.Tensor], points: torch.Ten
         mask=mask)
 
 
+def held_poses(targets: Mapping[str, torch.Tensor]) -> GraspPoses:
+    """The labelled grasps of the batch's ``held_*`` items, to judge in training
+    (``IGSF.judge_grasps``); ``mask`` marks the real rows (``held_valid``)."""
+    return GraspPoses(centres=targets["held_centre"].float(),
+                      quats=targets["held_quat"].float(),
+                      widths=targets["held_width"].float(),
+                      mask=targets["held_valid"].float() > 0.5)
+
+
+def held_loss(logits: torch.Tensor, label: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Mean binary cross-entropy of held-level logits ``(...)`` against 0/1 ``label``
+    over the ``valid`` rows (0 with no gradient when none is valid)."""
+    v = valid.to(logits.device).bool()
+    if not bool(v.any()):
+        return logits.sum() * 0.0
+    return F.binary_cross_entropy_with_logits(logits[v], label.to(logits.device).float()[v])
+
+
 def contact_loss(logits: torch.Tensor, touched: torch.Tensor,
                  valid: torch.Tensor) -> torch.Tensor:
     """Mean cross-entropy of the per-finger touched region over the valid grasps.
@@ -177,7 +199,9 @@ def contact_loss(logits: torch.Tensor, touched: torch.Tensor,
 
 
 def igsf_loss(out: IGSFOutput, targets: Mapping[str, torch.Tensor],
-              cfg: LossConfig | None = None) -> dict[str, torch.Tensor]:
+              cfg: LossConfig | None = None,
+              judged: tuple[torch.Tensor, torch.Tensor] | None = None,
+              ) -> dict[str, torch.Tensor]:
     """Eq. 17.
 
     Parameters
@@ -198,6 +222,10 @@ def igsf_loss(out: IGSFOutput, targets: Mapping[str, torch.Tensor],
         region each finger of the point's grasp touched (``NO_REGION`` for none), and
         ``grasp_touched_valid (B, N)`` 0/1, where that is recorded
     cfg : weights and scales (default :class:`LossConfig`)
+    judged : for a network with the held judgement, its ``(contact logits (B, E, 2, R +
+        1), held logits (B, E))`` of the batch's labelled grasps (:func:`held_poses`,
+        ``IGSF.judge_grasps``); the targets then hold ``held_label``, ``held_touched``
+        and ``held_valid``
 
     Returns
     -------
@@ -277,7 +305,14 @@ def igsf_loss(out: IGSFOutput, targets: Mapping[str, torch.Tensor],
             l_contact = contact_loss(out.contact_logits, touched, valid)
         else:
             l_contact = out.contact_logits.sum() * 0.0
+        if judged is not None:
+            l_contact = l_contact + contact_loss(judged[0], targets["held_touched"],
+                                                 targets["held_valid"] > 0.5)
         losses["contact_ce"] = l_contact
         total = total + cfg.contact_ce * l_contact
+    if judged is not None:
+        l_held = held_loss(judged[1], targets["held_label"], targets["held_valid"] > 0.5)
+        losses["held_bce"] = l_held
+        total = total + cfg.held_bce * l_held
     losses["total"] = total
     return losses

@@ -31,7 +31,7 @@ from torch.utils.data import DataLoader
 
 from .config import get_config
 from .igsf import IGSF, read_weights_config
-from .losses import contact_teacher_poses, igsf_loss
+from .losses import contact_teacher_poses, held_poses, igsf_loss
 
 
 @dataclass
@@ -164,7 +164,8 @@ def train(tc: TrainConfig) -> dict:
             net, device_ids=[device.index] if device.type == "cuda" else None)
 
     ds = GraspViewDataset(tc.data, cfg.encoder.num_points, augment=True, seed=tc.seed,
-                          progress=rank == 0)
+                          progress=rank == 0,
+                          held_grasps=HELD_GRASPS if cfg.use_held_head else 0)
     sampler = (torch.utils.data.distributed.DistributedSampler(ds, seed=tc.seed)
                if world > 1 else None)
     gen = torch.Generator().manual_seed(tc.seed * 1000 + rank)
@@ -208,7 +209,9 @@ def train(tc: TrainConfig) -> dict:
             teacher = (contact_teacher_poses(batch, batch["points"], qidx)
                        if cfg.use_contact_head else None)
             pred = model(batch["points"], query_idx=qidx, contact_poses=teacher)
-            losses = igsf_loss(pred, batch, cfg.loss)
+            judged = (net.judge_grasps(batch["points"], held_poses(batch), output=pred)
+                      if cfg.use_held_head else None)
+            losses = igsf_loss(pred, batch, cfg.loss, judged)
             opt.zero_grad(set_to_none=True)
             losses["total"].backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
@@ -256,6 +259,10 @@ def _param_groups(net, tc: TrainConfig) -> list[dict]:
             {"params": list(rot.parameters()), "lr_scale": tc.rotation_lr_scale}]
 
 
+#: Labelled grasps per training view that the held judgement is trained on.
+HELD_GRASPS = 64
+
+
 #: Parameters that a warm start may find missing from its weights: the contact stream,
 #: new to a network whose weights were trained without it.
 _NEW_STREAM_PREFIX = "grasp_field.contact."
@@ -264,12 +271,17 @@ _NEW_STREAM_PREFIX = "grasp_field.contact."
 def _init_weights(net, path: str, device) -> None:
     """Load ``path`` into ``net``. The file must hold the same network, except that a
     network with the contact stream accepts weights without it (the stream keeps its
-    initialisation); anything else raises ``ValueError``."""
+    initialisation), and one with the held judgement accepts weights without that (its
+    hidden layers start as a copy of the contact stream's, when the file has one);
+    anything else raises ``ValueError``."""
+    new_held = False
     if str(path).endswith(".safetensors"):
         from safetensors.torch import load_file
 
         stored = read_weights_config(path)
-        if not (net.cfg.use_contact_head and not stored.use_contact_head):
+        new_contact = net.cfg.use_contact_head and not stored.use_contact_head
+        new_held = net.cfg.use_held_head and not stored.use_held_head
+        if not (new_contact or new_held):
             net.load_weights(path)  # refuses a file of another config
             return
         if _structure(stored) != _structure(net.cfg):
@@ -279,17 +291,31 @@ def _init_weights(net, path: str, device) -> None:
         state = load_file(str(path), device=str(device))
     else:
         state = torch.load(path, map_location=device, weights_only=True)["model"]
+        new_held = net.cfg.use_held_head and not any(k.startswith(_HELD_PREFIX) for k in state)
     missing, unexpected = net.load_state_dict(state, strict=False)
     bad = [k for k in missing if not k.startswith(_NEW_STREAM_PREFIX)]
     if (missing and not net.cfg.use_contact_head) or bad or unexpected:
         raise ValueError(f"{path} does not fit config {net.cfg.variant!r}: missing "
                          f"{bad or missing}, unexpected {list(unexpected)}")
+    stream = net.grasp_field.contact
+    if new_held and stream is not None and any(k.startswith(_CONTACT_MLP_PREFIX) for k in state):
+        with torch.no_grad():
+            src, dst = stream.mlp.state_dict(), stream.held.state_dict()
+            for k, v in dst.items():
+                if not k.startswith("out."):
+                    v.copy_(src[k])
+
+
+#: The contact stream's held judgement, and its per-finger region MLP.
+_HELD_PREFIX = "grasp_field.contact.held."
+_CONTACT_MLP_PREFIX = "grasp_field.contact.mlp."
 
 
 def _structure(cfg) -> dict:
     """The parts of a config that shape the tensors, other than the contact stream."""
     d = cfg.to_dict()
-    return {k: v for k, v in d.items() if k not in ("variant", "loss", "use_contact_head")}
+    return {k: v for k, v in d.items()
+            if k not in ("variant", "loss", "use_contact_head", "use_held_head")}
 
 
 def _save_ckpt(path: Path, net, opt, step: int, elapsed: float) -> None:

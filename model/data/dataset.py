@@ -73,6 +73,9 @@ CONTACT_RADIUS = 0.005
 #: the neighbourhood (m) their contacts come from.
 TARGET_SET = 24
 SET_RADIUS = 0.015
+#: A labelled grasp is judged on a view (``held_*`` items) when one of its finger contacts
+#: lies within this distance (m) of the view's points: the camera saw where it presses.
+HELD_VISIBLE_RADIUS = 0.01
 
 
 @dataclass
@@ -190,6 +193,25 @@ def _stable_touched(folder: Path, n_stable: int) -> tuple[np.ndarray, bool]:
         raise ValueError(f"{folder / GRASPS_FILE}: touched_regions of {len(touched)} stable "
                          f"grasps, the cached targets hold {n_stable}; rebuild {TARGETS_FILE}")
     return touched, True
+
+
+def _labelled_grasps(folder: Path) -> dict[str, np.ndarray]:
+    """Every labelled grasp of an object folder, for the held judgement: ``all_rot (M, 3,
+    3)``, ``all_centre (M, 3)``, ``all_width (M,)``, ``all_label (M,)`` bool, ``all_touched
+    (M, 2)`` and ``all_contact (M, 2, 3)`` (NaN for a finger that touched nothing)."""
+    gs = read_acronym_h5(folder / GRASPS_FILE)
+    c = gs.centres
+    m = len(gs)
+    width = (np.asarray(gs.widths, np.float64) if gs.widths is not None
+             else np.full(m, MAX_OPENING))
+    touched = (np.asarray(gs.touched_regions, np.int64) if gs.touched_regions is not None
+               else np.full((m, 2), NO_REGION, np.int64))
+    contact = (np.asarray(gs.contacts, np.float64) if gs.contacts is not None
+               else np.full((m, 2, 3), np.nan))
+    return {"all_rot": c[:, :3, :3], "all_centre": c[:, :3, 3],
+            "all_width": np.where(np.isfinite(width), width, MAX_OPENING),
+            "all_label": np.asarray(gs.success, bool), "all_touched": touched,
+            "all_contact": contact}
 
 
 def _fingerprint(folder: Path) -> str:
@@ -370,6 +392,14 @@ class GraspViewDataset(Dataset):
     label file records touched regions;
     ``indices (N,) int64`` the view's points the item holds; ``object_index``,
     ``view_index`` () int64.
+
+    With ``held_grasps = E > 0``, also ``E`` labelled grasps (stable and failed, half and
+    half where the view has both) whose finger contacts the view saw (one within
+    ``HELD_VISIBLE_RADIUS`` of its points), for the contact stream's held judgement:
+    ``held_centre (E, 3)``, ``held_quat (E, 4)`` wxyz, ``held_width (E,)``,
+    ``held_label (E,)`` 1 = held and lifted level, ``held_touched (E, 2) int64`` the
+    regions the fingers touched, ``held_valid (E,)`` 0 for padding rows (a view that saw
+    fewer than ``E`` labelled grasps), all float32 but ``held_touched``, item frame.
     """
 
     def __init__(
@@ -384,12 +414,16 @@ class GraspViewDataset(Dataset):
         min_view_points: int = 64,
         require_complete: bool = True,
         progress: bool = True,
+        held_grasps: int = 0,
     ) -> None:
         if num_points < 1:
             raise ValueError(f"num_points must be >= 1, got {num_points}")
         if not contact_radius > 0:
             raise ValueError(f"contact_radius must be > 0 m, got {contact_radius}")
+        if held_grasps < 0:
+            raise ValueError(f"held_grasps must be >= 0, got {held_grasps}")
         self.num_points = int(num_points)
+        self.held_grasps = int(held_grasps)
         self.augmentation = Augmentation() if augment is True else (augment or None)
         self.seed = int(seed)
         self.epoch = 0
@@ -452,6 +486,8 @@ class GraspViewDataset(Dataset):
             data["rot"] = quat_to_matrix(data["quat"]).reshape(-1, 3, 3)
             data["touched"], data["touched_known"] = _stable_touched(folder,
                                                                      len(data["centre"]))
+            if self.held_grasps:
+                data.update(_labelled_grasps(folder))
             self._cache[k] = data
         return data
 
@@ -515,7 +551,13 @@ class GraspViewDataset(Dataset):
         offset = offset @ rot.T
 
         f32 = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
-        return {
+        held = {}
+        if self.held_grasps:
+            held = self._held_items(d, p, centroid, rot, np.random.default_rng(
+                [self.seed, self.epoch, i, 1]))
+            held = {k: (torch.from_numpy(v) if k == "held_touched" else f32(v))
+                    for k, v in held.items()}
+        return {**held,
             "points": f32(points),
             "centroid": f32(centroid),
             "rotation": f32(rot),
@@ -536,3 +578,39 @@ class GraspViewDataset(Dataset):
             "object_index": torch.tensor(k, dtype=torch.int64),
             "view_index": torch.tensor(v, dtype=torch.int64),
         }
+
+    def _held_items(self, d: dict, p: np.ndarray, centroid: np.ndarray, rot: np.ndarray,
+                    rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """``held_grasps`` labelled grasps whose contacts this view saw (class docstring),
+        moved into the item's frame."""
+        e = self.held_grasps
+        contact = d["all_contact"]
+        ok = np.isfinite(contact).all(-1)  # (M, 2)
+        dist, _ = cKDTree(p).query(np.where(ok[..., None], contact, 1e6).reshape(-1, 3),
+                                   k=1, distance_upper_bound=HELD_VISIBLE_RADIUS)
+        seen = np.isfinite(dist).reshape(-1, 2).any(1)
+        label = d["all_label"]
+        chosen = []
+        for pool, share in ((np.nonzero(seen & label)[0], e // 2),
+                            (np.nonzero(seen & ~label)[0], e - e // 2)):
+            chosen.append(pool[rng.permutation(len(pool))[:share]])
+        idx = np.concatenate(chosen)
+        if len(idx) < e:  # one class short: fill from the other's rest
+            rest = np.setdiff1d(np.nonzero(seen)[0], idx)
+            idx = np.concatenate([idx, rest[rng.permutation(len(rest))[:e - len(idx)]]])
+        k = len(idx)
+        centre = np.zeros((e, 3))
+        quat = np.tile([1.0, 0.0, 0.0, 0.0], (e, 1))
+        width = np.full(e, MAX_OPENING)
+        lab = np.zeros(e)
+        touched = np.full((e, 2), NO_REGION, np.int64)
+        valid = np.zeros(e)
+        if k:
+            centre[:k] = (d["all_centre"][idx] - centroid) @ rot.T
+            quat[:k] = matrix_to_quat(rot @ d["all_rot"][idx])
+            width[:k] = d["all_width"][idx]
+            lab[:k] = label[idx]
+            touched[:k] = d["all_touched"][idx]
+            valid[:k] = 1.0
+        return {"held_centre": centre, "held_quat": quat, "held_width": width,
+                "held_label": lab, "held_touched": touched, "held_valid": valid}

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from model.config import CONTACT_SUFFIX, config_names, get_config
+from model.config import CONTACT_SUFFIX, HELD_SUFFIX, config_names, get_config
 from model.data.regions import NO_REGION, REGION_INDEX, REGIONS
 from model.grasp_field import (
     CONTACT_CLASSES,
@@ -46,7 +46,7 @@ def test_contact_configs():
     assert ta.use_contact_head and not ta.use_affordance
     assert all(n + CONTACT_SUFFIX in config_names() for n in ("paper", "compact-no-attention"))
     assert not any(get_config(n).use_contact_head for n in config_names()
-                   if not n.endswith(CONTACT_SUFFIX))
+                   if not n.endswith((CONTACT_SUFFIX, HELD_SUFFIX)))
     with pytest.raises(ValueError, match="use_contact_head"):
         type(c)(use_contact_head="yes")
 

@@ -1,0 +1,248 @@
+"""The contact stream's held judgement (the ``-held`` configs): configs, the exact
+parallel-jaw symmetry, the dataset's labelled grasps per view, the loss, the warm start
+from a ``-contact`` file, and the planner's ``held_weight`` blend."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from model.config import HELD_SUFFIX, IGSFConfig, config_names, get_config
+from model.igsf import IGSF, GraspPoses
+from model.losses import flip_about_approach, held_loss, held_poses, igsf_loss
+
+from .test_network import _warm_bn, cloud, tiny_config
+
+def held_net(seed: int = 0) -> IGSF:
+    torch.manual_seed(seed)
+    return _warm_bn(IGSF(tiny_config(use_contact_head=True, use_held_head=True)),
+                    cloud(2, 128))
+
+
+def _poses(b: int, k: int, seed: int = 0) -> GraspPoses:
+    g = torch.Generator().manual_seed(seed)
+    q = torch.nn.functional.normalize(torch.randn(b, k, 4, generator=g), dim=-1)
+    return GraspPoses(0.03 * torch.randn(b, k, 3, generator=g), q,
+                      0.02 + 0.05 * torch.rand(b, k, generator=g))
+
+
+def test_held_configs():
+    c = get_config("compact" + HELD_SUFFIX)
+    assert c.use_contact_head and c.use_held_head and c.variant == "compact-held"
+    assert not get_config("compact-contact").use_held_head
+    assert "compact-task-agnostic-held" in config_names()
+    with pytest.raises(ValueError, match="use_contact_head"):
+        IGSFConfig(use_held_head=True)
+
+
+def test_judge_shapes_determinism_and_the_parallel_jaw_flip():
+    """``judge_grasps``: contact logits as ``score_contacts`` gives them, one held logit
+    per grasp, the same twice, and exactly the same for the grasp turned 180° about its
+    approach (the same grasp for a parallel jaw)."""
+    net = held_net().eval()
+    pts = cloud(2, 128, seed=3)
+    poses = _poses(2, 7)
+    with torch.no_grad():
+        out = net(pts, num_queries=16)
+        contact, held = net.judge_grasps(pts, poses, output=out)
+        again = net.judge_grasps(pts, poses)  # encodes the cloud itself
+        flipped = net.judge_grasps(pts, GraspPoses(poses.centres,
+                                                   flip_about_approach(poses.quats),
+                                                   poses.widths), output=out)
+        alone = net.score_contacts(pts, poses, output=out)
+    assert contact.shape == (2, 7, 2, alone.shape[-1]) and held.shape == (2, 7)
+    torch.testing.assert_close(contact, alone)
+    torch.testing.assert_close(held, again[1], rtol=0, atol=1e-5)
+    torch.testing.assert_close(held, flipped[1], rtol=0, atol=1e-5)
+    torch.testing.assert_close(contact, flipped[0].flip(2), rtol=0, atol=1e-5)
+    with pytest.raises(ValueError, match="held judgement"):
+        IGSF(tiny_config(use_contact_head=True)).judge_grasps(pts, poses)
+
+
+def test_held_loss_counts_only_valid_rows():
+    logits = torch.tensor([[4.0, -4.0, 9.0]], requires_grad=True)
+    label = torch.tensor([[1.0, 0.0, 0.0]])
+    valid = torch.tensor([[True, True, False]])
+    loss = held_loss(logits, label, valid)
+    assert float(loss.detach()) == pytest.approx(float(np.log1p(np.exp(-4.0))), rel=1e-5)
+    loss.backward()
+    assert logits.grad[0, 2] == 0
+    none = held_loss(logits, label, torch.zeros_like(valid))
+    assert float(none) == 0.0
+
+
+def test_a_contact_file_warm_starts_the_held_judgement_from_its_stream(tmp_path):
+    """A ``-held`` network initialised from a ``-contact`` file takes every tensor the
+    file has; the judgement's hidden layers start as copies of the stream's region MLP,
+    its output layer as initialised."""
+    from safetensors.torch import load_file
+
+    from model.train import _init_weights
+
+    path = tmp_path / "contact.safetensors"
+    torch.manual_seed(1)
+    IGSF(tiny_config(use_contact_head=True)).save_weights(path)
+    stored = load_file(str(path))
+    torch.manual_seed(0)
+    net = IGSF(tiny_config(use_contact_head=True, use_held_head=True))
+    out0 = net.grasp_field.contact.held.out.weight.clone()
+    _init_weights(net, str(path), "cpu")
+    state = net.state_dict()
+    assert all(torch.equal(v, state[k]) for k, v in stored.items())
+    stream = net.grasp_field.contact
+    for k, v in stream.held.state_dict().items():
+        if not k.startswith("out."):
+            assert torch.equal(v, stream.mlp.state_dict()[k]), k
+    assert torch.equal(stream.held.out.weight, out0)
+
+
+# ---- the dataset's labelled grasps ----------------------------------------------------
+@pytest.mark.slow
+def test_views_carry_labelled_grasps_in_the_item_frame(tiny_data):
+    """``held_grasps = E``: E rows per item, half stable and half failed where the view
+    has both, every valid row a labelled grasp of the object (moved into the item's
+    frame: undoing the centroid and rotation gives the label's centre back) whose contact
+    the view saw."""
+    from model.data.acronym import read_acronym_h5
+    from model.data.dataset import HELD_VISIBLE_RADIUS, GraspViewDataset
+
+    ds = GraspViewDataset(tiny_data, 256, augment=True, progress=False, held_grasps=16)
+    plain = GraspViewDataset(tiny_data, 256, augment=True, progress=False)
+    assert "held_label" not in plain[0]
+    seen_both = False
+    for i in range(len(ds)):
+        item = ds[i]
+        assert item["held_centre"].shape == (16, 3) and item["held_quat"].shape == (16, 4)
+        assert item["held_touched"].dtype == torch.int64
+        torch.testing.assert_close(item["points"], plain[i]["points"])  # same draw
+        valid = item["held_valid"].numpy() > 0.5
+        if not valid.any():
+            continue
+        lab = item["held_label"].numpy()[valid]
+        if 0 < lab.mean() < 1 and valid.all():
+            seen_both = True
+            assert lab.sum() in (8,) or min(lab.sum(), (1 - lab).sum()) < 8
+        k, _ = ds.items[i]
+        gs = read_acronym_h5(ds.folders[k] / "grasps.h5")
+        rot, c0 = item["rotation"].numpy(), item["centroid"].numpy()
+        back = item["held_centre"].numpy()[valid] @ rot + c0  # object frame
+        d = np.linalg.norm(back[:, None] - gs.centres[None, :, :3, 3], axis=-1)
+        assert d.min(1).max() < 1e-5
+        j = d.argmin(1)
+        np.testing.assert_array_equal(gs.success[j], lab > 0.5)
+        # a contact of each within the visibility radius of the item's (noisy) points
+        obj_pts = item["points"].numpy() @ rot + c0
+        contacts = gs.contacts[j]
+        near = np.linalg.norm(contacts[:, :, None] - obj_pts[None, None], axis=-1)
+        near = np.nan_to_num(near, nan=1.0).min(-1).min(-1)
+        assert near.max() < HELD_VISIBLE_RADIUS + 0.02  # the point noise and dropout
+    assert seen_both
+
+
+@pytest.mark.slow
+def test_held_loss_falls_on_a_tiny_generated_set(tiny_data):
+    """A few dozen Adam steps on the tiny set's views lower the held judgement's loss
+    well below chance."""
+    from model.data.dataset import GraspViewDataset
+    from model.train import sample_queries
+
+    ds = GraspViewDataset(tiny_data, 512, augment=False, progress=False, held_grasps=16)
+    batch = torch.utils.data.default_collate([ds[i] for i in range(len(ds))])
+    assert batch["held_valid"].sum() >= 16
+    torch.manual_seed(0)
+    net = IGSF(tiny_config(use_contact_head=True, use_held_head=True)).train()
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    qidx = sample_queries(batch["grasp_pos"], 32, 1.0, torch.Generator().manual_seed(0))
+    history = []
+    for _ in range(40):
+        out = net(batch["points"], query_idx=qidx)
+        judged = net.judge_grasps(batch["points"], held_poses(batch), output=out)
+        losses = igsf_loss(out, batch, net.cfg.loss, judged)
+        opt.zero_grad()
+        losses["total"].backward()
+        opt.step()
+        history.append(float(losses["held_bce"].detach()))
+    assert history[0] > 0.6
+    assert np.mean(history[-5:]) < 0.5 * history[0], history
+
+
+# ---- the planner -----------------------------------------------------------------------
+def _planner(**kw):
+    """The shipped weights in a ``compact-held`` network (a random-init network proposes
+    no feasible grasp on the example mug); the judgement as shipped, or as initialised."""
+    from model.planner import Planner
+    from model.train import _init_weights
+    from service.settings import DEFAULT_WEIGHTS
+
+    torch.manual_seed(0)
+    net = IGSF(get_config("compact-held"))
+    _init_weights(net, str(DEFAULT_WEIGHTS), "cpu")
+    return Planner(net, **kw)
+
+
+def test_planner_blends_the_held_judgement_into_stability():
+    """``held_weight = 1``: every returned grasp's stability is the network's held
+    judgement of that very pose; 0: the grasp field's ``S`` as before; the paper's
+    ranking never reads it."""
+    from model.pipeline.network import run_network
+    from model.pipeline.preprocess import prepare
+
+    from client.io import read_cloud
+    from service.settings import DEFAULT_WEIGHTS
+
+    pts = np.asarray(read_cloud(DEFAULT_WEIGHTS.parents[2] / "examples" / "mug.ply"),
+                     np.float32)
+    full = _planner(held_weight=1.0)
+    out = full.plan(pts, "grasp", num_grasps=4)
+    assert len(out.poses) > 0
+    prep = prepare(pts, full.num_points, 0.0)
+    net = run_network(full.net, [prep], device=full.device, num_queries=full.num_queries,
+                      with_contacts=True)[0]
+    from model.geometry import quat_to_matrix
+
+    centred = np.tile(np.eye(4), (len(out.poses), 1, 1))
+    centred[:, :3, :3] = quat_to_matrix(out.poses[:, 3:])
+    centred[:, :3, 3] = out.poses[:, :3] - prep.centroid
+    _, h = net.judge(centred, out.widths)
+    np.testing.assert_allclose(out.stability, h, atol=1e-5)
+    off = _planner(held_weight=0.0).plan(pts, "grasp", num_grasps=4)
+    paper = _planner(held_weight=1.0).plan(pts, "grasp", num_grasps=4, mode="igsf_paper")
+    np.testing.assert_allclose(paper.stability, _planner().plan(
+        pts, "grasp", num_grasps=4, mode="igsf_paper").stability)
+    assert not np.allclose(off.stability[:1], out.stability[:1])
+
+
+def test_held_weight_is_checked():
+    from model.planner import Planner
+
+    with pytest.raises(ValueError, match="needs a network with the held judgement"):
+        Planner.random_init("compact-contact", held_weight=0.5)
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        _planner(held_weight=1.5)
+
+
+def test_cards_may_set_held_weight():
+    from service.hosted import planner_settings
+
+    assert planner_settings({"planner": {"held_weight": 0.5}}) == {"held_weight": 0.5}
+
+
+def test_auc_on_hand_made_scores():
+    from model.evaluate import _auc
+
+    assert _auc(np.array([0.9, 0.8, 0.1, 0.2]), np.array([1, 1, 0, 0])) == 1.0
+    assert _auc(np.array([0.1, 0.2, 0.9, 0.8]), np.array([1, 1, 0, 0])) == 0.0
+    assert _auc(np.array([0.5, 0.5]), np.array([1, 0])) == 0.5
+    assert np.isnan(_auc(np.array([0.5, 0.4]), np.array([1, 1])))
+
+
+@pytest.mark.slow
+def test_evaluation_scores_the_held_judgement(tiny_data):
+    from model.data.dataset import GraspViewDataset
+    from model.evaluate import evaluate_network
+
+    ds = GraspViewDataset(tiny_data, 256, augment=False, progress=False, held_grasps=16)
+    rep = evaluate_network(held_net(), ds, max_views=len(ds), batch_size=2)  # every view
+    assert 0.0 <= rep["held_auc"] <= 1.0 and 0.0 <= rep["held_ap"] <= 1.0
+    assert rep["held_grasps"] == int(sum(float(ds[i]["held_valid"].sum())
+                                         for i in range(len(ds))))
