@@ -31,8 +31,13 @@ def evaluate_network(net, dataset, *, max_views: int = 200, device="cpu",
     regions, the stream fed each query's labelled grasp (as in training):
     ``contact_finger_accuracy`` (a finger's most probable class is the region it
     touched, "none" included), ``contact_pair_accuracy`` (both fingers right) and
-    ``contact_grasps`` (how many grasps were judged)."""
-    from .losses import contact_teacher_poses
+    ``contact_grasps`` (how many grasps were judged).
+
+    With the held judgement and a dataset that carries labelled grasps per view
+    (``GraspViewDataset(..., held_grasps=E)``): ``held_ap`` and ``held_auc``, the
+    judgement ``H`` of those grasps at their poses against their labels (held and lifted
+    level), ``held_positive_share`` and ``held_grasps``."""
+    from .losses import contact_teacher_poses, held_poses
 
     net.eval()
     idx = _spread(len(dataset), max_views)
@@ -40,6 +45,8 @@ def evaluate_network(net, dataset, *, max_views: int = 200, device="cpu",
     inter, union = np.zeros(r), np.zeros(r)
     scores, labels, covs = [], [], []
     finger_ok, pair_ok = [], []
+    held_h, held_y = [], []
+    judges = (net.grasp_field.contact is not None and net.grasp_field.contact.held is not None)
     for s in range(0, len(idx), batch_size):
         items = [dataset[int(i)] for i in idx[s:s + batch_size]]
         batch = {k: torch.stack([it[k] for it in items]).to(device) for k in items[0]}
@@ -63,6 +70,11 @@ def evaluate_network(net, dataset, *, max_views: int = 200, device="cpu",
                 right = (logits[m].argmax(-1) == want).cpu().numpy()
                 finger_ok.append(right.ravel())
                 pair_ok.append(right.all(-1))
+        if judges and "held_valid" in batch:
+            _, h = net.judge_grasps(batch["points"], held_poses(batch), output=out)
+            v = batch["held_valid"] > 0.5
+            held_h.append(torch.sigmoid(h[v]).cpu().numpy())
+            held_y.append(batch["held_label"][v].cpu().numpy() > 0.5)
         pos_q = torch.gather(batch["grasp_pos"], 1, qi).cpu().numpy() > 0.5
         stab = out.stability.cpu().numpy()
         scores.append(stab.ravel())
@@ -92,7 +104,26 @@ def evaluate_network(net, dataset, *, max_views: int = 200, device="cpu",
         report["contact_finger_accuracy"] = float(fingers.mean()) if len(fingers) else float("nan")
         report["contact_pair_accuracy"] = float(pairs.mean()) if len(pairs) else float("nan")
         report["contact_grasps"] = int(len(pairs))
+    if held_h:
+        h, y = np.concatenate(held_h), np.concatenate(held_y)
+        report["held_ap"] = average_precision(h, y)
+        report["held_auc"] = _auc(h, y)
+        report["held_positive_share"] = float(y.mean()) if len(y) else float("nan")
+        report["held_grasps"] = int(len(y))
     return report
+
+
+def _auc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """Area under the ROC curve (the chance that a positive outscores a negative, ties
+    half); NaN without both classes."""
+    from scipy.stats import rankdata
+
+    y = np.asarray(labels, bool)
+    n_pos, n_neg = int(y.sum()), int((~y).sum())
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    r = rankdata(np.asarray(scores, np.float64))
+    return float((r[y].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
 
 
 def _as_poses(centres: np.ndarray) -> np.ndarray:
@@ -100,6 +131,9 @@ def _as_poses(centres: np.ndarray) -> np.ndarray:
     t[:, :3, 3] = centres
     return t
 
+
+#: Labelled grasps per view that the held judgement is scored on.
+HELD_EVAL_GRASPS = 64
 
 #: The neighbourhood in which a labelled grasp judges a planned one (top-1 precision
 #: and the label-judged shares): translation (m) and rotation (degrees, either twin).
@@ -552,7 +586,8 @@ def main(argv=None) -> int:
     except (WeightsError, ValueError) as exc:
         print(f"igsf-eval: {exc}")
         return 2
-    ds = GraspViewDataset(a.data, net.cfg.encoder.num_points, augment=False)
+    ds = GraspViewDataset(a.data, net.cfg.encoder.num_points, augment=False,
+                          held_grasps=HELD_EVAL_GRASPS if net.cfg.use_held_head else 0)
     report = evaluate_network(net, ds, max_views=a.views)
     rows: list[dict] = []
     report["planner"] = {"lam": planner.lam, "antipodal_weight": planner.antipodal_weight,

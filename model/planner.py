@@ -37,6 +37,7 @@ from .pipeline.preprocess import degenerate_reason, prepare
 from .pipeline.ranking import (
     ANTIPODAL_WEIGHT,
     CONTACT_HEAD_WEIGHT,
+    HELD_WEIGHT,
     CONTACT_WEIGHT,
     DEFAULT_LAM,
     full_scorer,
@@ -75,6 +76,7 @@ class Planner:
                  antipodal_weight: float = ANTIPODAL_WEIGHT,
                  contact_weight: float = CONTACT_WEIGHT,
                  contact_head_weight: float = CONTACT_HEAD_WEIGHT,
+                 held_weight: float = HELD_WEIGHT,
                  grippers: Optional[dict] = None):
         from .ontology import Ontology
 
@@ -110,6 +112,16 @@ class Planner:
                              f"with the contact stream (a -contact config); "
                              f"{getattr(net.cfg, 'variant', 'this network')!r} has none")
         self.contact_head_weight = float(contact_head_weight)
+        if not (np.isfinite(held_weight) and 0 <= held_weight <= 1):
+            raise ValueError(f"held_weight (the share of the contact stream's held judgement "
+                             f"H in the stability, (1 - w) S + w H) must lie in [0, 1], got "
+                             f"{held_weight}")
+        stream = net.grasp_field.contact
+        if held_weight > 0 and (stream is None or stream.held is None):
+            raise ValueError(f"held_weight {held_weight} needs a network with the held "
+                             f"judgement (a -held config); "
+                             f"{getattr(net.cfg, 'variant', 'this network')!r} has none")
+        self.held_weight = float(held_weight)
         self.candidates_per_request = candidates_per_request
         self.hand = hand or PandaHand()
         if grippers is None:
@@ -281,7 +293,7 @@ class Planner:
         t0 = time.perf_counter()
         nets = run_network(self.net, prepared, device=self.device,
                            num_queries=self.num_queries,
-                           with_contacts=self.contact_head_weight > 0)
+                           with_contacts=self.contact_head_weight > 0 or self.held_weight > 0)
         t_inf = (time.perf_counter() - t0) * 1000.0 / len(live)
         # 3.-7. per cloud
         for prep, net, frame, i in zip(prepared, nets, frames, live, strict=True):
@@ -309,7 +321,7 @@ class Planner:
                            up=item.up, with_normals=full and self.antipodal_weight > 0,
                            rank_contacts=full and self.contact_weight > 0,
                            rank_contact_stream=full and self.contact_head_weight > 0,
-                           frame=frame)
+                           held_weight=self.held_weight if full else 0.0, frame=frame)
         # 3. candidates
         cands = (recipe.propose(scene, item) if recipe.propose is not None
                  else network_candidates(scene, net))

@@ -27,12 +27,14 @@ def task_map(ontology, probs: Optional[np.ndarray], task: str) -> Optional[np.nd
 def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, hand,
                up: Optional[np.ndarray] = None, with_normals: bool = False,
                rank_contacts: bool = False, rank_contact_stream: bool = False,
-               frame: Optional[SceneFrame] = None) -> Scene:
+               held_weight: float = 0.0, frame: Optional[SceneFrame] = None) -> Scene:
     """The scene of one cloud; ``with_normals`` estimates its surface normals (for a
     ranking that weighs the contact angle), ``rank_contacts`` gives every candidate its
     contact affordance and ``rank_contact_stream`` its ``P_c`` (the contact stream's
     probability that both fingers touch the task's targets, from ``net.contact_logits``;
-    unmeasured without them), for a ranking that weighs them. With a rotated ``frame``
+    unmeasured without them), for a ranking that weighs them; ``held_weight > 0`` blends
+    the stream's held judgement into every candidate's stability (from ``net.judge``;
+    ignored without it). With a rotated ``frame``
     (:func:`model.pipeline.frame.scene_frame`) ``up`` is ignored: the frame's is ``+z``,
     and its obstacles, support height and approach cone enter the constraints."""
     from ..contacts import estimate_normals
@@ -48,13 +50,17 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
             approach=frame.approach)
     else:
         constraints = Constraints(pts, hand, up=up)
-    p_c = None  # unmeasured without the stream's output (e.g. a caller's own NetworkOutput)
+    p_c = judge = None  # unmeasured without the stream's output (e.g. a caller's own)
+    targets = ()
     if rank_contact_stream and net.contact_logits is not None:
         targets = (ontology.targets(task) if net.region_probs is None
                    else ontology.preferred_regions(task, net.region_probs))  # as A_T counts
         p_c = _contact_probability(net.contact_logits, targets)
+    if held_weight > 0 and net.judge is not None:
+        judge = _judgement(net.judge, targets if p_c is not None else None)
     return Scene(points=pts, centroid=prepared.centroid, task=task, task_map=tmap,
-                 contact_probability_of=p_c,
+                 contact_probability_of=p_c, judge_of=judge,
+                 held_weight=float(held_weight) if judge is not None else 0.0,
                  region_probs=net.region_probs, refine_params=ontology.refine_params(task),
                  constraints=constraints, frame=frame,
                  normals=estimate_normals(pts) if with_normals else None,
@@ -90,6 +96,20 @@ def _contact_probability(logits_of, targets: tuple[str, ...]):
     return p_c
 
 
+def _judgement(judge, targets: Optional[tuple[str, ...]]):
+    """``(poses, widths) -> (P_c or None, H)`` from one pass of the contact stream;
+    ``P_c`` only for ``targets`` (None: not ranked)."""
+    from ..grasp_field import contact_target_probability
+
+    def of(poses: np.ndarray, widths: np.ndarray):
+        logits, h = judge(poses, widths)
+        p_c = (None if targets is None else
+               np.asarray(contact_target_probability(logits, targets), dtype=np.float64))
+        return p_c, np.asarray(h, dtype=np.float64)
+
+    return of
+
+
 def network_candidates(scene: Scene, net: NetworkOutput) -> Candidates:
     """One candidate per grasp-field query: its pose (canonical quaternion), predicted
     width (the full opening without a width head) and stability, ``A(G)``, and ``θ(G)``
@@ -99,12 +119,12 @@ def network_candidates(scene: Scene, net: NetworkOutput) -> Candidates:
     poses[:, :3, :3] = quat_to_matrix(q)
     poses[:, :3, 3] = net.centres
     w = net.widths if net.widths is not None else np.full(len(q), MAX_OPENING)
-    return Candidates(poses=poses, widths=w, stability=net.stability,
+    p_c, stability = scene.judged(poses, w, net.stability)
+    return Candidates(poses=poses, widths=w, stability=stability,
+                      field_stability=net.stability if scene.judge_of is not None else None,
                       affordance=scene.affordance(poses, w),
                       contact_angles=(scene.contact_angles(poses)
                                       if scene.normals is not None else None),
                       contact_affordance=(scene.contact_affordance(poses)
                                           if scene.rank_contacts else None),
-                      contact_probability=(scene.contact_probability_of(poses, w)
-                                           if scene.contact_probability_of is not None
-                                           else None))
+                      contact_probability=p_c)

@@ -41,6 +41,11 @@ Scorer = Callable[[Candidates], np.ndarray]
 #: 0 here, set per card (``planner.contact_head_weight``) for weights with the stream.
 CONTACT_HEAD_WEIGHT = 0.0
 
+#: ξ, how much of the full model's stability is the contact stream's held judgement ``H``
+#: (``S' = (1 - ξ) S + ξ H``, ``S`` the grasp field's): 0 here, set per card
+#: (``planner.held_weight``) for weights with it (the ``-held`` configs).
+HELD_WEIGHT = 0.0
+
 
 def ranking_score(c: Candidates, *, lam: float, gamma: float, mu: float = 0.0,
                   nu: float = 0.0) -> np.ndarray:

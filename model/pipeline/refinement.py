@@ -71,6 +71,7 @@ def _refine_chunk(cands: Candidates, scene: Scene, params: RefineParams, region:
     moved = r.refined
     aff, theta, ac = cands.affordance, cands.contact_angles, cands.contact_affordance
     pc = cands.contact_probability
+    stab = cands.stability
     if moved.any():  # only the moved grasps have a new A(G) (and θ, A_c, P_c, if ranked)
         aff = aff.copy()
         aff[moved] = scene.affordance(r.poses[moved], w[moved])
@@ -80,11 +81,18 @@ def _refine_chunk(cands: Candidates, scene: Scene, params: RefineParams, region:
         if ac is not None:
             ac = ac.copy()
             ac[moved] = scene.contact_affordance(r.poses[moved])
-        if pc is not None:
-            pc = pc.copy()
-            pc[moved] = scene.contact_probability_of(r.poses[moved], w[moved])
+        if pc is not None or scene.judge_of is not None:
+            field = (cands.field_stability if cands.field_stability is not None
+                     else cands.stability)
+            new_pc, new_s = scene.judged(r.poses[moved], w[moved], field[moved])
+            if pc is not None:
+                pc = pc.copy()
+                pc[moved] = new_pc
+            if scene.judge_of is not None:  # a moved grasp is judged again where it is now
+                stab = stab.copy()
+                stab[moved] = new_s
     out = replace(cands, poses=r.poses, affordance=aff, contact_angles=theta,
-                  contact_affordance=ac, contact_probability=pc)
+                  contact_affordance=ac, contact_probability=pc, stability=stab)
     out = replace(out, scores=score(out))
     return Checked(out, moved, r.collision_free, r.inside, r.above_support)
 

@@ -42,6 +42,10 @@ class NetworkOutput:
     #: ``(poses (K, 4, 4), widths (K,)) -> logits (K, 2, R + 1)`` of where each finger
     #: of each grasp will touch.
     contact_logits: Optional[Callable[[np.ndarray, np.ndarray], np.ndarray]] = None
+    #: With the held judgement as well: ``(poses, widths) -> (contact logits (K, 2, R +
+    #: 1), H (K,))``, ``H`` the probability that each grasp holds the object and lifts it
+    #: level, from one pass of the stream.
+    judge: Optional[Callable[[np.ndarray, np.ndarray], tuple]] = None
 
 
 @dataclass
@@ -70,6 +74,11 @@ class Scene:
     #: ``P_c``, the contact stream's probability that both fingers touch the task's
     #: target regions: ``(poses (K, 4, 4), widths (K,)) -> (K,)``, when it is ranked.
     contact_probability_of: Optional[Callable[[np.ndarray, np.ndarray], np.ndarray]] = None
+    #: ``(poses, widths) -> (P_c (K,) or None, H (K,))`` when the ranking weighs the held
+    #: judgement ``H`` (the same pass of the contact stream gives ``P_c``, when ranked);
+    #: ``held_weight`` ``ξ`` blends it into the stability, ``S' = (1 - ξ) S + ξ H``.
+    judge_of: Optional[Callable[[np.ndarray, np.ndarray], tuple]] = None
+    held_weight: float = 0.0
     #: The request's frame and scene (:mod:`model.pipeline.frame`); with a rotation,
     #: ``points`` are in its gravity frame and the response maps the answer back.
     frame: Optional[Any] = None  # a model.pipeline.frame.SceneFrame
@@ -77,6 +86,18 @@ class Scene:
     @property
     def hand(self) -> "PandaHand":
         return self.constraints.hand
+
+    def judged(self, poses: np.ndarray, widths: np.ndarray, field_stability: np.ndarray):
+        """``(P_c or None, S')`` of grasps whose field stability is ``field_stability``:
+        the contact stream's target probability (when ranked) and the stability the
+        ranking reads (``S`` itself without the held judgement)."""
+        if self.judge_of is not None:
+            p_c, h = self.judge_of(poses, widths)
+            w = self.held_weight
+            return p_c, (1.0 - w) * np.asarray(field_stability, np.float64) + w * h
+        p_c = (self.contact_probability_of(poses, widths)
+               if self.contact_probability_of is not None else None)
+        return p_c, field_stability
 
     def affordance(self, poses: np.ndarray, widths: np.ndarray) -> np.ndarray:
         """``A(G)``: the mean task affordance of the cloud points between the finger pads
@@ -127,6 +148,8 @@ class Candidates:
     reason: Optional[str] = None
     contact_affordance: Optional[np.ndarray] = None  # (K,) A_c(G), when it is ranked
     contact_probability: Optional[np.ndarray] = None  # (K,) P_c(G), when it is ranked
+    #: (K,) the grasp field's own S(G) where ``stability`` blends in the held judgement
+    field_stability: Optional[np.ndarray] = None
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -141,7 +164,8 @@ class Candidates:
                        contact_angles=pick(self.contact_angles), scores=pick(self.scores),
                        tier=pick(self.tier),
                        contact_affordance=pick(self.contact_affordance),
-                       contact_probability=pick(self.contact_probability))
+                       contact_probability=pick(self.contact_probability),
+                       field_stability=pick(self.field_stability))
 
     @staticmethod
     def empty() -> "Candidates":
@@ -181,7 +205,8 @@ class Checked:
         cands = Candidates(np.concatenate([c.poses for c in cs]), cat("widths"),
                            cat("stability"), cat("affordance"), cat("contact_angles"),
                            cat("scores"), cat("tier"), cs[0].reason,
-                           cat("contact_affordance"), cat("contact_probability"))
+                           cat("contact_affordance"), cat("contact_probability"),
+                           cat("field_stability"))
         return Checked(cands, *(np.concatenate([getattr(p, f) for p in parts])
                                 for f in ("refined", "collision_free", "inside",
                                           "above_support")), reason=reason)
