@@ -77,6 +77,7 @@ class Planner:
                  contact_weight: float = CONTACT_WEIGHT,
                  contact_head_weight: float = CONTACT_HEAD_WEIGHT,
                  held_weight: float = HELD_WEIGHT,
+                 joint_ranking: bool = False,
                  grippers: Optional[dict] = None):
         from .ontology import Ontology
 
@@ -122,6 +123,10 @@ class Planner:
                              f"judgement (a -held config); "
                              f"{getattr(net.cfg, 'variant', 'this network')!r} has none")
         self.held_weight = float(held_weight)
+        if not isinstance(joint_ranking, (bool, np.bool_)):
+            raise ValueError(f"joint_ranking (rank by S times the task terms) must be true "
+                             f"or false, got {joint_ranking!r}")
+        self.joint_ranking = bool(joint_ranking)
         self.candidates_per_request = candidates_per_request
         self.hand = hand or PandaHand()
         if grippers is None:
@@ -329,7 +334,7 @@ class Planner:
         cands = within_opening(cands, hand.max_opening)
         # 4. ranking
         score = recipe.score or full_scorer(self.lam, self.antipodal_weight, self.contact_weight,
-                                            self.contact_head_weight)
+                                            self.contact_head_weight, self.joint_ranking)
         ranked = rank(cands, score)
         if not recipe.feasible_only:  # a baseline reported as drawn: flags, no filter
             return to_output(select_unfiltered(ranked, scene, item.num_grasps), scene, item)

@@ -48,24 +48,38 @@ HELD_WEIGHT = 0.0
 
 
 def ranking_score(c: Candidates, *, lam: float, gamma: float, mu: float = 0.0,
-                  nu: float = 0.0) -> np.ndarray:
+                  nu: float = 0.0, joint: bool = False) -> np.ndarray:
     """``S + λ·A + μ·A_c + ν·P_c − γ·θ`` of each candidate ``(K,)``, float64. ``A_c``,
     ``P_c`` and ``θ`` count only when the candidates carry them (the planner measures
-    them only for ``μ > 0``, ``ν > 0`` and ``γ > 0``)."""
-    score = c.stability + lam * c.affordance
+    them only for ``μ > 0``, ``ν > 0`` and ``γ > 0``).
+
+    ``joint``: ``S · T − γ·θ`` instead, ``T = (λ·A + μ·A_c + ν·P_c) / (λ + μ + ν)`` over
+    the terms present (``T = 1`` when all their weights are 0): with ``S`` a probability of
+    holding and ``T`` one of serving the task, the ranking orders by (an estimate of) the
+    chance of both, so a likely slip is not bought back by a sure region."""
+    terms = [(lam, c.affordance)]
     if c.contact_affordance is not None:
-        score = score + mu * c.contact_affordance
+        terms.append((mu, c.contact_affordance))
     if c.contact_probability is not None:
-        score = score + nu * c.contact_probability
+        terms.append((nu, c.contact_probability))
+    if joint:
+        total = sum(w for w, _ in terms)
+        task = (sum(w * np.asarray(v, np.float64) for w, v in terms) / total if total > 0
+                else 1.0)
+        score = np.asarray(c.stability, np.float64) * task
+    else:
+        score = c.stability + sum(w * v for w, v in terms)
     if c.contact_angles is not None:
         score = score - gamma * c.contact_angles
-    return score
+    return np.asarray(score, np.float64)
 
 
-def full_scorer(lam: float, gamma: float, mu: float = 0.0, nu: float = 0.0) -> Scorer:
-    """The full model's scorer with weights ``λ``, ``γ``, ``μ`` and ``ν``."""
+def full_scorer(lam: float, gamma: float, mu: float = 0.0, nu: float = 0.0,
+                joint: bool = False) -> Scorer:
+    """The full model's scorer with weights ``λ``, ``γ``, ``μ`` and ``ν`` (``joint``: the
+    product form of :func:`ranking_score`)."""
     def score(c: Candidates) -> np.ndarray:
-        return ranking_score(c, lam=lam, gamma=gamma, mu=mu, nu=nu)
+        return ranking_score(c, lam=lam, gamma=gamma, mu=mu, nu=nu, joint=joint)
 
     return score
 

@@ -246,3 +246,30 @@ def test_evaluation_scores_the_held_judgement(tiny_data):
     assert 0.0 <= rep["held_auc"] <= 1.0 and 0.0 <= rep["held_ap"] <= 1.0
     assert rep["held_grasps"] == int(sum(float(ds[i]["held_valid"].sum())
                                          for i in range(len(ds))))
+
+
+def test_joint_ranking_orders_by_the_chance_of_both():
+    """Additive: a grasp sure of the region but likely to slip (S 0.3, task terms 1)
+    ties with a steady one that is mostly on it (S 0.9, task terms 0.8); the joint form
+    ranks the steady one first (0.72 against 0.3), and with no task term it is S."""
+    from model.pipeline.ranking import best_first, ranking_score
+    from model.pipeline.types import Candidates
+
+    c = Candidates(np.tile(np.eye(4), (2, 1, 1)), np.full(2, 0.04), np.array([0.3, 0.9]),
+                   np.array([1.0, 0.8]), contact_affordance=np.array([1.0, 0.8]),
+                   contact_probability=np.array([1.0, 0.8]))
+    add = ranking_score(c, lam=1.0, gamma=0.0, mu=1.0, nu=1.0)
+    np.testing.assert_allclose(add, [3.3, 3.3])
+    joint = ranking_score(c, lam=1.0, gamma=0.0, mu=1.0, nu=1.0, joint=True)
+    np.testing.assert_allclose(joint, [0.3, 0.72])
+    assert best_first(joint)[0] == 1
+    np.testing.assert_allclose(ranking_score(c, lam=0.0, gamma=0.0, mu=0.0, nu=0.0,
+                                             joint=True), [0.3, 0.9])
+
+
+def test_joint_ranking_is_checked_and_read_from_cards():
+    from service.hosted import planner_settings
+
+    with pytest.raises(ValueError, match="joint_ranking"):
+        _planner(joint_ranking="yes")
+    assert planner_settings({"planner": {"joint_ranking": True}}) == {"joint_ranking": True}
