@@ -270,9 +270,10 @@ def _reference_cloud() -> torch.Tensor:
 
 @pytest.mark.skipif(not SHIPPED.is_file(), reason=f"no shipped weights at {SHIPPED}")
 def test_shipped_weights_load_strictly_and_run_as_recorded():
-    """The shipped ``compact-contact`` file holds exactly the network's tensors, stream
-    included, and its forward pass (contact logits too) equals the one recorded in
-    ``shipped_forward_reference.npz`` when the file was made."""
+    """The shipped file (a ``-contact`` or ``-held`` config) holds exactly the network's
+    tensors, stream included, and its forward pass (contact logits and the held judgement
+    too) equals the one recorded in ``shipped_forward_reference.npz`` when the file was
+    made."""
     from safetensors.torch import load_file
 
     net = IGSF.load_weights(SHIPPED)  # strict
@@ -285,6 +286,11 @@ def test_shipped_weights_load_strictly_and_run_as_recorded():
     for key in ("offsets", "quats", "stability_logits", "widths", "f_global", "contact_logits"):
         np.testing.assert_allclose(getattr(out, key).numpy(), ref[key], rtol=0, atol=1e-5,
                                    err_msg=key)
+    if net.cfg.use_held_head:  # the held judgement of the predicted grasps
+        with torch.no_grad():
+            _, held = net.judge_grasps(_reference_cloud(), GraspPoses(
+                out.grasp_centres, out.quats, out.widths), output=out)
+        np.testing.assert_allclose(held.numpy(), ref["held_logits"], rtol=0, atol=1e-5)
     np.testing.assert_allclose(out.region_logits[:, :128].numpy(), ref["region_logits"],
                                rtol=0, atol=1e-5)
 
