@@ -35,9 +35,11 @@ class Method:
 
 
 _M = Method
-_FULL = ("grasp field candidates ranked by S + λA + μA_c − γθ (the model card's weights; "
-         "A_c: the task affordance where each finger pad touches first, the worse finger), "
-         "refined toward the task region, feasibility-filtered")
+_FULL = ("grasp field candidates ranked by S' + λA + μA_c + νP_c − γθ (the model card's "
+         "weights; A_c: the task affordance where each finger pad touches first, the worse "
+         "finger; P_c: the contact stream's probability that both fingers touch targets; "
+         "S' = (1 − ξ)S + ξH, H the stream's held judgement), refined toward the task "
+         "region, feasibility-filtered")
 METHODS: dict[str, Method] = {
     m.name: m
     for m in (

@@ -39,8 +39,9 @@ def majority_region(planner, out, pts, regions, k=0):
 def test_card_matches_the_file(planner):
     card = read_card(DEFAULT_WEIGHTS)
     assert planner.info["sha256"] == card["sha256"]
-    assert card["config_name"] == "compact-contact" and card["steps"] > 0
+    assert card["config_name"] == "compact-held" and card["steps"] > 0
     assert card["planner"]["contact_head_weight"] > 0  # it ranks by its contact stream
+    assert card["planner"]["held_weight"] > 0  # and by its held judgement
     assert "region_miou" in card["metrics"]
 
 
