@@ -68,7 +68,7 @@ def test_held_loss_counts_only_valid_rows():
     loss.backward()
     assert logits.grad[0, 2] == 0
     none = held_loss(logits, label, torch.zeros_like(valid))
-    assert float(none) == 0.0
+    assert float(none.detach()) == 0.0
 
 
 def test_a_contact_file_warm_starts_the_held_judgement_from_its_stream(tmp_path):
