@@ -434,7 +434,9 @@ class Grasp(BaseModel):
                               description="[x, y, z, qw, qx, qy, qz], cloud frame, grasp centre.")
     width: float = Field(description="Predicted opening (m), at most 0.08 and at most "
                                      "the gripper's max_opening.")
-    stability: float = Field(description="S(G), predicted probability the grasp holds.")
+    stability: float = Field(description="S'(G), predicted probability the grasp holds: the "
+                             "grasp field's S, blended with the held judgement H where the "
+                             "model's card weighs it (docs/design.md §5.5).")
     affordance: float = Field(description="A(G), task affordance between the finger pads.")
     score: float = Field(description="Ranking score S + λA − γθ (igsf mode; S + λA with γ = 0).")
     contact_angle: float = Field(
