@@ -257,12 +257,17 @@ class IGSF(nn.Module):
         if self.grasp_field.contact is None:
             raise ValueError(f"config {self.cfg.variant!r} has no contact stream "
                              "(use_contact_head is off)")
-        if output is not None and output.point_feats is not None:
-            feats, f_global = output.point_feats, output.f_global
-        else:
-            enc = self.encoder(points, fps_ordered=fps_ordered)
-            feats, f_global = enc.point_feats, enc.f_global
+        feats, f_global = self._encoding(points, output, fps_ordered)
         return self._contacts(f_global, points, feats, poses)
+
+    def _encoding(self, points: torch.Tensor, output: IGSFOutput | None,
+                  fps_ordered: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(point_feats, f_global)`` of ``points``: ``output``'s when it kept them (the
+        forward pass of the same cloud), else a fresh encoding."""
+        if output is not None and output.point_feats is not None:
+            return output.point_feats, output.f_global
+        enc = self.encoder(points, fps_ordered=fps_ordered)
+        return enc.point_feats, enc.f_global
 
     def judge_grasps(self, points: torch.Tensor, poses: GraspPoses,
                      output: IGSFOutput | None = None,
@@ -274,11 +279,7 @@ class IGSF(nn.Module):
         if self.grasp_field.contact is None or self.grasp_field.contact.held is None:
             raise ValueError(f"config {self.cfg.variant!r} has no held judgement "
                              "(use_held_head is off)")
-        if output is not None and output.point_feats is not None:
-            feats, f_global = output.point_feats, output.f_global
-        else:
-            enc = self.encoder(points, fps_ordered=fps_ordered)
-            feats, f_global = enc.point_feats, enc.f_global
+        feats, f_global = self._encoding(points, output, fps_ordered)
         return self.grasp_field.contact.judge(f_global, points, feats,
                                               poses.centres.to(points.dtype),
                                               poses.quats.to(points.dtype),
