@@ -23,19 +23,25 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_sigterm_ends_a_parallel_run_and_stops_its_workers(tmp_path, cylinder_folder):
-    out = tmp_path / "run"
-    code = textwrap.dedent(f"""
+def long_run_code(out: Path, folder: Path, extra: str = "") -> str:
+    """A Python script that runs 500 floating-hand trials of ``folder`` with 2 workers
+    into ``out`` (long enough to be stopped); ``extra`` adds ``RunConfig`` arguments."""
+    return textwrap.dedent(f"""
         from pathlib import Path
         from sim_harness.methods import resolve
         from sim_harness.runner import RunConfig, run
         from sim_harness.trial import TrialConfig
         from tests.sim_harness.test_runner import top_down_planner
-        run(RunConfig(out=Path({str(out)!r}), objects=[Path({str(cylinder_folder)!r})],
+        run(RunConfig(out=Path({str(out)!r}), objects=[Path({str(folder)!r})],
                       method=resolve("igsf"), tasks=["lift"], trials=500, workers=2,
                       progress=False, trial=TrialConfig(robot="floating", cloud_points=256),
-                      planner_factory=top_down_planner))
+                      planner_factory=top_down_planner{extra}))
     """)
+
+
+def test_sigterm_ends_a_parallel_run_and_stops_its_workers(tmp_path, cylinder_folder):
+    out = tmp_path / "run"
+    code = long_run_code(out, cylinder_folder)
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT)
     rows = out / "trials.jsonl"
     deadline = time.monotonic() + 240

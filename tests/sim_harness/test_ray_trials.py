@@ -10,13 +10,13 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
 import pytest
 
 from sim_harness.runner import read_rows, run
+from tests.sim_harness.test_lifetime import long_run_code
 from tests.sim_harness.test_runner import _cfg, top_down_planner
 
 pytest.importorskip("pybullet")
@@ -135,17 +135,7 @@ def _session(sid: int) -> list[int]:
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_sigterm_cancels_the_ray_trials_and_stops_the_instance(tmp_path, cylinder_folder):
     out = tmp_path / "run"
-    code = textwrap.dedent(f"""
-        from pathlib import Path
-        from sim_harness.methods import resolve
-        from sim_harness.runner import RunConfig, run
-        from sim_harness.trial import TrialConfig
-        from tests.sim_harness.test_runner import top_down_planner
-        run(RunConfig(out=Path({str(out)!r}), objects=[Path({str(cylinder_folder)!r})],
-                      method=resolve("igsf"), tasks=["lift"], trials=500, workers=2,
-                      progress=False, trial=TrialConfig(robot="floating", cloud_points=256),
-                      planner_factory=top_down_planner, ray="local"))
-    """)
+    code = long_run_code(out, cylinder_folder, extra=', ray="local"')
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, start_new_session=True)
     rows = out / "trials.jsonl"
     deadline = time.monotonic() + 240
