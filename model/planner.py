@@ -29,7 +29,7 @@ from contract.scene import SceneError, select_target, unit_vector
 from .baselines import BASELINES
 from .gripper import Gripper, PandaHand, build_gripper
 from .pipeline import NetworkOutput, Prepared, Recipe
-from .pipeline.candidates import make_scene, network_candidates, within_opening
+from .pipeline.candidates import judge_best, make_scene, network_candidates, within_opening
 from .pipeline.feasibility import select_feasible, select_unfiltered
 from .pipeline.network import run_network
 from .pipeline.frame import SceneFrame, scene_frame
@@ -43,9 +43,10 @@ from .pipeline.ranking import (
     full_scorer,
     rank,
 )
-from .pipeline.refinement import refine_and_check
+from .pipeline.refinement import refine_and_check, seat_selection
 from .pipeline.response import to_output
 from .plan_types import PlanItem, PlanOutput, empty_output
+from .refine import COLLISION_MARGIN
 
 __all__ = ["ANTIPODAL_WEIGHT", "DEFAULT_LAM", "MAX_GRASPS", "MODES", "PlanItem",
            "PlanOutput", "Planner"]
@@ -78,6 +79,9 @@ class Planner:
                  contact_head_weight: float = CONTACT_HEAD_WEIGHT,
                  held_weight: float = HELD_WEIGHT,
                  joint_ranking: bool = False,
+                 judge_top_k: Optional[int] = None,
+                 collision_margin: float = COLLISION_MARGIN,
+                 seat_depth: float = 0.0,
                  grippers: Optional[dict] = None):
         from .ontology import Ontology
 
@@ -127,6 +131,26 @@ class Planner:
             raise ValueError(f"joint_ranking (rank by S times the task terms) must be true "
                              f"or false, got {joint_ranking!r}")
         self.joint_ranking = bool(joint_ranking)
+        if judge_top_k is not None and (isinstance(judge_top_k, bool)
+                                        or not isinstance(judge_top_k, (int, np.integer))
+                                        or judge_top_k < 1):
+            raise ValueError(f"judge_top_k (how many of the best candidates the contact "
+                             f"stream judges; null: all) must be an integer >= 1 or null, "
+                             f"got {judge_top_k!r}")
+        self.judge_top_k = None if judge_top_k is None else int(judge_top_k)
+        if not (isinstance(collision_margin, (int, float, np.floating))
+                and not isinstance(collision_margin, bool)
+                and np.isfinite(collision_margin) and 0 <= collision_margin <= 0.02):
+            raise ValueError(f"collision_margin (the hand's clearance from the cloud, m) must "
+                             f"lie in [0, 0.02], got {collision_margin!r}")
+        self.collision_margin = float(collision_margin)
+        if not (isinstance(seat_depth, (int, float, np.floating))
+                and not isinstance(seat_depth, bool)
+                and np.isfinite(seat_depth) and 0 <= seat_depth <= 0.02):
+            raise ValueError(f"seat_depth (how far the full model may push a grasp along its "
+                             f"approach to cover its pads, m) must lie in [0, 0.02], got "
+                             f"{seat_depth!r}")
+        self.seat_depth = float(seat_depth)
         self.candidates_per_request = candidates_per_request
         self.hand = hand or PandaHand()
         if grippers is None:
@@ -326,15 +350,21 @@ class Planner:
                            up=item.up, with_normals=full and self.antipodal_weight > 0,
                            rank_contacts=full and self.contact_weight > 0,
                            rank_contact_stream=full and self.contact_head_weight > 0,
-                           held_weight=self.held_weight if full else 0.0, frame=frame)
+                           held_weight=self.held_weight if full else 0.0, frame=frame,
+                           margin=self.collision_margin)
         # 3. candidates
+        # With judge_top_k the contact stream judges only the best candidates by the
+        # other terms (judge_best), not all of them.
+        lazy = recipe.propose is None and self.judge_top_k is not None
         cands = (recipe.propose(scene, item) if recipe.propose is not None
-                 else network_candidates(scene, net))
+                 else network_candidates(scene, net, judge=not lazy))
         # a grasp wider than the gripper opens is never returned
         cands = within_opening(cands, hand.max_opening)
         # 4. ranking
         score = recipe.score or full_scorer(self.lam, self.antipodal_weight, self.contact_weight,
                                             self.contact_head_weight, self.joint_ranking)
+        if lazy:
+            cands = judge_best(cands, scene, score, self.judge_top_k)
         ranked = rank(cands, score)
         if not recipe.feasible_only:  # a baseline reported as drawn: flags, no filter
             return to_output(select_unfiltered(ranked, scene, item.num_grasps), scene, item)
@@ -346,5 +376,7 @@ class Planner:
                                    chunk=self.candidates_per_request)
         # 6. feasibility
         selection = select_feasible(checked, item.num_grasps)
+        if full and do_refine and self.seat_depth > 0:  # pads over the object's edge
+            selection = seat_selection(selection, scene, score, self.seat_depth)
         # 7. response
         return to_output(selection, scene, item)

@@ -22,7 +22,8 @@ from .settings import Settings
 
 #: The keys of a card's "planner" section: arguments of ``model.planner.Planner``.
 PLANNER_SETTINGS = ("lam", "antipodal_weight", "contact_weight", "contact_head_weight",
-                    "held_weight", "joint_ranking", "num_queries")
+                    "held_weight", "joint_ranking", "judge_top_k", "collision_margin", "seat_depth",
+                    "num_queries")
 
 
 def planner_settings(card: dict) -> dict[str, Any]:

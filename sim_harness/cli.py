@@ -146,6 +146,15 @@ def build_parser() -> argparse.ArgumentParser:
         "it from the table (default 0.2)",
     )
     r.add_argument(
+        "--cloud-frame",
+        choices=("world", "camera", "scene"),
+        default="world",
+        help="how a single-object trial sends its cloud: world (the object's points, z up; "
+        "the protocol's), camera (the same points in the camera's optical frame, with up) "
+        "or scene (the whole render in the camera's optical frame, with up and the object "
+        "as target); clutter trials always send the scene",
+    )
+    r.add_argument(
         "--approach-cone",
         type=float,
         default=None,
@@ -251,6 +260,7 @@ def cmd_run(args) -> int:
             approach=None
             if args.approach_cone is None
             else ApproachCone(args.approach_cone, args.approach_tilt),
+            cloud_frame=args.cloud_frame,
         )
         if trial.clutter is not None and len(folders) < 2:
             raise ValueError("--clutter needs at least two objects (the neighbours are the "

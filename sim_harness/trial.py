@@ -124,6 +124,10 @@ def trial_key(method: str, obj: str, task: str, index: int, robot: str = "arm",
     return f"{run_name(method, robot, clutter)}|{obj}|{task}|{index}"
 
 
+#: How a single-object trial may send its cloud (``TrialConfig.cloud_frame``).
+CLOUD_FRAMES = ("world", "camera", "scene")
+
+
 @dataclass(frozen=True)
 class TrialConfig:
     robot: str = "arm"
@@ -142,6 +146,12 @@ class TrialConfig:
     clutter: Optional[ClutterConfig] = None
     #: Ask for grasps approaching from the robot's side; None: no ``approach`` sent.
     approach: Optional[ApproachCone] = None
+    #: How a single-object trial sends its cloud (:data:`CLOUD_FRAMES`): ``"world"``, the
+    #: object's points in the z-up world frame (the protocol's); ``"camera"``, the same
+    #: points in the camera's optical frame with ``up``; ``"scene"``, the whole render
+    #: (table included) in the camera's optical frame with ``up`` and the object as
+    #: ``target``. Clutter trials always send the scene.
+    cloud_frame: str = "world"
 
     def __post_init__(self) -> None:
         if self.robot not in ("arm", "floating"):
@@ -154,6 +164,12 @@ class TrialConfig:
             raise ValueError(f"TrialConfig.num_grasps must lie in 1..100, got {self.num_grasps}")
         if self.cloud_points < 0:
             raise ValueError(f"TrialConfig.cloud_points must be >= 0, got {self.cloud_points}")
+        if self.cloud_frame not in CLOUD_FRAMES:
+            raise ValueError(f"TrialConfig.cloud_frame must be one of {', '.join(CLOUD_FRAMES)}, "
+                             f"got {self.cloud_frame!r}")
+        if self.clutter is not None and self.cloud_frame == "camera":
+            raise ValueError("clutter trials send the whole scene: cloud_frame 'camera' is for "
+                             "single-object trials")
 
     def gripper_description(self):
         """The ``contract.gripper.GripperDescription`` of :attr:`gripper`; ValueError
@@ -392,18 +408,26 @@ class TrialRunner:
             clear=lambda eye, tgt: self.scene.clear_view(eye, tgt, self.robot.body),
         )
         fields: dict = {}
-        if clutter is None:
+        sent_as = self.cfg.cloud_frame if clutter is None else "scene"
+        in_camera = sent_as != "world"  # the request's frame; the arm executes world poses
+        true_up = direction_to_camera(np.array([0.0, 0.0, 1.0]), cam_T)
+        up_sent = True
+        if sent_as != "scene":
             cap = self.scene.capture(cam_T, rng)
             cloud = cap.points
+            if sent_as == "camera":
+                cloud = points_to_camera(cap.points, cam_T).astype(np.float32)
+                fields["up"] = true_up
         else:
-            whole = self.scene.capture_scene(cam_T, rng, clutter.stride, clutter.max_depth)
+            view = clutter or ClutterConfig()
+            whole = self.scene.capture_scene(cam_T, rng, view.stride, view.max_depth)
             mask = whole.body == self.scene.body
             # The row and the saved cloud hold the target's points (world frame); the
             # request holds the whole scene in the camera's optical frame.
             cap = Capture(whole.points[mask], whole.pixels[mask], whole.camera_T, whole.seconds)
             cloud = points_to_camera(whole.points, cam_T).astype(np.float32)
-            true_up = direction_to_camera(np.array([0.0, 0.0, 1.0]), cam_T)
-            up_sent = sends_up(spec.seed, clutter.no_up_share)
+            # a single object's scene always sends up; clutter leaves a share to estimate
+            up_sent = clutter is None or sends_up(spec.seed, clutter.no_up_share)
             fields["target"] = mask
             if up_sent:
                 fields["up"] = true_up
@@ -415,7 +439,7 @@ class TrialRunner:
             axis = cone.direction(ROBOT_BASE, start[:3, 3])
             row["approach"] = {"direction": _pts(axis, 5), "max_angle_deg": cone.max_angle_deg,
                                "tilt_deg": cone.tilt_deg}
-            sent = axis if clutter is None else direction_to_camera(axis, cam_T)
+            sent = direction_to_camera(axis, cam_T) if in_camera else axis
             fields["approach"] = (sent, cone.max_angle_deg)
 
         t = time.perf_counter()
@@ -425,7 +449,7 @@ class TrialRunner:
         else:
             reply = self.planner(cloud, spec, self.cfg.num_grasps, **fields)
         timings["plan"] = time.perf_counter() - t
-        if clutter is not None:
+        if in_camera:
             # Poses come back in the camera's optical frame: the arm executes world poses.
             reply.poses = poses_to_world(reply.poses, cam_T)
             if reply.grasps:  # stand-in planners return poses only
@@ -433,11 +457,11 @@ class TrialRunner:
                     g["pose"] = _pts(pw, 6)
         row["plan"] = {"n_grasps": int(len(reply.poses)), "error": reply.error, **reply.info}
         row["returned"] = reply.grasps or [{"pose": _pts(p, 6)} for p in reply.poses]
-        if clutter is not None:
+        if in_camera:
             frame = reply.info.get("frame")
             row["scene"] = {
-                "kind": "clutter",
-                "objects": 1 + sum(n["placed"] for n in placed_neighbours),
+                "kind": "clutter" if clutter is not None else sent_as,
+                "objects": 1 + sum(n["placed"] for n in placed_neighbours or []),
                 "cloud_points": int(len(cloud)),
                 "cloud_frame": "camera",
                 "up_sent": up_sent,
@@ -719,12 +743,14 @@ class TrialRunner:
 
 
 def trial_config_dict(cfg: TrialConfig) -> dict:
-    """The config as plain JSON (for the run's ``config.json``). Clutter and the approach
-    cone appear only when set, so a single-object run's config is what it always was
-    (and its folders resume)."""
+    """The config as plain JSON (for the run's ``config.json``). Clutter, the approach
+    cone and a cloud frame other than the world's appear only when set, so a
+    single-object run's config is what it always was (and its folders resume)."""
     d = asdict(cfg)
     d["scene"]["camera"]["intrinsics"] = cfg.scene.camera.intrinsics.as_array().tolist()
     for k in ("clutter", "approach"):
         if d[k] is None:
             del d[k]
+    if d["cloud_frame"] == "world":
+        del d["cloud_frame"]
     return d

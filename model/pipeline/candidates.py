@@ -4,11 +4,13 @@ of them: ``S(G)`` from the network, ``A(G)`` from the task map, and ``θ(G)`` wh
 ranking weighs it (docs/design.md §5)."""
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Optional
 
 import numpy as np
 
 from ..geometry import MAX_OPENING, canonical_quat, quat_to_matrix
+from ..refine import COLLISION_MARGIN
 from .frame import SceneFrame
 from .types import Candidates, NetworkOutput, Prepared, Scene
 
@@ -27,7 +29,8 @@ def task_map(ontology, probs: Optional[np.ndarray], task: str) -> Optional[np.nd
 def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, hand,
                up: Optional[np.ndarray] = None, with_normals: bool = False,
                rank_contacts: bool = False, rank_contact_stream: bool = False,
-               held_weight: float = 0.0, frame: Optional[SceneFrame] = None) -> Scene:
+               held_weight: float = 0.0, frame: Optional[SceneFrame] = None,
+               margin: float = COLLISION_MARGIN) -> Scene:
     """The scene of one cloud; ``with_normals`` estimates its surface normals (for a
     ranking that weighs the contact angle), ``rank_contacts`` gives every candidate its
     contact affordance and ``rank_contact_stream`` its ``P_c`` (the contact stream's
@@ -36,7 +39,8 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
     the stream's held judgement into every candidate's stability (from ``net.judge``;
     ignored without it). With a rotated ``frame``
     (:func:`model.pipeline.frame.scene_frame`) ``up`` is ignored: the frame's is ``+z``,
-    and its obstacles, support height and approach cone enter the constraints."""
+    and its obstacles, support height and approach cone enter the constraints.
+    ``margin`` is the hand's clearance in the constraints' collision test."""
     from ..contacts import estimate_normals
     from ..refine import Constraints
 
@@ -47,9 +51,9 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
         constraints = Constraints(
             pts, hand, obstacles=None if frame.obstacles is None else frame.obstacles - c,
             floor=None if frame.floor is None else frame.floor - c[2],
-            approach=frame.approach)
+            approach=frame.approach, margin=margin)
     else:
-        constraints = Constraints(pts, hand, up=up)
+        constraints = Constraints(pts, hand, up=up, margin=margin)
     p_c = judge = None  # unmeasured without the stream's output (e.g. a caller's own)
     targets = ()
     if rank_contact_stream and net.contact_logits is not None:
@@ -110,16 +114,19 @@ def _judgement(judge, targets: Optional[tuple[str, ...]]):
     return of
 
 
-def network_candidates(scene: Scene, net: NetworkOutput) -> Candidates:
+def network_candidates(scene: Scene, net: NetworkOutput, *, judge: bool = True) -> Candidates:
     """One candidate per grasp-field query: its pose (canonical quaternion), predicted
     width (the full opening without a width head) and stability, ``A(G)``, and ``θ(G)``
-    when the scene has normals."""
+    when the scene has normals. ``judge=False`` leaves the contact stream's ``P_c`` and
+    held judgement unmeasured (``stability`` is the field's ``S``), for
+    :func:`judge_best` to measure on the best candidates only."""
     q = canonical_quat(net.quats.astype(np.float64))
     poses = np.tile(np.eye(4), (len(q), 1, 1))
     poses[:, :3, :3] = quat_to_matrix(q)
     poses[:, :3, 3] = net.centres
     w = net.widths if net.widths is not None else np.full(len(q), MAX_OPENING)
-    p_c, stability = scene.judged(poses, w, net.stability)
+    p_c, stability = (scene.judged(poses, w, net.stability) if judge
+                      else (None, net.stability))
     return Candidates(poses=poses, widths=w, stability=stability,
                       field_stability=net.stability if scene.judge_of is not None else None,
                       affordance=scene.affordance(poses, w),
@@ -128,3 +135,25 @@ def network_candidates(scene: Scene, net: NetworkOutput) -> Candidates:
                       contact_affordance=(scene.contact_affordance(poses)
                                           if scene.rank_contacts else None),
                       contact_probability=p_c)
+
+
+def judge_best(cands: Candidates, scene: Scene, score, k: int) -> Candidates:
+    """The contact stream's ``P_c`` and held judgement for the ``k`` candidates that
+    ``score`` ranks best without them (``cands`` from ``network_candidates(...,
+    judge=False)``), in place of all of them. The others count as judged "not held, not
+    on the targets" (``H = 0``, ``P_c = 0``): they stay behind every judged candidate of
+    the same ``S + λA + μA_c``, as a fallback the refinement reaches only when the
+    judged ones are infeasible, and a refined one is judged where it moved."""
+    if scene.judge_of is None and scene.contact_probability_of is None:
+        return cands
+    best = np.argsort(-score(cands), kind="stable")[:max(1, int(k))]
+    p_c_best, s_best = scene.judged(cands.poses[best], cands.widths[best],
+                                    cands.stability[best])
+    field = np.asarray(cands.stability, np.float64)
+    stability = (1.0 - scene.held_weight) * field  # H = 0 where unjudged
+    stability[best] = s_best
+    p_c = None
+    if p_c_best is not None:
+        p_c = np.zeros(len(cands))
+        p_c[best] = p_c_best
+    return replace(cands, stability=stability, contact_probability=p_c)

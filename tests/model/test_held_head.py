@@ -273,3 +273,96 @@ def test_joint_ranking_is_checked_and_read_from_cards():
     with pytest.raises(ValueError, match="joint_ranking"):
         _planner(joint_ranking="yes")
     assert planner_settings({"planner": {"joint_ranking": True}}) == {"joint_ranking": True}
+
+
+# ---- judging only the best candidates ----------------------------------------------------
+def test_judge_best_judges_only_the_top_k_and_ranks_the_rest_behind():
+    """``judge_best``: the ``k`` candidates the other terms rank best get exactly the
+    stream's ``P_c`` and ``S'`` that judging all of them gives; the others count as
+    unjudged (``H = 0``, ``P_c = 0``), so none of them outranks a judged candidate of
+    equal or better ``S + λA + μA_c``."""
+    from model.pipeline.candidates import judge_best, make_scene, network_candidates
+    from model.pipeline.network import run_network
+    from model.pipeline.preprocess import prepare
+    from model.pipeline.ranking import full_scorer
+
+    from client.io import read_cloud
+    from service.settings import DEFAULT_WEIGHTS
+
+    pts = np.asarray(read_cloud(DEFAULT_WEIGHTS.parents[2] / "examples" / "mug.ply"),
+                     np.float32)
+    pl = _planner(held_weight=0.5, contact_head_weight=1.0)
+    prep = prepare(pts, pl.num_points, 0.0)
+    net = run_network(pl.net, [prep], device=pl.device, num_queries=64,
+                      with_contacts=True)[0]
+    scene = make_scene(prep, net, "handover", ontology=pl.ontology, hand=pl.hand,
+                       rank_contact_stream=True, held_weight=0.5)
+    score = full_scorer(1.0, 0.0, 0.0, 1.0)
+    every = network_candidates(scene, net)
+    lazy = network_candidates(scene, net, judge=False)
+    np.testing.assert_allclose(lazy.stability, net.stability)
+    assert lazy.contact_probability is None
+    k = 16
+    best = np.argsort(-score(lazy), kind="stable")[:k]
+    judged = judge_best(lazy, scene, score, k)
+    np.testing.assert_allclose(judged.stability[best], every.stability[best], atol=1e-6)
+    np.testing.assert_allclose(judged.contact_probability[best],
+                               every.contact_probability[best], atol=1e-6)
+    rest = np.setdiff1d(np.arange(len(lazy)), best)
+    np.testing.assert_allclose(judged.stability[rest], 0.5 * net.stability[rest])
+    assert (judged.contact_probability[rest] == 0).all()
+    assert judge_best(lazy, scene, score, 10_000).stability == pytest.approx(every.stability)
+
+
+def test_planner_judge_top_k_is_checked_read_from_cards_and_plans():
+    from service.hosted import planner_settings
+
+    from client.io import read_cloud
+    from service.settings import DEFAULT_WEIGHTS
+
+    for bad in (0, -3, 2.5, True, "64"):
+        with pytest.raises(ValueError, match="judge_top_k"):
+            _planner(held_weight=0.5, judge_top_k=bad)
+    assert planner_settings({"planner": {"judge_top_k": 64}}) == {"judge_top_k": 64}
+    pts = np.asarray(read_cloud(DEFAULT_WEIGHTS.parents[2] / "examples" / "mug.ply"),
+                     np.float32)
+    all_of = _planner(held_weight=0.5, contact_head_weight=1.0)
+    every = all_of.plan(pts, "drink", num_grasps=4)
+    top = _planner(held_weight=0.5, contact_head_weight=1.0,
+                   judge_top_k=all_of.num_queries).plan(pts, "drink", num_grasps=4)
+    np.testing.assert_allclose(top.poses, every.poses, atol=1e-6)  # k = all: the same
+    few = _planner(held_weight=0.5, contact_head_weight=1.0, judge_top_k=8).plan(
+        pts, "drink", num_grasps=4)
+    assert 0 < len(few.poses) <= 4 and np.isfinite(few.stability).all()
+
+
+def test_seating_pushes_rim_grasps_deeper_and_keeps_them_feasible():
+    """``seat_depth``: the example mug's drink grasps (pinches of the rim) go deeper along
+    their approach by at most ``seat_depth``, every returned grasp stays feasible against
+    the cloud, the answer keeps its length, and a moved grasp is marked refined and
+    judged where it is now; the paper's ranking never seats."""
+    from client.io import read_cloud
+    from service.settings import DEFAULT_WEIGHTS
+
+    from model.geometry import quat_to_matrix
+
+    pts = np.asarray(read_cloud(DEFAULT_WEIGHTS.parents[2] / "examples" / "mug.ply"),
+                     np.float32)
+    kw = dict(held_weight=0.5, contact_head_weight=1.0, contact_weight=1.0)
+    flat = _planner(**kw).plan(pts, "drink", num_grasps=6)
+    seated = _planner(seat_depth=0.01, **kw).plan(pts, "drink", num_grasps=6)
+    assert len(seated.poses) == len(flat.poses) > 0
+    assert seated.collision_free.all() and seated.inside.all()
+    approach = quat_to_matrix(flat.poses[:, 3:])[:, :, 2]
+    push = np.einsum("kj,kj->k", seated.poses[:, :3] - flat.poses[:, :3], approach)
+    side = np.linalg.norm(seated.poses[:, :3] - flat.poses[:, :3]
+                          - push[:, None] * approach, axis=1)
+    assert (push >= -1e-9).all() and (push <= 0.01 + 1e-9).all() and (side < 1e-9).all()
+    assert (push > 0.004).sum() >= len(push) // 2  # rim pinches: most go deeper
+    assert seated.refined[push > 1e-4].all()
+    assert not np.allclose(seated.stability[push > 1e-4], flat.stability[push > 1e-4])
+    paper = dict(num_grasps=6, mode="igsf_paper")
+    np.testing.assert_allclose(_planner(seat_depth=0.01, **kw).plan(pts, "drink", **paper).poses,
+                               _planner(**kw).plan(pts, "drink", **paper).poses)
+    with pytest.raises(ValueError, match="seat_depth"):
+        _planner(seat_depth=0.05)

@@ -270,3 +270,55 @@ def test_the_cone_goes_out_in_the_cloud_frame(cylinder_folder, box_folder):
     for row in rows.values():
         assert row["approach"] == {"direction": [0.0, 0.0, -1.0], "max_angle_deg": 60.0,
                                    "tilt_deg": 90.0}
+
+
+def test_a_single_object_cloud_sent_in_the_camera_frame_or_as_a_scene(cylinder_folder,
+                                                                       tmp_path):
+    """``cloud_frame``: "camera" sends the world run's object points in the camera's
+    optical frame with ``up``, "scene" the whole render with ``up`` and the object's mask;
+    both map the answer back, so the frame-only planner's grasp lifts the cylinder, and
+    the placement and camera are the world run's (same seed)."""
+    seed = trial_seed("cyl_test", "lift", 0)
+    spec = TrialSpec(str(cylinder_folder), "cyl_test", "lift", 0, seed, robot="floating")
+    seen = {}
+
+    def planner(points, spec, k, up=None, target=None, approach=None):
+        seen["points"], seen["up"], seen["target"] = np.asarray(points), up, target
+        mask = np.ones(len(points), bool) if target is None else target
+        return _camera_frame_planner(points, spec, k, up=up, target=mask)
+
+    world_points = {}
+
+    def world(points, spec, k, **fields):
+        assert not fields
+        world_points["p"] = np.asarray(points)
+        return PlanReply(np.zeros((0, 7)))
+
+    rows = {}
+    for frame, fn in (("world", world), ("camera", planner), ("scene", planner)):
+        r = TrialRunner(TrialConfig(robot="floating", cloud_frame=frame), fn,
+                        out_dir=tmp_path / frame)
+        try:
+            rows[frame] = r.run(spec)
+        finally:
+            r.close()
+        if frame != "world":
+            seen[frame] = dict(seen)
+    cam = np.asarray(rows["world"]["camera"]["T"])
+    cam_pts = seen["camera"]["points"]
+    back = cam_pts @ cam[:3, :3].T + cam[:3, 3]  # camera -> world
+    assert np.allclose(back, world_points["p"], atol=1e-4)  # the same points, re-framed
+    assert seen["camera"]["target"] is None
+    for frame in ("camera", "scene"):
+        row = rows[frame]
+        assert np.allclose(seen[frame]["up"], cam[:3, :3].T @ [0, 0, 1], atol=1e-6)
+        assert row["placement"] == rows["world"]["placement"]
+        assert np.allclose(row["camera"]["T"], cam, atol=1e-6)
+        assert row["scene"]["kind"] == frame and row["scene"]["up_sent"]
+        assert row["flags"]["success"], (frame, row["execution"])
+    sc = seen["scene"]
+    assert sc["target"].sum() == rows["scene"]["cloud_points"] < len(sc["points"])
+    with pytest.raises(ValueError, match="cloud_frame"):
+        TrialConfig(cloud_frame="optical")
+    with pytest.raises(ValueError, match="single-object"):
+        TrialConfig(cloud_frame="camera", clutter=ClutterConfig())
