@@ -83,9 +83,10 @@ def main() -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--compare-queries", default="",
                    help="with --weights: also time these grasp-field query counts, e.g. 256")
-    p.add_argument("--baseline", type=Path, default=None,
+    p.add_argument("--baseline", type=Path, action="append", default=[],
                    help="with --weights: also time these weights in the same run (e.g. the "
-                        "previous version), for a ratio on the same machine state")
+                        "previous version), for a ratio on the same machine state; repeat "
+                        "for several (the first is the ratio's baseline)")
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/planner_latency"))
     a = p.parse_args()
     torch.set_num_threads(a.threads)
@@ -100,8 +101,9 @@ def main() -> int:
         for q in (int(x) for x in a.compare_queries.split(",") if x):
             base = planners[a.weights.stem]  # the same network, another query count
             planners[f"{a.weights.stem} ({q} queries)"] = Planner(base.net, num_queries=q)
-        if a.baseline:
-            planners[f"{a.baseline} (baseline)"] = Planner.from_weights(a.baseline)
+        for i, path in enumerate(a.baseline):
+            tag = "baseline" if i == 0 else "compared"
+            planners[f"{path} ({tag})"] = Planner.from_weights(path)
     else:
         planners = {c: Planner.random_init(c) for c in a.configs.split(",")}
     for name, planner in planners.items():
@@ -143,11 +145,14 @@ def main() -> int:
     lines += ["", f"Target (issue B): compact p50 < {TARGET_P50_MS_20K:.0f} ms for a 20k-point "
               "raw cloud."]
     if a.weights and a.baseline:
-        new, old = runs[a.weights.stem], runs[f"{a.baseline} (baseline)"]
-        ratio = new["cloud_20000"]["p50_ms"] / old["cloud_20000"]["p50_ms"]
-        result["p50_ratio_20000_vs_baseline"] = ratio
+        old = runs[f"{a.baseline[0]} (baseline)"]["cloud_20000"]["p50_ms"]
+        ratios = {name: r["cloud_20000"]["p50_ms"] / old for name, r in runs.items()
+                  if not name.endswith("(baseline)")}
+        result["p50_ratio_20000_vs_baseline"] = ratios[a.weights.stem]
+        result["p50_ratios_20000_vs_baseline"] = ratios
         a.out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
-        lines += ["", f"p50 of the 20k-point cloud, {a.weights.stem} / baseline: {ratio:.2f}"]
+        lines += [""] + [f"p50 of the 20k-point cloud, {name} / baseline: {ratio:.2f}"
+                         for name, ratio in ratios.items()]
     a.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print(f"wrote {a.out}.json and .md")
     return 0

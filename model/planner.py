@@ -43,7 +43,7 @@ from .pipeline.ranking import (
     full_scorer,
     rank,
 )
-from .pipeline.refinement import refine_and_check, seat_selection
+from .pipeline.refinement import refine_and_check
 from .pipeline.response import to_output
 from .plan_types import PlanItem, PlanOutput, empty_output
 from .refine import COLLISION_MARGIN
@@ -81,7 +81,6 @@ class Planner:
                  joint_ranking: bool = False,
                  judge_top_k: Optional[int] = None,
                  collision_margin: float = COLLISION_MARGIN,
-                 seat_depth: float = 0.0,
                  grippers: Optional[dict] = None):
         from .ontology import Ontology
 
@@ -144,13 +143,6 @@ class Planner:
             raise ValueError(f"collision_margin (the hand's clearance from the cloud, m) must "
                              f"lie in [0, 0.02], got {collision_margin!r}")
         self.collision_margin = float(collision_margin)
-        if not (isinstance(seat_depth, (int, float, np.floating))
-                and not isinstance(seat_depth, bool)
-                and np.isfinite(seat_depth) and 0 <= seat_depth <= 0.02):
-            raise ValueError(f"seat_depth (how far the full model may push a grasp along its "
-                             f"approach to cover its pads, m) must lie in [0, 0.02], got "
-                             f"{seat_depth!r}")
-        self.seat_depth = float(seat_depth)
         self.candidates_per_request = candidates_per_request
         self.hand = hand or PandaHand()
         if grippers is None:
@@ -376,7 +368,5 @@ class Planner:
                                    chunk=self.candidates_per_request)
         # 6. feasibility
         selection = select_feasible(checked, item.num_grasps)
-        if full and do_refine and self.seat_depth > 0:  # pads over the object's edge
-            selection = seat_selection(selection, scene, score, self.seat_depth)
         # 7. response
         return to_output(selection, scene, item)

@@ -251,30 +251,6 @@ class Constraints:
         return {"collision_free": free, "inside": inside, "above_support": above}
 
 
-def seat_shifts(poses: np.ndarray, points: np.ndarray, hand, widths: np.ndarray,
-                max_shift: float) -> np.ndarray:
-    """How far to push each grasp along its approach so that its pads close on the object
-    over their whole length: ``(K,)`` metres in ``[0, max_shift]``.
-
-    A grasp whose pads reach past the object's edge (a rim, a lip, the top of a handle:
-    every cloud point between the pads lies in the pads' front part, toward the
-    fingertips) holds it with part of each pad only, and a thin wall held by a strip
-    that short turns in the fingers as the hand lifts. The shift is the length of the
-    empty palm-side part of the pads: the nearest point between the pads, along the
-    approach, from the pads' palm-side edge. A grasp with no point between its pads, or
-    with the pads covered from their palm-side edge, is not moved."""
-    poses = np.asarray(poses, dtype=np.float64)
-    if len(poses) == 0 or max_shift <= 0:
-        return np.zeros(len(poses))
-    mask = hand.points_between_fingers(poses, points, width=np.maximum(widths, 0.01))
-    pts = np.asarray(points, dtype=np.float64)
-    along = np.einsum("nj,kj->kn", pts, poses[:, :3, 2]) - np.einsum(
-        "kj,kj->k", poses[:, :3, 3], poses[:, :3, 2])[:, None]  # (K, N) along the approach
-    nearest = np.where(mask, along, np.inf).min(axis=1)
-    empty = nearest + hand.pad_half_length
-    return np.where(np.isfinite(nearest), np.clip(empty, 0.0, max_shift), 0.0)
-
-
 @dataclass
 class RefineResult:
     """``poses (K, 4, 4)`` grasp-centre transforms; ``refined (K,)`` whether each moved;

@@ -17,10 +17,10 @@ from typing import Optional
 
 import numpy as np
 
-from ..refine import NO_REGION_REASON, Region, RefineParams, refine, seat_shifts, task_region
+from ..refine import NO_REGION_REASON, Region, RefineParams, refine, task_region
 from .feasibility import distinct
 from .ranking import Scorer, best_first
-from .types import Candidates, Checked, Scene, Selection
+from .types import Candidates, Checked, Scene
 
 
 def refine_and_check(ranked: Candidates, scene: Scene, *, params: Optional[RefineParams],
@@ -103,57 +103,3 @@ def _enough_distinct(parts: list[Checked], num_grasps: int) -> bool:
     scores = np.concatenate([p.candidates.scores[p.feasible] for p in parts])
     return len(distinct(poses, best_first(scores), num_grasps)) >= num_grasps
 
-
-def seat_selection(sel: Selection, scene: Scene, score: Scorer, max_shift: float) -> Selection:
-    """The selected grasps pushed along their approach until their pads cover the object
-    (:func:`model.refine.seat_shifts`, at most ``max_shift``), each only where the pushed
-    pose is still feasible (else half the push, else where it was). A pushed grasp gets
-    its ``A(G)``, ``A_c``, ``θ``, ``P_c`` and stability measured anew where it is now and
-    its score again; the answer keeps its order."""
-    c, keep = sel.checked.candidates, sel.keep
-    if max_shift <= 0 or len(keep) == 0:
-        return sel
-    poses, w = c.poses[keep], c.widths[keep]
-    want = seat_shifts(poses, scene.points, scene.hand, w, max_shift)
-    moved = np.zeros(len(keep), bool)
-    new = poses.copy()
-    for frac in (1.0, 0.5):
-        todo = (want > 1e-4) & ~moved
-        if not todo.any():
-            break
-        trial = poses[todo].copy()
-        trial[:, :3, 3] += (frac * want[todo])[:, None] * trial[:, :3, 2]
-        fl = scene.constraints.check(trial)
-        ok = fl["collision_free"] & fl["inside"] & fl["above_support"]
-        idx = np.flatnonzero(todo)[ok]
-        new[idx] = trial[ok]
-        moved[idx] = True
-    if not moved.any():
-        return sel
-    rows = keep[moved]
-    cand = c.take(np.arange(len(c)))  # a copy whose arrays this stage may write
-    cand = replace(cand, poses=cand.poses.copy(), affordance=cand.affordance.copy(),
-                   stability=np.array(cand.stability, np.float64, copy=True))
-    cand.poses[rows] = new[moved]
-    cand.affordance[rows] = scene.affordance(new[moved], w[moved])
-    if cand.contact_angles is not None:
-        cand.contact_angles = cand.contact_angles.copy()
-        cand.contact_angles[rows] = scene.contact_angles(new[moved])
-    if cand.contact_affordance is not None:
-        cand.contact_affordance = cand.contact_affordance.copy()
-        cand.contact_affordance[rows] = scene.contact_affordance(new[moved])
-    if cand.contact_probability is not None or scene.judge_of is not None:
-        field = cand.field_stability if cand.field_stability is not None else cand.stability
-        p_c, s_new = scene.judged(new[moved], w[moved], np.asarray(field)[rows])
-        if cand.contact_probability is not None and p_c is not None:
-            cand.contact_probability = cand.contact_probability.copy()
-            cand.contact_probability[rows] = p_c
-        if scene.judge_of is not None:
-            cand.stability[rows] = s_new
-    scores = np.array(cand.scores, np.float64, copy=True)
-    scores[rows] = score(cand.take(rows))
-    cand = replace(cand, scores=scores)
-    refined = sel.checked.refined.copy()
-    refined[rows] = True
-    checked = replace(sel.checked, candidates=cand, refined=refined)
-    return replace(sel, checked=checked)

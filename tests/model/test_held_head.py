@@ -335,34 +335,3 @@ def test_planner_judge_top_k_is_checked_read_from_cards_and_plans():
         pts, "drink", num_grasps=4)
     assert 0 < len(few.poses) <= 4 and np.isfinite(few.stability).all()
 
-
-def test_seating_pushes_rim_grasps_deeper_and_keeps_them_feasible():
-    """``seat_depth``: the example mug's drink grasps (pinches of the rim) go deeper along
-    their approach by at most ``seat_depth``, every returned grasp stays feasible against
-    the cloud, the answer keeps its length, and a moved grasp is marked refined and
-    judged where it is now; the paper's ranking never seats."""
-    from client.io import read_cloud
-    from service.settings import DEFAULT_WEIGHTS
-
-    from model.geometry import quat_to_matrix
-
-    pts = np.asarray(read_cloud(DEFAULT_WEIGHTS.parents[2] / "examples" / "mug.ply"),
-                     np.float32)
-    kw = dict(held_weight=0.5, contact_head_weight=1.0, contact_weight=1.0)
-    flat = _planner(**kw).plan(pts, "drink", num_grasps=6)
-    seated = _planner(seat_depth=0.01, **kw).plan(pts, "drink", num_grasps=6)
-    assert len(seated.poses) == len(flat.poses) > 0
-    assert seated.collision_free.all() and seated.inside.all()
-    approach = quat_to_matrix(flat.poses[:, 3:])[:, :, 2]
-    push = np.einsum("kj,kj->k", seated.poses[:, :3] - flat.poses[:, :3], approach)
-    side = np.linalg.norm(seated.poses[:, :3] - flat.poses[:, :3]
-                          - push[:, None] * approach, axis=1)
-    assert (push >= -1e-9).all() and (push <= 0.01 + 1e-9).all() and (side < 1e-9).all()
-    assert (push > 0.004).sum() >= len(push) // 2  # rim pinches: most go deeper
-    assert seated.refined[push > 1e-4].all()
-    assert not np.allclose(seated.stability[push > 1e-4], flat.stability[push > 1e-4])
-    paper = dict(num_grasps=6, mode="igsf_paper")
-    np.testing.assert_allclose(_planner(seat_depth=0.01, **kw).plan(pts, "drink", **paper).poses,
-                               _planner(**kw).plan(pts, "drink", **paper).poses)
-    with pytest.raises(ValueError, match="seat_depth"):
-        _planner(seat_depth=0.05)

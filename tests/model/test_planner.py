@@ -171,3 +171,28 @@ def test_the_modes_and_limits_are_the_contracts(planner, cloud):
         planner.plan(cloud, "lift", num_grasps=limits.MAX_GRASPS + 1)
     out = planner.plan(cloud[: limits.MIN_POINTS - 1], "lift")
     assert len(out) == 0 and f"at least {limits.MIN_POINTS}" in out.reason
+
+
+def test_a_wider_collision_margin_keeps_every_grasp_that_far_from_the_cloud(cloud):
+    """``collision_margin``: every grasp returned with 8 mm passes the 8 mm collision test
+    against the cloud the network saw, which the default 2 mm answer does not; bad values
+    are refused by name."""
+    from model.gripper import PandaHand
+    from model.pipeline.preprocess import downsample
+    from model.refine import Constraints
+    from service.settings import DEFAULT_WEIGHTS
+
+    wide = Planner.from_weights(DEFAULT_WEIGHTS, collision_margin=0.008)
+    plain = Planner.from_weights(DEFAULT_WEIGHTS)
+    pts = downsample(np.asarray(cloud, np.float32), plain.num_points).astype(np.float64)
+    check = Constraints(pts, PandaHand(), margin=0.008)
+    clear = {}
+    for name, pl in (("wide", wide), ("plain", plain)):
+        out = pl.plan(cloud, "lift", num_grasps=8)
+        assert len(out.poses) > 0
+        poses = np.stack([pose_to_matrix(p) for p in out.poses])
+        clear[name] = check.collision_free(poses)
+    assert clear["wide"].all() and not clear["plain"].all()
+    for bad in (-0.001, 0.05, float("nan"), True):
+        with pytest.raises(ValueError, match="collision_margin"):
+            Planner.random_init("compact", collision_margin=bad)

@@ -232,27 +232,3 @@ def test_a_scene_support_plane_is_tested_as_a_plane_not_its_points(hand):
     blocked = side_grasp(0.06)  # approaching from +x: backing off runs into the box
     assert not cons.collision_free(blocked[None])[0]
 
-
-def _top_down(centre):
-    t = np.eye(4)
-    t[:3, :3] = grasp_frame(np.array([0.0, 0.0, -1.0]), np.array([1.0, 0.0, 0.0]))
-    t[:3, 3] = centre
-    return t
-
-
-def test_seat_shifts_cover_the_pads_on_a_rim_and_leave_a_covered_grasp(hand):
-    """A top-down pinch of a thin wall whose rim sits at the grasp centre: only the pads'
-    front half touches, so the grasp goes deeper by the empty half (capped); a pinch
-    already 2 cm down the wall, or over nothing, stays."""
-    from model.refine import seat_shifts
-
-    rng = np.random.default_rng(0)
-    wall = np.c_[np.zeros(3000), rng.uniform(-0.02, 0.02, 3000), rng.uniform(-0.06, 0.0, 3000)]
-    at_rim, deep, air = _top_down([0, 0, 0]), _top_down([0, 0, -0.02]), _top_down([0.2, 0, 0])
-    w = np.full(3, 0.02)
-    s = seat_shifts(np.stack([at_rim, deep, air]), wall, hand, w, max_shift=0.02)
-    assert s[0] == pytest.approx(hand.pad_half_length, abs=1e-3)
-    assert s[1] == pytest.approx(0.0, abs=1e-4) and s[2] == 0.0
-    capped = seat_shifts(at_rim[None], wall, hand, w[:1], max_shift=0.006)
-    assert capped[0] == pytest.approx(0.006)
-    assert (seat_shifts(at_rim[None], wall, hand, w[:1], max_shift=0.0) == 0).all()
