@@ -81,6 +81,8 @@ class Planner:
                  joint_ranking: bool = False,
                  judge_top_k: Optional[int] = None,
                  collision_margin: float = COLLISION_MARGIN,
+                 mirror_hidden: bool = False,
+                 face_origin: bool = False,
                  grippers: Optional[dict] = None):
         from .ontology import Ontology
 
@@ -143,6 +145,15 @@ class Planner:
             raise ValueError(f"collision_margin (the hand's clearance from the cloud, m) must "
                              f"lie in [0, 0.02], got {collision_margin!r}")
         self.collision_margin = float(collision_margin)
+        if not isinstance(mirror_hidden, (bool, np.bool_)):
+            raise ValueError(f"mirror_hidden (the collision test also counts the view "
+                             f"turned half a turn about the object's axis) must be true or "
+                             f"false, got {mirror_hidden!r}")
+        self.mirror_hidden = bool(mirror_hidden)
+        if not isinstance(face_origin, (bool, np.bool_)):
+            raise ValueError(f"face_origin (the network sees each cloud along +x from its "
+                             f"frame's origin) must be true or false, got {face_origin!r}")
+        self.face_origin = bool(face_origin)
         self.candidates_per_request = candidates_per_request
         self.hand = hand or PandaHand()
         if grippers is None:
@@ -298,7 +309,7 @@ class Planner:
             if err is not None:
                 results[i] = err
                 continue
-            frame = scene_frame(item)
+            frame = scene_frame(item, face_origin=self.face_origin)
             pts = frame.points
             reason = degenerate_reason(pts)
             if reason is not None:
@@ -343,7 +354,7 @@ class Planner:
                            rank_contacts=full and self.contact_weight > 0,
                            rank_contact_stream=full and self.contact_head_weight > 0,
                            held_weight=self.held_weight if full else 0.0, frame=frame,
-                           margin=self.collision_margin)
+                           margin=self.collision_margin, mirror_hidden=self.mirror_hidden)
         # 3. candidates
         # With judge_top_k the contact stream judges only the best candidates by the
         # other terms (judge_best), not all of them.

@@ -148,6 +148,51 @@ def turn_approach(r: np.ndarray, direction: np.ndarray, max_angle: float) -> np.
 COLLISION_MARGIN = 0.002
 
 
+def upright_axis(points: np.ndarray, *, tol: float = 0.003, tries: int = 64,
+                 seed: int = 0) -> Optional[np.ndarray]:
+    """Where a roughly round object's vertical axis crosses the ``xy`` plane, ``(2,)``,
+    from a partial view ``points (N, 3)`` in a z-up frame: the circle (RANSAC over
+    triples of the points' ``xy``, then a least-squares fit to the inliers within ``tol``)
+    that most points lie on. A handle or a spout is an outlier of the body's circle.
+    None when no circle holds a quarter of the points (a flat or scattered cloud)."""
+    xy = np.asarray(points, dtype=np.float64)[:, :2]
+    if len(xy) < 10:
+        return None
+    rng = np.random.default_rng(seed)
+    tri = xy[rng.integers(0, len(xy), size=(tries, 3))]  # (T, 3, 2)
+    # circle through three points: solve 2 (b - a) . c = |b|^2 - |a|^2 for c
+    a = 2.0 * (tri[:, 1:] - tri[:, :1])                     # (T, 2, 2)
+    rhs = (tri[:, 1:] ** 2).sum(-1) - (tri[:, :1] ** 2).sum(-1)  # (T, 2)
+    ok = np.abs(np.linalg.det(a)) > 1e-12
+    if not ok.any():
+        return None
+    centres = np.linalg.solve(a[ok], rhs[ok][..., None])[..., 0]  # (T', 2)
+    radii = np.linalg.norm(tri[ok, 0] - centres, axis=1)
+    vote = xy[:: max(1, len(xy) // 512)]  # the vote needs a few hundred points, not all
+    dist = np.abs(np.linalg.norm(vote[None] - centres[:, None], axis=2) - radii[:, None])
+    best = int(np.argmax((dist < tol).sum(1)))
+    inl = np.abs(np.linalg.norm(xy - centres[best], axis=1) - radii[best]) < tol
+    if inl.sum() < max(10, len(xy) // 4):
+        return None
+    # least-squares circle of the inliers: x^2 + y^2 + D x + E y + F = 0
+    p = xy[inl]
+    m = np.c_[p, np.ones(len(p))]
+    d, e, _ = np.linalg.lstsq(m, -(p ** 2).sum(1), rcond=None)[0]
+    return np.array([-d / 2.0, -e / 2.0])
+
+
+def mirrored_back(points: np.ndarray) -> np.ndarray:
+    """An estimate of the side of an upright object the camera did not see: the view
+    ``points (N, 3)`` (every other one) turned half a turn about the object's vertical
+    axis (:func:`upright_axis`). Empty when no axis is found."""
+    c = upright_axis(points)
+    if c is None:
+        return np.zeros((0, 3))
+    out = np.array(points[::2], dtype=np.float64, copy=True)  # every other point will do
+    out[:, :2] = 2.0 * c - out[:, :2]
+    return out
+
+
 class Constraints:
     """Eq. 6 against an observed cloud ``points (N, 3)``.
 
@@ -164,6 +209,10 @@ class Constraints:
     a table is most of a scene's points). ``approach`` ``(direction (3,),
     cos_limit)`` keeps only poses whose approach axis lies within that cone (folded
     into ``above_support``: both are about where the hand comes from).
+    ``hidden (H, 3)`` are points the collision test at the grasp counts beside ``points``
+    (an estimate of the side the camera did not see, :func:`mirrored_back`), without the
+    margin: the estimate is only as good as its fit; the hull and the support plane stay
+    the observed cloud's.
     """
 
     def __init__(self, points: np.ndarray, hand, *, up: np.ndarray | None = None,
@@ -171,10 +220,13 @@ class Constraints:
                  max_upward: float = 0.2,
                  obstacles: np.ndarray | None = None, floor: float | None = None,
                  approach: tuple[np.ndarray, float] | None = None,
-                 approach_steps: tuple[float, ...] = (0.025, 0.05, 0.075, 0.1)):
+                 approach_steps: tuple[float, ...] = (0.025, 0.05, 0.075, 0.1),
+                 hidden: np.ndarray | None = None):
         from scipy.spatial import ConvexHull, QhullError
 
         self.points = np.asarray(points, dtype=np.float64)
+        self.hidden = (None if hidden is None or len(hidden) == 0
+                       else np.asarray(hidden, dtype=np.float64))
         self.hand = hand
         # The collision test opens the hand fully: its own largest opening.
         self.width = float(getattr(hand, "max_opening", 0.08)) if width is None else width
@@ -200,6 +252,9 @@ class Constraints:
     def collision_free(self, poses: np.ndarray) -> np.ndarray:
         free = ~self.hand.collides_with_points(poses, self.points, width=self.width,
                                                margin=self.margin)
+        if self.hidden is not None and free.any():  # an estimate: no margin on top of it
+            free[free] = ~self.hand.collides_with_points(poses[free], self.hidden,
+                                                         width=self.width, margin=0.0)
         if self.obstacles is None and not self.support_plane:
             return free
         for back in (0.0, *self.approach_steps):  # at the grasp, then backing off

@@ -30,7 +30,7 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
                up: Optional[np.ndarray] = None, with_normals: bool = False,
                rank_contacts: bool = False, rank_contact_stream: bool = False,
                held_weight: float = 0.0, frame: Optional[SceneFrame] = None,
-               margin: float = COLLISION_MARGIN) -> Scene:
+               margin: float = COLLISION_MARGIN, mirror_hidden: bool = False) -> Scene:
     """The scene of one cloud; ``with_normals`` estimates its surface normals (for a
     ranking that weighs the contact angle), ``rank_contacts`` gives every candidate its
     contact affordance and ``rank_contact_stream`` its ``P_c`` (the contact stream's
@@ -40,20 +40,28 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
     ignored without it). With a rotated ``frame``
     (:func:`model.pipeline.frame.scene_frame`) ``up`` is ignored: the frame's is ``+z``,
     and its obstacles, support height and approach cone enter the constraints.
-    ``margin`` is the hand's clearance in the constraints' collision test."""
+    ``margin`` is the hand's clearance in the constraints' collision test;
+    ``mirror_hidden`` adds the view turned half a turn about the object's vertical axis
+    to that test (:func:`model.refine.mirrored_back`: the side the camera missed)."""
     from ..contacts import estimate_normals
-    from ..refine import Constraints
+    from ..refine import Constraints, mirrored_back
 
     pts = prepared.points
+    rotated = frame is not None and frame.rotation is not None
+    # the gravity frame's z is up; an unrotated cloud's up is the request's (+z unless
+    # said otherwise), and only a z-up one is mirrored
+    upright = rotated or up is None or np.allclose(np.asarray(up) / np.linalg.norm(up),
+                                                   (0.0, 0.0, 1.0))
+    hidden = mirrored_back(pts) if mirror_hidden and upright else None
     tmap = task_map(ontology, net.region_probs, task)
-    if frame is not None and frame.rotation is not None:  # centred like the points
+    if rotated:  # centred like the points
         c = prepared.centroid.astype(np.float64)
         constraints = Constraints(
             pts, hand, obstacles=None if frame.obstacles is None else frame.obstacles - c,
             floor=None if frame.floor is None else frame.floor - c[2],
-            approach=frame.approach, margin=margin)
+            approach=frame.approach, margin=margin, hidden=hidden)
     else:
-        constraints = Constraints(pts, hand, up=up, margin=margin)
+        constraints = Constraints(pts, hand, up=up, margin=margin, hidden=hidden)
     p_c = judge = None  # unmeasured without the stream's output (e.g. a caller's own)
     targets = ()
     if rank_contact_stream and net.contact_logits is not None:

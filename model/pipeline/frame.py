@@ -4,9 +4,11 @@ A cloud may come in any frame (a camera's optical frame: z forward, y down) and 
 whole scene. :func:`scene_frame` turns a :class:`~model.plan_types.PlanItem` into what
 the stages need:
 
-- the rotation ``R`` taking the sent frame to a gravity-aligned one (``R @ up = +z``);
-  the network and every check work there, the response maps the poses back
-  (``T_sent = R^T T``)
+- the rotation ``R`` taking the sent frame to a gravity-aligned one (``R @ up = +z``),
+  and, for a planner that asks for it (``face_origin``), turned about ``+z`` so that the
+  horizontal direction from the sent frame's origin to the cloud is ``+x``
+  (:func:`facing`); the network and every check work there, the response maps the
+  poses back (``T_sent = R^T T``)
 - with a ``target``: only the target's points go on to the network; the other points,
   cropped to the hand's reach and thinned to a 4 mm grid, are the obstacles (the hand
   must not meet them at the grasp nor backed off along its approach up to the
@@ -15,8 +17,9 @@ the stages need:
   (RANSAC), turned toward the target
 - the approach cone in the gravity frame
 
-With none of ``up``, ``target`` and ``approach`` the cloud goes on as it came (no
-rotation, not even the identity): the plan is the one it always was.
+With none of ``up``, ``target`` and ``approach`` the cloud is taken as z-up: it goes on
+as it came (no rotation, not even the identity), or with ``face_origin`` only turned
+about ``+z``, unless it is centred near its frame's origin.
 """
 from __future__ import annotations
 
@@ -40,6 +43,9 @@ OBSTACLE_VOXEL = 0.004
 PLANE_TOL, PLANE_ITERS, PLANE_SAMPLE = 0.005, 300, 4000
 #: The support plane lies at most this far below the target's lowest point (m).
 SUPPORT_BELOW = 0.05
+#: A cloud whose centroid lies closer than this (m, horizontally) to its frame's origin
+#: keeps its heading (:func:`facing`): the direction to it is not defined well enough.
+FACING_MIN = 0.05
 
 Z = np.array([0.0, 0.0, 1.0])
 
@@ -76,6 +82,20 @@ def rotation_to_z(up: np.ndarray) -> np.ndarray:
     k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]]) / s
     th = np.arctan2(s, c)
     return np.eye(3) + np.sin(th) * k + (1 - np.cos(th)) * (k @ k)
+
+
+def facing(rot: np.ndarray, centroid: np.ndarray) -> np.ndarray:
+    """``rot`` (sent -> gravity frame) turned about ``+z`` so that the horizontal direction
+    from the sent frame's origin (a camera, a robot's base) to ``centroid (3,)`` (sent
+    frame) is ``+x``; ``rot`` itself when the centroid lies within ``FACING_MIN`` of the
+    origin horizontally. The network then sees every cloud from the same side, whatever
+    the frame it was sent in."""
+    c = rot @ np.asarray(centroid, dtype=np.float64)
+    if np.hypot(c[0], c[1]) < FACING_MIN:
+        return rot
+    a = -np.arctan2(c[1], c[0])
+    rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    return rz @ rot
 
 
 def fit_plane(points: np.ndarray, *, tol: float = PLANE_TOL, iters: int = PLANE_ITERS,
@@ -148,10 +168,19 @@ def thin(points: np.ndarray, voxel: float = OBSTACLE_VOXEL) -> np.ndarray:
     return points[np.sort(first)]
 
 
-def scene_frame(item) -> SceneFrame:
-    """The :class:`SceneFrame` of ``item`` (a valid :class:`~model.plan_types.PlanItem`)."""
+def scene_frame(item, face_origin: bool = False) -> SceneFrame:
+    """The :class:`SceneFrame` of ``item`` (a valid :class:`~model.plan_types.PlanItem`);
+    ``face_origin`` turns the gravity frame about ``+z`` so that the cloud lies along
+    ``+x`` from the sent frame's origin (:func:`facing`)."""
     if item.up is None and item.target is None and item.approach is None:
-        return SceneFrame(None, Z.copy(), "default", finite_rows(item.points))
+        pts = finite_rows(item.points)
+        if not face_origin or not len(pts):
+            return SceneFrame(None, Z.copy(), "default", pts)
+        rot = facing(np.eye(3), pts.astype(np.float64).mean(0))
+        if np.array_equal(rot, np.eye(3)):  # centred on its origin: as it came
+            return SceneFrame(None, Z.copy(), "default", pts)
+        return SceneFrame(rot, Z.copy(), "default",
+                          (pts.astype(np.float64) @ rot.T).astype(np.float32))
     raw = np.asarray(item.points, dtype=np.float32)
     finite = np.isfinite(raw).all(axis=1)
     if item.target is not None:
@@ -169,6 +198,8 @@ def scene_frame(item) -> SceneFrame:
     else:
         up, source = Z.copy(), "default"
     rot = rotation_to_z(up)
+    if face_origin and len(target):
+        rot = facing(rot, target.astype(np.float64).mean(0))
     pts = (target.astype(np.float64) @ rot.T).astype(np.float32)
     frame = SceneFrame(rot, up, source, pts)
     if others is not None and len(pts):

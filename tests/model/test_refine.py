@@ -232,3 +232,44 @@ def test_a_scene_support_plane_is_tested_as_a_plane_not_its_points(hand):
     blocked = side_grasp(0.06)  # approaching from +x: backing off runs into the box
     assert not cons.collision_free(blocked[None])[0]
 
+
+
+def test_the_upright_axis_of_a_half_seen_cylinder_and_its_mirrored_back():
+    """A cylinder seen from one side, with a handle's worth of outliers: the axis within
+    2 mm; the mirrored view lies on the same circle on the far side. A cloud on no
+    circle has no axis (and nothing mirrored)."""
+    from model.refine import mirrored_back, upright_axis
+
+    rng = np.random.default_rng(0)
+    a = rng.uniform(-np.pi / 2, np.pi / 2, 1500)
+    body = np.c_[0.3 + 0.04 * np.cos(a), -0.1 + 0.04 * np.sin(a), rng.uniform(0, 0.1, 1500)]
+    body += rng.normal(0, 0.0007, body.shape)
+    handle = np.c_[rng.uniform(0.345, 0.375, 300), rng.normal(-0.1, 0.004, 300),
+                   rng.uniform(0.02, 0.08, 300)]
+    pts = np.concatenate([body, handle])
+    c = upright_axis(pts)
+    assert np.linalg.norm(c - [0.3, -0.1]) < 0.002
+    back = mirrored_back(body)
+    assert len(back) == (len(body) + 1) // 2
+    assert (back[:, 0] < 0.3 + 0.003).all()  # the far side (the view faced +x)
+    r = np.hypot(back[:, 0] - 0.3, back[:, 1] + 0.1)
+    assert np.abs(r - 0.04).max() < 0.006
+    np.testing.assert_allclose(back[:, 2], body[::2, 2])
+    scattered = rng.uniform(-0.1, 0.1, (800, 3))
+    assert upright_axis(scattered) is None and len(mirrored_back(scattered)) == 0
+
+
+def test_hidden_points_count_for_the_collision_test_only(hand):
+    """``hidden``: a grasp whose hand holds only hidden points collides; the hull (and so
+    ``inside``) is the observed cloud's."""
+    pts = cylinder_cloud()
+    grasp = side_grasp(0.06)
+    far = pts + [1.0, 0.0, 0.0]  # the observed cloud, away from the hand
+    probe = np.random.default_rng(5).uniform(-0.15, 0.15, (20000, 3)) + grasp[:3, 3]
+    moved = np.repeat(grasp[None], len(probe), axis=0)
+    moved[:, :3, 3] = grasp[:3, 3] - probe  # per probe point: inside the hand at grasp?
+    held = probe[hand.collides_with_points(moved, np.zeros((1, 3)), width=0.08, margin=0.0)]
+    assert len(held) > 50
+    plain, with_hidden = Constraints(far, hand), Constraints(far, hand, hidden=held)
+    assert plain.collision_free(grasp[None])[0] and not with_hidden.collision_free(grasp[None])[0]
+    assert plain.inside(grasp[None])[0] == with_hidden.inside(grasp[None])[0]

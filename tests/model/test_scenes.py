@@ -200,3 +200,43 @@ def test_direct_callers_get_the_same_refusals(planner, mug):
         planner.plan(mug, "handover", target=np.array([len(mug)] * 70))
     with pytest.raises(ValueError, match="approach.max_angle_deg"):
         planner.plan(mug, "handover", approach=(np.array([0, 0, 1.0]), 0.0))
+
+
+def test_facing_turns_the_direction_to_the_cloud_onto_plus_x():
+    """``facing``: after it, the horizontal direction from the sent frame's origin to the
+    centroid is +x, and up stays +z; a cloud centred on the origin keeps its heading."""
+    from model.pipeline.frame import facing
+
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        up = random_up(rng)
+        c = rng.normal(size=3)
+        r = facing(rotation_to_z(up), c)
+        np.testing.assert_allclose(r @ up, [0, 0, 1], atol=1e-12)
+        np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+        g = r @ c
+        assert g[0] > 0 and abs(g[1]) < 1e-12
+    base = rotation_to_z(np.array([0.0, 0.2, 1.0]))
+    assert facing(base, np.array([0.01, -0.02, 0.03])) is base
+
+
+def test_an_object_anywhere_around_the_origin_gets_the_same_grasps(planner, mug):
+    """The same view of the mug 0.5 m from the frame's origin, at two headings around
+    it (a robot's base frame, the object moved round it): the network sees it from the
+    same side both times, so the grasps are the same, turned with it."""
+    from model.geometry import matrix_to_pose
+
+    def around(theta):
+        c, s = np.cos(theta), np.sin(theta)
+        return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+    placed = mug.astype(np.float64) + [0.5, 0.0, 0.0]
+    outs = []
+    for theta in (0.0, 2.0):
+        rz = around(theta)
+        out = planner.plan((placed @ rz.T).astype(np.float32), "handover", num_grasps=4)
+        back = pose_to_matrix(out.poses)
+        back[:, :3, :] = np.einsum("ij,kjl->kil", rz.T, back[:, :3, :])
+        outs.append(matrix_to_pose(back))
+    for a, b in zip(*outs, strict=True):
+        assert_same_pose(pose_to_matrix(a), pose_to_matrix(b), mm=1.0, deg=1.0)
