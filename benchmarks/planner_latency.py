@@ -59,6 +59,20 @@ def bench(planner, task_clouds: list[np.ndarray], repeats: int) -> dict:
     return res
 
 
+def bench_interleaved(planners: dict, task_clouds: list[np.ndarray], repeats: int) -> dict:
+    """p50 of every planner on the same clouds, one call each in turn per cloud, so that
+    the machine's load falls on all of them alike (a ratio within one loop)."""
+    times: dict = {name: [] for name in planners}
+    tasks = ("handover", "pour", "drink", "lift", "grasp")
+    for r in range(repeats):
+        for c in task_clouds:
+            for name, planner in planners.items():
+                t0 = time.perf_counter()
+                planner.plan(c, tasks[r % 5])
+                times[name].append(time.perf_counter() - t0)
+    return {name: percentile_ms(t) for name, t in times.items()}
+
+
 def bench_batch(planner, task_clouds: list[np.ndarray], batch: int, repeats: int) -> dict:
     from model.planner import PlanItem
 
@@ -87,6 +101,9 @@ def main() -> int:
                    help="with --weights: also time these weights in the same run (e.g. the "
                         "previous version), for a ratio on the same machine state; repeat "
                         "for several (the first is the ratio's baseline)")
+    p.add_argument("--interleaved", action="store_true",
+                   help="with --baseline: also time every planner in turn on each 20k-point "
+                        "cloud (the ratio the load cannot bias)")
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/planner_latency"))
     a = p.parse_args()
     torch.set_num_threads(a.threads)
@@ -144,6 +161,17 @@ def main() -> int:
             lines.append(f"| {name} | {b['batch']} | {b['clouds_per_s']:.1f} |")
     lines += ["", f"Target (issue B): compact p50 < {TARGET_P50_MS_20K:.0f} ms for a 20k-point "
               "raw cloud."]
+    if a.weights and a.baseline and a.interleaved:
+        inter = bench_interleaved(planners, raw, a.repeats)
+        result["interleaved_20000"] = inter
+        base = inter[f"{a.baseline[0]} (baseline)"]["p50_ms"]
+        lines += ["", "Interleaved (every planner in turn on each 20k-point cloud, "
+                  f"{len(raw) * a.repeats} calls each):", "",
+                  "| config | p50 ms | p95 ms | p50 / baseline |", "|---|---|---|---|"]
+        for name, r in inter.items():
+            lines.append(f"| {name} | {r['p50_ms']:.1f} | {r['p95_ms']:.1f} "
+                         f"| {r['p50_ms'] / base:.2f} |")
+        a.out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
     if a.weights and a.baseline:
         old = runs[f"{a.baseline[0]} (baseline)"]["cloud_20000"]["p50_ms"]
         ratios = {name: r["cloud_20000"]["p50_ms"] / old for name, r in runs.items()
