@@ -171,7 +171,6 @@ def main() -> int:
         for name, r in inter.items():
             lines.append(f"| {name} | {r['p50_ms']:.1f} | {r['p95_ms']:.1f} "
                          f"| {r['p50_ms'] / base:.2f} |")
-        a.out.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
     if a.weights and a.baseline:
         old = runs[f"{a.baseline[0]} (baseline)"]["cloud_20000"]["p50_ms"]
         ratios = {name: r["cloud_20000"]["p50_ms"] / old for name, r in runs.items()

@@ -64,6 +64,14 @@ RECIPES: dict[str, Recipe] = {FULL.name: FULL, PAPER_RANKING.name: PAPER_RANKING
 MODES = tuple(RECIPES)
 
 
+def _flag(what: str, value) -> bool:
+    """A planner setting that is true or false (a JSON boolean in a card), as a bool;
+    ValueError naming ``what`` for anything else."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{what} must be true or false, got {value!r}")
+    return bool(value)
+
+
 class Planner:
     """Wraps a trained ``IGSF`` network, the ontology and the grippers it plans for.
 
@@ -128,10 +136,8 @@ class Planner:
                              f"judgement (a -held config); "
                              f"{getattr(net.cfg, 'variant', 'this network')!r} has none")
         self.held_weight = float(held_weight)
-        if not isinstance(joint_ranking, (bool, np.bool_)):
-            raise ValueError(f"joint_ranking (rank by S times the task terms) must be true "
-                             f"or false, got {joint_ranking!r}")
-        self.joint_ranking = bool(joint_ranking)
+        self.joint_ranking = _flag("joint_ranking (rank by S times the task terms)",
+                                   joint_ranking)
         if judge_top_k is not None and (isinstance(judge_top_k, bool)
                                         or not isinstance(judge_top_k, (int, np.integer))
                                         or judge_top_k < 1):
@@ -145,15 +151,11 @@ class Planner:
             raise ValueError(f"collision_margin (the hand's clearance from the cloud, m) must "
                              f"lie in [0, 0.02], got {collision_margin!r}")
         self.collision_margin = float(collision_margin)
-        if not isinstance(mirror_hidden, (bool, np.bool_)):
-            raise ValueError(f"mirror_hidden (the collision test also counts the view "
-                             f"turned half a turn about the object's axis) must be true or "
-                             f"false, got {mirror_hidden!r}")
-        self.mirror_hidden = bool(mirror_hidden)
-        if not isinstance(face_origin, (bool, np.bool_)):
-            raise ValueError(f"face_origin (the network sees each cloud along +x from its "
-                             f"frame's origin) must be true or false, got {face_origin!r}")
-        self.face_origin = bool(face_origin)
+        self.mirror_hidden = _flag("mirror_hidden (the collision test also counts the view "
+                                   "turned half a turn about the object's axis)",
+                                   mirror_hidden)
+        self.face_origin = _flag("face_origin (the network sees each cloud along +x from its "
+                                 "frame's origin)", face_origin)
         self.candidates_per_request = candidates_per_request
         self.hand = hand or PandaHand()
         if grippers is None:

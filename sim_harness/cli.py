@@ -24,6 +24,7 @@ from pathlib import Path
 
 from model.data.ray_backend import add_ray_argument, need_ray
 
+from .clutter import CLOUD_FRAMES
 from .methods import METHODS
 
 
@@ -147,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument(
         "--cloud-frame",
-        choices=("world", "camera", "scene"),
+        choices=CLOUD_FRAMES,
         default="world",
         help="how a single-object trial sends its cloud: world (the object's points, z up; "
         "the protocol's), camera (the same points in the camera's optical frame, with up) "

@@ -31,6 +31,9 @@ from model.geometry import matrix_to_pose, pose_to_matrix
 
 #: Tag of clutter runs in run names and trial keys: ``igsf+clutter``.
 CLUTTER_TAG = "+clutter"
+#: How a single-object trial may send its cloud (``TrialConfig.cloud_frame``): the
+#: world frame, the camera's optical frame, or the whole scene in it.
+CLOUD_FRAMES = ("world", "camera", "scene")
 
 
 @dataclass(frozen=True)

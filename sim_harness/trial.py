@@ -46,6 +46,7 @@ from .metrics import (
     task_aligned,
 )
 from .clutter import (
+    CLOUD_FRAMES,
     CLUTTER_TAG,
     ApproachCone,
     ClutterConfig,
@@ -122,10 +123,6 @@ def check_run_name(name: Optional[str]) -> Optional[str]:
 def trial_key(method: str, obj: str, task: str, index: int, robot: str = "arm",
               clutter: bool = False) -> str:
     return f"{run_name(method, robot, clutter)}|{obj}|{task}|{index}"
-
-
-#: How a single-object trial may send its cloud (``TrialConfig.cloud_frame``).
-CLOUD_FRAMES = ("world", "camera", "scene")
 
 
 @dataclass(frozen=True)

@@ -102,4 +102,3 @@ def _enough_distinct(parts: list[Checked], num_grasps: int) -> bool:
     poses = np.concatenate([p.candidates.poses[p.feasible] for p in parts])
     scores = np.concatenate([p.candidates.scores[p.feasible] for p in parts])
     return len(distinct(poses, best_first(scores), num_grasps)) >= num_grasps
-
