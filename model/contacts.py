@@ -107,12 +107,13 @@ def _first_touch_bands(poses: np.ndarray, pts: np.ndarray, inside: np.ndarray, b
 
 
 def contact_affordance(hand, poses: np.ndarray, points: np.ndarray, task_map: np.ndarray,
-                       band: float = 0.005) -> np.ndarray:
+                       band: float = 0.005, inside: np.ndarray | None = None) -> np.ndarray:
     """``A_c(G)`` in [0, 1] ``(M,)`` of grasps ``poses (M, 4, 4)`` on the cloud ``points
     (P, 3)`` with per-point task affordance ``task_map (P,)``: per finger the mean
     ``A_T`` of the points its pad touches first, then the smaller over the sides that
     have points (one side when the view shows only one); 0 with nothing between the
-    fingers."""
+    fingers. ``inside (M, P)``: the points between the fully open fingers, when the
+    caller has them (``hand.points_between_fingers(poses, points)``)."""
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
     if len(poses) == 0:
         return np.zeros(0)
@@ -120,7 +121,9 @@ def contact_affordance(hand, poses: np.ndarray, points: np.ndarray, task_map: np
     tm = np.asarray(task_map, dtype=np.float64).reshape(-1)
     if tm.shape != (len(pts),):
         raise ValueError(f"task_map {tm.shape} does not match points {pts.shape}")
-    inside = np.atleast_2d(hand.points_between_fingers(poses, pts, width=hand.max_opening))
+    if inside is None:
+        inside = hand.points_between_fingers(poses, pts, width=hand.max_opening)
+    inside = np.atleast_2d(inside)
     worst = np.full(len(poses), np.inf)
     for has, touch in _first_touch_bands(poses, pts, inside, band):
         mean = (touch @ tm) / np.maximum(touch.sum(axis=1), 1)

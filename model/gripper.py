@@ -423,7 +423,15 @@ class Gripper:
         Shapes: pose (4, 4) -> (P,) bool; poses (M, 4, 4) -> (M, P) bool; points (P, 3).
         """
         poses, single = _as_poses(pose)
-        w = self._openings(width, len(poses))
+        mask = self.points_between_fingers_at(poses, points, [width])[0]
+        return mask[0] if single else mask
+
+    def points_between_fingers_at(self, poses: np.ndarray, points: np.ndarray,
+                                  widths: list) -> list[np.ndarray]:
+        """:meth:`points_between_fingers` of ``poses (M, 4, 4)`` once per entry of
+        ``widths`` (each a scalar, ``(M,)`` or None for the full opening), ``(M, P)``
+        each: the grasp-frame coordinates are computed once for all of them."""
+        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
         # float32 (sub-micrometre at these sizes): the (P, M) planes are the cost of
         # ranking a thousand candidates, and half the bytes is twice the speed.
         pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
@@ -431,10 +439,14 @@ class Gripper:
         # local_k = (p - t) . R[:, k] = p . R[:, k] - t . R[:, k]: one (P, 3) x (3, M) GEMM
         # per axis instead of M small (P, 3) x (3, 3) products; (P, M) planes.
         shift = np.einsum("mik,mi->km", rot, t)  # (3, M)
-        mask = np.abs(pts @ rot[:, :, 2].T - shift[2]) <= self.pad_half_length
-        mask &= np.abs(pts @ rot[:, :, 1].T - shift[1]) <= self.pad_half_depth
-        mask &= np.abs(pts @ rot[:, :, 0].T - shift[0]) <= (w / 2.0).astype(np.float32)[None, :]
-        return mask[:, 0] if single else mask.T
+        box = np.abs(pts @ rot[:, :, 2].T - shift[2]) <= self.pad_half_length
+        box &= np.abs(pts @ rot[:, :, 1].T - shift[1]) <= self.pad_half_depth
+        across = np.abs(pts @ rot[:, :, 0].T - shift[0])
+        out = []
+        for width in widths:
+            w = self._openings(width, len(poses))
+            out.append((box & (across <= (w / 2.0).astype(np.float32)[None, :])).T)
+        return out
 
     def outline(self, pose: np.ndarray, width=None) -> np.ndarray:
         """A schematic of the hand as line segments for drawing (ACRONYM's marker shape):

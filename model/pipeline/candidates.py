@@ -135,13 +135,13 @@ def network_candidates(scene: Scene, net: NetworkOutput, *, judge: bool = True) 
     w = net.widths if net.widths is not None else np.full(len(q), MAX_OPENING)
     p_c, stability = (scene.judged(poses, w, net.stability) if judge
                       else (None, net.stability))
+    affordance, contact_affordance = scene.affordances(poses, w)
     return Candidates(poses=poses, widths=w, stability=stability,
                       field_stability=net.stability if scene.judge_of is not None else None,
-                      affordance=scene.affordance(poses, w),
+                      affordance=affordance,
                       contact_angles=(scene.contact_angles(poses)
                                       if scene.normals is not None else None),
-                      contact_affordance=(scene.contact_affordance(poses)
-                                          if scene.rank_contacts else None),
+                      contact_affordance=contact_affordance,
                       contact_probability=p_c)
 
 

@@ -74,13 +74,15 @@ def _refine_chunk(cands: Candidates, scene: Scene, params: RefineParams, region:
     stab = cands.stability
     if moved.any():  # only the moved grasps have a new A(G) (and θ, A_c, P_c, if ranked)
         aff = aff.copy()
-        aff[moved] = scene.affordance(r.poses[moved], w[moved])
+        new_aff, new_ac = scene.affordances(r.poses[moved], w[moved])
+        aff[moved] = new_aff
         if theta is not None:
             theta = theta.copy()
             theta[moved] = scene.contact_angles(r.poses[moved])
         if ac is not None:
             ac = ac.copy()
-            ac[moved] = scene.contact_affordance(r.poses[moved])
+            ac[moved] = (new_ac if new_ac is not None
+                         else scene.contact_affordance(r.poses[moved]))
         if pc is not None or scene.judge_of is not None:
             field = (cands.field_stability if cands.field_stability is not None
                      else cands.stability)

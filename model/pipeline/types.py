@@ -105,11 +105,29 @@ class Scene:
         task map."""
         if self.task_map is None or len(poses) == 0:
             return np.zeros(len(poses))
-        mask = self.hand.points_between_fingers(poses, self.points,
-                                                width=np.maximum(widths, 0.01))
+        return self._mean_affordance(self.hand.points_between_fingers(
+            poses, self.points, width=np.maximum(widths, 0.01)))
+
+    def _mean_affordance(self, mask: np.ndarray) -> np.ndarray:
         cnt = mask.sum(1)
         held = mask.astype(np.float32) @ np.asarray(self.task_map, dtype=np.float32)
         return np.where(cnt > 0, held / np.maximum(cnt, 1), 0.0)
+
+    def affordances(self, poses: np.ndarray, widths: np.ndarray
+                    ) -> tuple[np.ndarray, Optional[np.ndarray]]:
+        """``(A(G), A_c(G))``, ``A_c`` None unless the scene ranks contacts: the same
+        values as :meth:`affordance` and :meth:`contact_affordance`, from one pass over
+        the points in each grasp's frame."""
+        if not self.rank_contacts:
+            return self.affordance(poses, widths), None
+        if self.task_map is None or len(poses) == 0:
+            return np.zeros(len(poses)), np.zeros(len(poses))
+        from ..contacts import contact_affordance
+
+        mask, full = self.hand.points_between_fingers_at(
+            poses, self.points, [np.maximum(widths, 0.01), None])
+        return (self._mean_affordance(mask),
+                contact_affordance(self.hand, poses, self.points, self.task_map, inside=full))
 
     def contact_affordance(self, poses: np.ndarray) -> np.ndarray:
         """``A_c(G)``: the task affordance where each pad touches first, the worse finger

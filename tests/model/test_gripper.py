@@ -162,3 +162,24 @@ def test_widths_are_clipped_to_the_hand(hand):
     # Asking for more than the hand opens behaves as fully open.
     assert hand.collides_with_points(pose, pts, width=0.2, margin=0.0)[0] == \
         hand.collides_with_points(pose, pts, width=MAX_OPENING, margin=0.0)[0]
+
+
+def test_masks_at_several_openings_match_one_call_per_opening():
+    """``points_between_fingers_at`` (one pass over the grasp-frame coordinates, as the
+    ranking uses for ``A`` and ``A_c``) gives exactly the masks of separate calls."""
+    from model.contacts import contact_affordance
+
+    rng = np.random.default_rng(4)
+    hand = PandaHand()
+    pts = rng.uniform(-0.05, 0.05, (600, 3))
+    poses = np.tile(np.eye(4), (40, 1, 1))
+    poses[:, :3, :3] = random_rotations(40, rng)
+    poses[:, :3, 3] = rng.uniform(-0.03, 0.03, (40, 3))
+    widths = rng.uniform(0.0, 0.08, 40)
+    at_w, full = hand.points_between_fingers_at(poses, pts, [widths, None])
+    np.testing.assert_array_equal(at_w, hand.points_between_fingers(poses, pts, width=widths))
+    np.testing.assert_array_equal(full, hand.points_between_fingers(poses, pts))
+    assert full.any() and (at_w <= full).all() and (at_w != full).any()
+    tmap = rng.uniform(0, 1, len(pts))
+    np.testing.assert_array_equal(contact_affordance(hand, poses, pts, tmap, inside=full),
+                                  contact_affordance(hand, poses, pts, tmap))
