@@ -285,6 +285,18 @@ def cmd_preview(args) -> int:
     return 0
 
 
+def cmd_ceiling(args) -> int:
+    from .ceiling import write_ceiling
+
+    try:
+        js, md = write_ceiling(args.root, args.out)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"igsf-data ceiling: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {js} and {md}")
+    return 0
+
+
 def cmd_list_test(args) -> int:
     from .objects import split_specs
 
@@ -401,6 +413,13 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--max", type=int, default=10, help="at most this many objects")
     sp.add_argument("--grasps", type=int, default=3, help="stable grasps drawn per object")
     sp.set_defaults(fn=cmd_preview)
+
+    sp = sub.add_parser("ceiling", help="per category and task, the labelled grasps that "
+                        "lift level and touch the task's targets (what a planner can reach)")
+    sp.add_argument("--root", type=Path, required=True, help="labelled object folders")
+    sp.add_argument("--out", type=Path, default=Path("reports/label_ceiling"),
+                    help="writes OUT.json and OUT.md (default reports/label_ceiling)")
+    sp.set_defaults(fn=cmd_ceiling)
 
     sp = sub.add_parser("list-test", help="print the 50 fixed test objects")
     sp.set_defaults(fn=cmd_list_test)
