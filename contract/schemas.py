@@ -206,7 +206,10 @@ class Target(BaseModel):
 
 class Approach(BaseModel):
     """A cone of approach directions: only grasps whose approach (+z of the grasp frame)
-    lies within ``max_angle_deg`` of ``direction`` are returned."""
+    lies within ``max_angle_deg`` of ``direction`` are returned. Under a card with
+    ``face_origin`` (the shipped one) the direction's horizontal part also sets the side
+    the network sees the cloud from, so the same physical approach gets the same grasps
+    in any frame; a half-angle of 180 passes that heading and keeps every grasp."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
 

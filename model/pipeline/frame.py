@@ -46,6 +46,9 @@ SUPPORT_BELOW = 0.05
 #: A cloud whose centroid lies closer than this (m, horizontally) to its frame's origin
 #: keeps its heading (:func:`facing`): the direction to it is not defined well enough.
 FACING_MIN = 0.05
+#: An approach direction whose horizontal part is shorter than this (unit vector: within
+#: about 6° of vertical) gives no heading (:func:`facing_approach`).
+APPROACH_HEADING_MIN = 0.1
 
 Z = np.array([0.0, 0.0, 1.0])
 
@@ -84,18 +87,35 @@ def rotation_to_z(up: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(th) * k + (1 - np.cos(th)) * (k @ k)
 
 
+def _heading_to_x(rot: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``rot`` followed by the turn about ``+z`` that takes the horizontal part of ``v``
+    (gravity frame) to ``+x``."""
+    a = -np.arctan2(v[1], v[0])
+    rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    return rz @ rot
+
+
 def facing(rot: np.ndarray, centroid: np.ndarray) -> np.ndarray:
     """``rot`` (sent -> gravity frame) turned about ``+z`` so that the horizontal direction
     from the sent frame's origin (a camera, a robot's base) to ``centroid (3,)`` (sent
     frame) is ``+x``; ``rot`` itself when the centroid lies within ``FACING_MIN`` of the
-    origin horizontally. The network then sees every cloud from the same side, whatever
-    the frame it was sent in."""
+    origin horizontally. The network then sees every cloud from its frame's origin."""
     c = rot @ np.asarray(centroid, dtype=np.float64)
     if np.hypot(c[0], c[1]) < FACING_MIN:
         return rot
-    a = -np.arctan2(c[1], c[0])
-    rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
-    return rz @ rot
+    return _heading_to_x(rot, c)
+
+
+def facing_approach(rot: np.ndarray, direction) -> Optional[np.ndarray]:
+    """``rot`` (sent -> gravity frame) turned about ``+z`` so that the horizontal part of
+    an ``approach`` direction (sent frame; the way the hand travels onto the object) is
+    ``+x``; None when the direction is within about 6° of vertical (no heading in it).
+    The direction is physical, so a cloud sent in any frame with the same approach is
+    seen from the same side."""
+    d = rot @ (np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction))
+    if np.hypot(d[0], d[1]) < APPROACH_HEADING_MIN:
+        return None
+    return _heading_to_x(rot, d)
 
 
 def fit_plane(points: np.ndarray, *, tol: float = PLANE_TOL, iters: int = PLANE_ITERS,
@@ -170,8 +190,10 @@ def thin(points: np.ndarray, voxel: float = OBSTACLE_VOXEL) -> np.ndarray:
 
 def scene_frame(item, face_origin: bool = False) -> SceneFrame:
     """The :class:`SceneFrame` of ``item`` (a valid :class:`~model.plan_types.PlanItem`);
-    ``face_origin`` turns the gravity frame about ``+z`` so that the cloud lies along
-    ``+x`` from the sent frame's origin (:func:`facing`)."""
+    ``face_origin`` turns the gravity frame about ``+z`` so that the horizontal part of
+    the item's ``approach`` direction is ``+x`` (:func:`facing_approach`) or, without
+    one (or with one about vertical), so that the cloud lies along ``+x`` from the sent
+    frame's origin (:func:`facing`)."""
     if item.up is None and item.target is None and item.approach is None:
         pts = finite_rows(item.points)
         if not face_origin or not len(pts):
@@ -199,7 +221,9 @@ def scene_frame(item, face_origin: bool = False) -> SceneFrame:
         up, source = Z.copy(), "default"
     rot = rotation_to_z(up)
     if face_origin and len(target):
-        rot = facing(rot, target.astype(np.float64).mean(0))
+        turned = (None if item.approach is None
+                  else facing_approach(rot, item.approach[0]))
+        rot = turned if turned is not None else facing(rot, target.astype(np.float64).mean(0))
     pts = (target.astype(np.float64) @ rot.T).astype(np.float32)
     frame = SceneFrame(rot, up, source, pts)
     if others is not None and len(pts):

@@ -240,3 +240,47 @@ def test_an_object_anywhere_around_the_origin_gets_the_same_grasps(planner, mug)
         outs.append(matrix_to_pose(back))
     for a, b in zip(*outs, strict=True):
         assert_same_pose(pose_to_matrix(a), pose_to_matrix(b), mm=1.0, deg=1.0)
+
+
+def test_facing_an_approach_turns_its_horizontal_part_onto_plus_x():
+    """``facing_approach``: up stays +z and the direction's horizontal part becomes +x;
+    a direction about vertical gives no heading."""
+    from model.pipeline.frame import facing_approach
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        up, d = random_up(rng), rng.normal(size=3)
+        base = rotation_to_z(up)
+        if np.hypot(*(base @ d / np.linalg.norm(d))[:2]) < 0.1:
+            continue
+        r = facing_approach(base, d)
+        np.testing.assert_allclose(r @ up, [0, 0, 1], atol=1e-12)
+        np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+        g = r @ d
+        assert g[0] > 0 and abs(g[1]) < 1e-12
+    assert facing_approach(np.eye(3), np.array([0.01, 0.0, -1.0])) is None
+
+
+def test_the_same_approach_in_any_frame_gets_the_same_grasps(planner, mug):
+    """The mug 0.5 m from a robot's base, sent in the base frame and in a camera's frame
+    (any rotation and offset), each time with `up` and the same physical approach (a
+    cone of 180°, which keeps every grasp): the network sees it from the approach's side
+    both times, so the grasps are the same, mapped back. Without the approach the camera
+    frame's cloud is seen from the camera (its frame's origin), and the grasps differ."""
+    from model.geometry import random_rotations
+
+    placed = mug.astype(np.float64) + [0.5, 0.1, 0.0]
+    d = np.array([1.0, 0.2, -0.6])  # from the robot's side, tilted down
+    ref = planner.plan(placed.astype(np.float32), "handover", num_grasps=4,
+                       up=np.array([0.0, 0.0, 1.0]), approach=(d, 180.0))
+    rot = random_rotations(1, np.random.default_rng(8))[0]
+    shift = np.array([0.3, -0.2, 0.9])
+    sent = (placed @ rot.T + shift).astype(np.float32)
+    to_world = np.eye(4)
+    to_world[:3, :3], to_world[:3, 3] = rot.T, -rot.T @ shift
+    out = planner.plan(sent, "handover", num_grasps=4, up=rot[:, 2], approach=(rot @ d, 180.0))
+    assert len(out) == len(ref) > 0
+    for a, b in zip(pose_to_matrix(out.poses), pose_to_matrix(ref.poses), strict=True):
+        assert_same_pose(to_world @ a, b, mm=1.0, deg=1.0)
+    free = planner.plan(sent, "handover", num_grasps=4, up=rot[:, 2])
+    assert not np.allclose(to_world @ top_pose(free), top_pose(ref), atol=1e-3)
