@@ -79,10 +79,9 @@ def _refine_chunk(cands: Candidates, scene: Scene, params: RefineParams, region:
         if theta is not None:
             theta = theta.copy()
             theta[moved] = scene.contact_angles(r.poses[moved])
-        if ac is not None:
+        if ac is not None:  # measured only where the scene ranks contacts: new_ac is too
             ac = ac.copy()
-            ac[moved] = (new_ac if new_ac is not None
-                         else scene.contact_affordance(r.poses[moved]))
+            ac[moved] = new_ac
         if pc is not None or scene.judge_of is not None:
             field = (cands.field_stability if cands.field_stability is not None
                      else cands.stability)

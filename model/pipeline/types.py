@@ -115,9 +115,10 @@ class Scene:
 
     def affordances(self, poses: np.ndarray, widths: np.ndarray
                     ) -> tuple[np.ndarray, Optional[np.ndarray]]:
-        """``(A(G), A_c(G))``, ``A_c`` None unless the scene ranks contacts: the same
-        values as :meth:`affordance` and :meth:`contact_affordance`, from one pass over
-        the points in each grasp's frame."""
+        """``(A(G), A_c(G))``, ``A_c`` None unless the scene ranks contacts: :meth:`affordance`
+        and the task affordance where each pad touches first, the worse finger
+        (:func:`model.contacts.contact_affordance`), from one pass over the points in each
+        grasp's frame; both 0 without a task map."""
         if not self.rank_contacts:
             return self.affordance(poses, widths), None
         if self.task_map is None or len(poses) == 0:
@@ -128,15 +129,6 @@ class Scene:
             poses, self.points, [np.maximum(widths, 0.01), None])
         return (self._mean_affordance(mask),
                 contact_affordance(self.hand, poses, self.points, self.task_map, inside=full))
-
-    def contact_affordance(self, poses: np.ndarray) -> np.ndarray:
-        """``A_c(G)``: the task affordance where each pad touches first, the worse finger
-        (:func:`model.contacts.contact_affordance`); 0 without a task map."""
-        from ..contacts import contact_affordance
-
-        if self.task_map is None or len(poses) == 0:
-            return np.zeros(len(poses))
-        return contact_affordance(self.hand, poses, self.points, self.task_map)
 
     def contact_angles(self, poses: np.ndarray) -> np.ndarray:
         """``θ(G)`` in degrees (:func:`model.contacts.contact_angles`), with the scene's

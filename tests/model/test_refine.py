@@ -233,7 +233,6 @@ def test_a_scene_support_plane_is_tested_as_a_plane_not_its_points(hand):
     assert not cons.collision_free(blocked[None])[0]
 
 
-
 def test_the_upright_axis_of_a_half_seen_cylinder_and_its_mirrored_back():
     """A cylinder seen from one side, with a handle's worth of outliers: the axis within
     2 mm; the mirrored view lies on the same circle on the far side. A cloud on no
