@@ -306,8 +306,10 @@ def igsf_loss(out: IGSFOutput, targets: Mapping[str, torch.Tensor],
         else:
             l_contact = out.contact_logits.sum() * 0.0
         if judged is not None:
-            l_contact = l_contact + contact_loss(judged[0], targets["held_touched"],
-                                                 targets["held_valid"] > 0.5)
+            rows = targets["held_valid"] > 0.5
+            if "held_contact_valid" in targets:  # colliding poses: no regions to learn
+                rows = rows & (targets["held_contact_valid"] > 0.5)
+            l_contact = l_contact + contact_loss(judged[0], targets["held_touched"], rows)
         losses["contact_ce"] = l_contact
         total = total + cfg.contact_ce * l_contact
     if judged is not None:

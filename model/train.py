@@ -67,6 +67,10 @@ class TrainConfig:
     val_views: int = 200
     resume: bool = True
     max_minutes: float = 0.0
+    #: Of the ``HELD_GRASPS`` labelled grasps per view the held judgement learns from, how
+    #: many failed ones are colliding poses instead (``GraspViewDataset(held_colliding=)``);
+    #: only for configs with the held judgement.
+    held_colliding: int = 0
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "queries", "log_every", "ckpt_every", "eval_every"):
@@ -84,6 +88,9 @@ class TrainConfig:
             raise ValueError(f"lr_decay_from must lie in [0, steps), got {self.lr_decay_from}")
         if not 0.0 <= self.positive_share <= 1.0:
             raise ValueError(f"positive_share must lie in [0, 1], got {self.positive_share}")
+        if not 0 <= self.held_colliding <= HELD_GRASPS // 2:
+            raise ValueError(f"held_colliding must lie in 0..{HELD_GRASPS // 2} (the failed "
+                             f"half of the {HELD_GRASPS} held rows), got {self.held_colliding}")
         get_config(self.config)  # raises, listing the known names
 
 
@@ -165,7 +172,8 @@ def train(tc: TrainConfig) -> dict:
 
     ds = GraspViewDataset(tc.data, cfg.encoder.num_points, augment=True, seed=tc.seed,
                           progress=rank == 0,
-                          held_grasps=HELD_GRASPS if cfg.use_held_head else 0)
+                          held_grasps=HELD_GRASPS if cfg.use_held_head else 0,
+                          held_colliding=tc.held_colliding if cfg.use_held_head else 0)
     sampler = (torch.utils.data.distributed.DistributedSampler(ds, seed=tc.seed)
                if world > 1 else None)
     gen = torch.Generator().manual_seed(tc.seed * 1000 + rank)
@@ -367,7 +375,8 @@ def _cli_args(tc: TrainConfig) -> list[str]:
                 if tc.lr_final is not None else []) + (
                 ["--rotation-lr-scale", str(tc.rotation_lr_scale)]
                 if tc.rotation_lr_scale != 1.0 else []) + (
-                ["--init-from", tc.init_from] if tc.init_from else [])
+                ["--init-from", tc.init_from] if tc.init_from else []) + (
+                ["--held-colliding", str(tc.held_colliding)] if tc.held_colliding else [])
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -392,6 +401,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init-from", default=d.init_from,
                    help="start a new run from these weights (checkpoint.pt or .safetensors)")
     p.add_argument("--queries", type=int, default=d.queries)
+    p.add_argument("--held-colliding", type=int, default=d.held_colliding,
+                   help=f"of the {HELD_GRASPS} labelled grasps per view the held judgement "
+                        f"learns from, how many failed ones are colliding poses instead "
+                        f"(configs with the held judgement; 0: none)")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--workers", type=int, default=d.workers, help="DataLoader workers")
     p.add_argument("--threads", type=int, default=d.threads, help="torch threads (0 = default)")
@@ -418,7 +431,7 @@ def main(argv: Optional[list[str]] = None) -> int:
                          queries=a.queries, seed=a.seed, workers=a.workers, threads=a.threads,
                          log_every=a.log_every, ckpt_every=a.ckpt_every,
                          eval_every=a.eval_every, val_views=a.val_views, resume=a.resume,
-                         max_minutes=a.max_minutes)
+                         max_minutes=a.max_minutes, held_colliding=a.held_colliding)
         labelled_folders(tc.data)
         if tc.val:
             labelled_folders(tc.val)

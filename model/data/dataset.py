@@ -76,6 +76,13 @@ SET_RADIUS = 0.015
 #: A labelled grasp is judged on a view (``held_*`` items) when one of its finger contacts
 #: lies within this distance (m) of the view's points: the camera saw where it presses.
 HELD_VISIBLE_RADIUS = 0.01
+#: Colliding poses for the held judgement (``held_colliding``): a labelled grasp pushed
+#: this far (m, uniform) along its approach, and this far (m, uniform, either way) along
+#: its closing axis, with the hand fully open as the arm approaches.
+COLLIDING_PUSH = (0.005, 0.025)
+COLLIDING_SHIFT = 0.006
+#: Surface samples of the true mesh the colliding poses are tested against.
+COLLIDING_SURFACE_SAMPLES = 4096
 
 
 @dataclass
@@ -212,6 +219,55 @@ def _labelled_grasps(folder: Path) -> dict[str, np.ndarray]:
             "all_width": np.where(np.isfinite(width), width, MAX_OPENING),
             "all_label": np.asarray(gs.success, bool), "all_touched": touched,
             "all_contact": contact}
+
+
+def _surface_samples(folder: Path, count: int) -> np.ndarray:
+    """``count`` area-weighted points on the object's true mesh (object frame), the same
+    for every call (seeded)."""
+    import trimesh
+
+    mesh = LabelledObject.load(folder).mesh
+    pts, _ = trimesh.sample.sample_surface(mesh, count, seed=0)
+    return np.asarray(pts, np.float64)
+
+
+_HAND = None
+
+
+def _hand():
+    global _HAND
+    if _HAND is None:
+        from ..gripper import PandaHand
+
+        _HAND = PandaHand()
+    return _HAND
+
+
+def _colliding_poses(d: dict, p: np.ndarray, seen: np.ndarray, count: int,
+                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Up to ``count`` poses (rotations ``(C, 3, 3)``, centres ``(C, 3)``, object frame):
+    seen labelled grasps pushed along their approach and closing axes
+    (``COLLIDING_PUSH``, ``COLLIDING_SHIFT``) where the fully open hand meets the true
+    mesh (``d["surface"]``); first those that clear the view's points ``p`` by the
+    planner's margin (a collision test on the view passes them, the arm's approach does
+    not), then the others."""
+    from ..refine import COLLISION_MARGIN
+
+    pool = np.nonzero(seen)[0]
+    if len(pool) == 0 or count <= 0:
+        return np.zeros((0, 3, 3)), np.zeros((0, 3))
+    tries = pool[rng.integers(0, len(pool), size=4 * count)]
+    rot = d["all_rot"][tries]
+    push = rng.uniform(*COLLIDING_PUSH, size=len(tries))
+    shift = rng.uniform(-COLLIDING_SHIFT, COLLIDING_SHIFT, size=len(tries))
+    centre = d["all_centre"][tries] + push[:, None] * rot[:, :, 2] + shift[:, None] * rot[:, :, 0]
+    poses = np.tile(np.eye(4), (len(tries), 1, 1))
+    poses[:, :3, :3], poses[:, :3, 3] = rot, centre
+    hand = _hand()
+    hits = hand.collides_with_points(poses, d["surface"], width=MAX_OPENING, margin=0.0)
+    clear = ~hand.collides_with_points(poses, p, width=MAX_OPENING, margin=COLLISION_MARGIN)
+    keep = np.concatenate([np.nonzero(hits & clear)[0], np.nonzero(hits & ~clear)[0]])[:count]
+    return rot[keep], centre[keep]
 
 
 def _fingerprint(folder: Path) -> str:
@@ -400,6 +456,17 @@ class GraspViewDataset(Dataset):
     ``held_label (E,)`` 1 = held and lifted level, ``held_touched (E, 2) int64`` the
     regions the fingers touched, ``held_valid (E,)`` 0 for padding rows (a view that saw
     fewer than ``E`` labelled grasps), all float32 but ``held_touched``, item frame.
+
+    With ``held_colliding = C > 0`` as well, up to ``C`` of the failed rows are instead
+    *colliding poses*: seen labelled grasps pushed deeper along their approach (and a few
+    millimetres along the closing axis, ``COLLIDING_PUSH``, ``COLLIDING_SHIFT``) where the
+    open hand runs into the object's true mesh, those that still clear the view's points
+    by the planner's collision margin first (they hit a side the camera missed), labelled
+    not held. The labels hold only poses that clear the object, so without them the
+    judgement never sees a hand that runs into the object, and it can favour such poses
+    where the view does not show the side they hit. Their fingers' regions are
+    unknown: ``held_contact_valid (E,)`` is 0 there (1 on every other real row), and the
+    contact loss skips them.
     """
 
     def __init__(
@@ -415,6 +482,7 @@ class GraspViewDataset(Dataset):
         require_complete: bool = True,
         progress: bool = True,
         held_grasps: int = 0,
+        held_colliding: int = 0,
     ) -> None:
         if num_points < 1:
             raise ValueError(f"num_points must be >= 1, got {num_points}")
@@ -424,6 +492,10 @@ class GraspViewDataset(Dataset):
             raise ValueError(f"held_grasps must be >= 0, got {held_grasps}")
         self.num_points = int(num_points)
         self.held_grasps = int(held_grasps)
+        if not 0 <= held_colliding <= held_grasps - held_grasps // 2:
+            raise ValueError(f"held_colliding must lie in 0..{held_grasps - held_grasps // 2} "
+                             f"(the failed half of held_grasps), got {held_colliding}")
+        self.held_colliding = int(held_colliding)
         self.augmentation = Augmentation() if augment is True else (augment or None)
         self.seed = int(seed)
         self.epoch = 0
@@ -488,6 +560,8 @@ class GraspViewDataset(Dataset):
                                                                      len(data["centre"]))
             if self.held_grasps:
                 data.update(_labelled_grasps(folder))
+            if self.held_colliding:
+                data["surface"] = _surface_samples(folder, COLLIDING_SURFACE_SAMPLES)
             self._cache[k] = data
         return data
 
@@ -590,21 +664,26 @@ class GraspViewDataset(Dataset):
                                    k=1, distance_upper_bound=HELD_VISIBLE_RADIUS)
         seen = np.isfinite(dist).reshape(-1, 2).any(1)
         label = d["all_label"]
+        crash_rot, crash_centre = (_colliding_poses(d, p, seen, self.held_colliding, rng)
+                                   if self.held_colliding else (np.zeros((0, 3, 3)),
+                                                                np.zeros((0, 3))))
         chosen = []
         for pool, share in ((np.nonzero(seen & label)[0], e // 2),
-                            (np.nonzero(seen & ~label)[0], e - e // 2)):
+                            (np.nonzero(seen & ~label)[0], e - e // 2 - len(crash_rot))):
             chosen.append(pool[rng.permutation(len(pool))[:share]])
         idx = np.concatenate(chosen)
-        if len(idx) < e:  # one class short: fill from the other's rest
+        if len(idx) + len(crash_rot) < e:  # one class short: fill from the other's rest
             rest = np.setdiff1d(np.nonzero(seen)[0], idx)
-            idx = np.concatenate([idx, rest[rng.permutation(len(rest))[:e - len(idx)]]])
-        k = len(idx)
+            idx = np.concatenate([idx, rest[rng.permutation(len(rest))[
+                :e - len(idx) - len(crash_rot)]]])
+        k, c = len(idx), len(crash_rot)
         centre = np.zeros((e, 3))
         quat = np.tile([1.0, 0.0, 0.0, 0.0], (e, 1))
         width = np.full(e, MAX_OPENING)
         lab = np.zeros(e)
         touched = np.full((e, 2), NO_REGION, np.int64)
         valid = np.zeros(e)
+        contact_valid = np.zeros(e)
         if k:
             centre[:k] = (d["all_centre"][idx] - centroid) @ rot.T
             quat[:k] = matrix_to_quat(rot @ d["all_rot"][idx])
@@ -612,5 +691,13 @@ class GraspViewDataset(Dataset):
             lab[:k] = label[idx]
             touched[:k] = d["all_touched"][idx]
             valid[:k] = 1.0
-        return {"held_centre": centre, "held_quat": quat, "held_width": width,
-                "held_label": lab, "held_touched": touched, "held_valid": valid}
+            contact_valid[:k] = 1.0
+        if c:  # not held; width the full opening the hand approaches with
+            centre[k:k + c] = (crash_centre - centroid) @ rot.T
+            quat[k:k + c] = matrix_to_quat(rot @ crash_rot)
+            valid[k:k + c] = 1.0
+        out = {"held_centre": centre, "held_quat": quat, "held_width": width,
+               "held_label": lab, "held_touched": touched, "held_valid": valid}
+        if self.held_colliding:
+            out["held_contact_valid"] = contact_valid
+        return out

@@ -139,6 +139,81 @@ def test_views_carry_labelled_grasps_in_the_item_frame(tiny_data):
     assert seen_both
 
 
+def test_colliding_rows_run_into_the_true_mesh_and_clear_the_view(tiny_data):
+    """``held_colliding = C``: up to C of the failed rows are labelled grasps pushed deeper
+    along their approach, where the open hand meets the object's true mesh (those that
+    clear the item's points by the planner's margin first); they are not held, and the
+    contact loss skips them (``held_contact_valid`` 0)."""
+    from model.data.dataset import COLLIDING_PUSH, GraspViewDataset
+    from model.data.mesh import LabelledObject
+    from model.geometry import MAX_OPENING, quat_to_matrix
+    from model.gripper import PandaHand
+    from model.refine import COLLISION_MARGIN
+
+    with pytest.raises(ValueError, match="held_colliding"):
+        GraspViewDataset(tiny_data, 256, progress=False, held_grasps=16, held_colliding=9)
+    ds = GraspViewDataset(tiny_data, 256, augment=True, progress=False, held_grasps=16,
+                          held_colliding=4)
+    base = GraspViewDataset(tiny_data, 256, augment=True, progress=False, held_grasps=16)
+    hand = PandaHand()
+    crashes = blind = 0
+    for i in range(len(ds)):
+        item, ref = ds[i], base[i]
+        torch.testing.assert_close(item["points"], ref["points"])
+        valid = item["held_valid"].numpy() > 0.5
+        cv = item["held_contact_valid"].numpy() > 0.5
+        crash = valid & ~cv
+        assert not (cv & ~valid).any() and crash.sum() <= 4
+        # the stable half keeps its share
+        stable = item["held_label"].numpy()[valid].sum()
+        assert stable >= min(8, ref["held_label"].numpy()[ref["held_valid"].numpy() > 0.5].sum())
+        if not crash.any():
+            continue
+        crashes += int(crash.sum())
+        assert (item["held_label"].numpy()[crash] == 0).all()
+        assert (item["held_touched"].numpy()[crash] == -1).all()
+        rot, c0 = item["rotation"].numpy().astype(np.float64), item["centroid"].numpy()
+        poses = np.tile(np.eye(4), (int(crash.sum()), 1, 1))
+        poses[:, :3, :3] = rot.T @ quat_to_matrix(item["held_quat"].numpy()[crash])
+        poses[:, :3, 3] = item["held_centre"].numpy()[crash] @ rot + c0  # object frame
+        mesh = LabelledObject.load(ds.folders[ds.items[i][0]]).mesh
+        assert hand.collides_with_mesh(poses, mesh, width=MAX_OPENING).all()
+        view = item["points"].numpy() @ rot + c0
+        clear = ~hand.collides_with_points(poses, view, width=MAX_OPENING,
+                                           margin=COLLISION_MARGIN)
+        assert not (clear[1:] & ~clear[:-1]).any()  # the ones the view hides come first
+        blind += int(clear.sum())
+    assert crashes > 0 and crashes > blind
+    assert COLLIDING_PUSH[0] > 0
+
+
+def test_the_contact_loss_skips_colliding_rows_and_the_held_loss_counts_them(tiny_data):
+    from model.data.dataset import GraspViewDataset
+    from model.train import sample_queries
+
+    ds = GraspViewDataset(tiny_data, 256, augment=False, progress=False, held_grasps=16,
+                          held_colliding=8)
+    batch = torch.utils.data.default_collate([ds[i] for i in range(len(ds))])
+    crash = (batch["held_valid"] > 0.5) & (batch["held_contact_valid"] < 0.5)
+    assert crash.any()
+    torch.manual_seed(0)
+    net = IGSF(tiny_config(use_contact_head=True, use_held_head=True)).eval()
+    qidx = sample_queries(batch["grasp_pos"], 16, 1.0, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        out = net(batch["points"], query_idx=qidx)
+        judged = net.judge_grasps(batch["points"], held_poses(batch), output=out)
+        ours = igsf_loss(out, batch, net.cfg.loss, judged)
+        masked = {**batch, "held_valid": batch["held_valid"] * batch["held_contact_valid"]}
+        del masked["held_contact_valid"]
+        ref = igsf_loss(out, masked, net.cfg.loss, judged)
+        unmasked = {k: v for k, v in batch.items() if k != "held_contact_valid"}
+        everything = igsf_loss(out, unmasked, net.cfg.loss, judged)
+    torch.testing.assert_close(ours["contact_ce"], ref["contact_ce"])
+    assert not torch.isclose(ours["contact_ce"], everything["contact_ce"])
+    torch.testing.assert_close(ours["held_bce"], everything["held_bce"])
+    assert not torch.isclose(ours["held_bce"], ref["held_bce"])
+
+
 @pytest.mark.slow
 def test_held_loss_falls_on_a_tiny_generated_set(tiny_data):
     """A few dozen Adam steps on the tiny set's views lower the held judgement's loss

@@ -43,6 +43,18 @@ def test_bad_config_names_the_field():
         TrainConfig(batch_size=0)
     with pytest.raises(ValueError, match="known"):
         TrainConfig(config="huge")
+    with pytest.raises(ValueError, match="held_colliding"):
+        TrainConfig(held_colliding=33)
+
+
+def test_the_card_records_colliding_rows_only_when_asked():
+    from model.train import _cli_args, build_parser
+
+    a = build_parser().parse_args(["--held-colliding", "16"])
+    assert a.held_colliding == 16
+    assert "--held-colliding" not in _cli_args(TrainConfig())
+    args = _cli_args(TrainConfig(config="compact-held", held_colliding=16))
+    assert args[args.index("--held-colliding") + 1] == "16"
 
 
 @pytest.mark.slow
