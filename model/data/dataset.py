@@ -46,6 +46,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -318,8 +319,10 @@ def build_targets(folder: str | Path, contact_radius: float = CONTACT_RADIUS) ->
     width = np.where(np.isfinite(width), width, MAX_OPENING)
 
     path = folder / TARGETS_FILE
-    tmp = folder / (TARGETS_FILE + ".tmp")
-    with open(tmp, "wb") as f:
+    # A file of its own per writer: two processes building the same folder's targets
+    # (two evaluations started together) each replace the cache with a whole file.
+    fd, tmp = tempfile.mkstemp(prefix=TARGETS_FILE + ".", suffix=".tmp", dir=folder)
+    with os.fdopen(fd, "wb") as f:
         np.savez(
             f,
             version=np.int64(_TARGETS_VERSION),
@@ -335,6 +338,7 @@ def build_targets(folder: str | Path, contact_radius: float = CONTACT_RADIUS) ->
             quat=(matrix_to_quat(centres[:, :3, :3]) if len(stable) else np.zeros((0, 4))),
             width=width.astype(np.float64),
         )
+    os.chmod(tmp, 0o644)  # as a plain open() would have made it
     os.replace(tmp, path)
     return path
 

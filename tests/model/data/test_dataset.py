@@ -266,6 +266,32 @@ def test_targets_are_cached_and_rebuilt_when_stale(data_root, tmp_path):
     assert first[0]["grasp_pos"].sum() < wider["grasp_pos"].sum()
 
 
+def test_two_writers_of_one_folders_targets_both_finish(data_root, tmp_path, monkeypatch):
+    """Another process building the same cache while this one writes (two evaluations
+    started together): each writes a file of its own and replaces the cache with it."""
+    from model.data import dataset
+
+    folder = tmp_path / "mug_0000"
+    shutil.copytree(data_root / "mug_0000", folder)
+    (folder / TARGETS_FILE).unlink()
+    real = dataset.os.replace
+    calls = []
+
+    def replace_after_the_other(src, dst):
+        if not calls:  # the other writer runs to its end first
+            calls.append(src)
+            dataset.build_targets(folder)
+        real(src, dst)
+
+    monkeypatch.setattr(dataset.os, "replace", replace_after_the_other)
+    path = dataset.build_targets(folder)
+    monkeypatch.setattr(dataset.os, "replace", real)
+    assert path.is_file() and calls
+    assert sorted(p.name for p in folder.iterdir() if p.name.startswith(TARGETS_FILE)) == [
+        TARGETS_FILE]
+    assert len(GraspViewDataset(folder, N, progress=False)) > 0
+
+
 def test_names_select_a_split(data_root):
     ds = GraspViewDataset(data_root, N, names=["mug_0001"], progress=False)
     assert len(ds) == 3 and ds.folders[0].name == "mug_0001"
