@@ -32,7 +32,7 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from model.data.success import SuccessRule, judge_grasp, turn_in_hand_deg
+from model.data.success import SuccessRule, judge_grasp, turn_in_hand
 from model.data.regions import REGIONS
 from model.data.views import object_target
 from model.geometry import pose_to_matrix
@@ -651,9 +651,10 @@ class TrialRunner:
         orn1 = sc.p.getBasePositionAndOrientation(body, **sc.kw)[1]
         # The shared success rule (labels use it too): held, risen with the hand (and at
         # least the lift less the IK tolerance), not turned in the hand.
+        turn_deg, turn_axis = turn_in_hand(hand_q0, orn0, hand_q1, orn1)
         outcome = judge_grasp(
             touching_both=touching, object_rise=rise, hand_rise=float(hand1[2] - hand0[2]),
-            turn_deg=turn_in_hand_deg(hand_q0, orn0, hand_q1, orn1),
+            turn_deg=turn_deg,
             finger=closing_raw[0], regions=closing_raw[1], normal_force=closing_raw[2],
             rule=SuccessRule(min_rise=ctl.lift_height - ctl.rise_tolerance))
         success = outcome.lifted_level
@@ -668,6 +669,10 @@ class TrialRunner:
             "hand_rise": _r(outcome.hand_rise),
             "object_turn_deg": _r(float(np.degrees(2 * np.arccos(min(dq, 1.0)))), 2),
             "turn_in_hand_deg": _r(outcome.turn_deg, 2),
+            # The turn's axis in the grasp frame (+x closing, +z approach; the hand frame
+            # is the grasp frame turned by -90 deg about z): along x the object spun
+            # about the pads' normal, in y-z it tilted between the pads.
+            "turn_axis_grasp": _pts(np.array([turn_axis[1], -turn_axis[0], turn_axis[2]]), 3),
             "touching_both": touching,
             "held": outcome.held,
             "lifted_level": outcome.lifted_level,

@@ -128,10 +128,30 @@ def turn_in_hand_deg(hand_q0: Sequence[float], obj_q0: Sequence[float],
                      hand_q1: Sequence[float], obj_q1: Sequence[float]) -> float:
     """Degrees the object turned relative to the hand between two instants, from the
     world orientations (xyzw) of hand and object at each."""
+    return turn_in_hand(hand_q0, obj_q0, hand_q1, obj_q1)[0]
+
+
+def turn_in_hand(hand_q0: Sequence[float], obj_q0: Sequence[float],
+                 hand_q1: Sequence[float], obj_q1: Sequence[float]) -> tuple[float, np.ndarray]:
+    """:func:`turn_in_hand_deg` and the turn's axis ``(3,)``, a unit vector in the hand's
+    frame (zeros for no turn): the rotation that takes the object's orientation in the
+    hand at the first instant to the one at the second."""
     rel0 = _quat_xyzw_to_matrix(hand_q0).T @ _quat_xyzw_to_matrix(obj_q0)
     rel1 = _quat_xyzw_to_matrix(hand_q1).T @ _quat_xyzw_to_matrix(obj_q1)
-    c = (np.trace(rel0.T @ rel1) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+    d = rel1 @ rel0.T  # in the hand's frame
+    c = (np.trace(d) - 1.0) / 2.0
+    axis = np.array([d[2, 1] - d[1, 2], d[0, 2] - d[2, 0], d[1, 0] - d[0, 1]])
+    n = np.linalg.norm(axis)
+    if n < 1e-9:  # no turn, or (numerically) a half turn: the axis from d + I
+        if c > 0:
+            axis = np.zeros(3)
+        else:
+            m = d + np.eye(3)
+            axis = m[:, int(np.argmax(np.linalg.norm(m, axis=0)))]
+            axis = axis / np.linalg.norm(axis)
+    else:
+        axis = axis / n
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))), axis
 
 
 def judge_grasp(

@@ -60,6 +60,9 @@ def test_labels_and_harness_agree(runner, cylinder_folder):
             rule=SuccessRule(min_rise=runner.cfg.control.lift_height
                              - runner.cfg.control.rise_tolerance))
         assert again.lifted_level == ex["success"] == ex["lifted_level"]
+        axis = np.asarray(ex["turn_axis_grasp"])  # unit, or zeros for no turn at all
+        assert axis.shape == (3,) and (np.linalg.norm(axis) == pytest.approx(1.0, abs=2e-3)
+                                       or not axis.any())
         assert [REGIONS[r] if r >= 0 else None for r in again.touched] == cl["touched"]
     assert outcomes == [(bool(x), bool(h)) for x, h in
                         zip(labels.object_in_gripper, labels.held, strict=True)]

@@ -13,6 +13,7 @@ from model.data.success import (
     SuccessRule,
     judge_grasp,
     touched_regions_from_contacts,
+    turn_in_hand,
     turn_in_hand_deg,
 )
 
@@ -83,6 +84,34 @@ def test_turn_in_hand_is_relative_to_the_hand():
     assert turn_in_hand_deg(IDENTITY, IDENTITY, IDENTITY, _about_x(30)) == pytest.approx(30.0)
     # The hand turned 10 and the object 45: 35 in the hand.
     assert turn_in_hand_deg(IDENTITY, IDENTITY, _about_x(10), _about_x(45)) == pytest.approx(35.0)
+
+
+def _about(axis, deg: float) -> tuple:
+    a = np.radians(deg) / 2
+    v = np.asarray(axis, float) / np.linalg.norm(axis) * np.sin(a)
+    return (*v, np.cos(a))
+
+
+def _mul(q1, q2) -> tuple:  # xyzw, q1 then q2 in q1's frame
+    x1, y1, z1, w1 = q1
+    x2, y2, z2, w2 = q2
+    return (w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2, w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2, w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2)
+
+
+def test_the_turn_axis_is_in_the_hands_frame():
+    deg, axis = turn_in_hand(IDENTITY, IDENTITY, IDENTITY, _about((0, 1, 0), 30))
+    assert deg == pytest.approx(30.0) and axis == pytest.approx([0.0, 1.0, 0.0])
+    # The hand faces along the world's y (turned 90 degrees about z); the object turns
+    # about the hand's x, which is the world's y: the axis is the hand's x.
+    hand = _about((0, 0, 1), 90)
+    deg, axis = turn_in_hand(hand, hand, hand, _mul(hand, _about((1, 0, 0), 25)))
+    assert deg == pytest.approx(25.0) and axis == pytest.approx([1.0, 0.0, 0.0], abs=1e-9)
+    # Turned together: no turn, no axis; a half turn still has one.
+    assert turn_in_hand(IDENTITY, IDENTITY, _about_x(40), _about_x(40))[1] == pytest.approx(
+        [0.0, 0.0, 0.0], abs=1e-6)
+    deg, axis = turn_in_hand(IDENTITY, IDENTITY, IDENTITY, _about((0, 0, 1), 180))
+    assert deg == pytest.approx(180.0) and np.abs(axis) == pytest.approx([0.0, 0.0, 1.0])
 
 
 @pytest.mark.parametrize("kw", [dict(level_fraction=0.0), dict(level_fraction=1.5),
