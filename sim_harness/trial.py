@@ -36,6 +36,7 @@ from model.data.success import SuccessRule, judge_grasp, turn_in_hand
 from model.data.regions import REGIONS
 from model.data.views import object_target
 from model.geometry import pose_to_matrix
+from model.gripper import R_GRASP_HAND
 
 from .metrics import (
     TaskTable,
@@ -669,10 +670,9 @@ class TrialRunner:
             "hand_rise": _r(outcome.hand_rise),
             "object_turn_deg": _r(float(np.degrees(2 * np.arccos(min(dq, 1.0)))), 2),
             "turn_in_hand_deg": _r(outcome.turn_deg, 2),
-            # The turn's axis in the grasp frame (+x closing, +z approach; the hand frame
-            # is the grasp frame turned by -90 deg about z): along x the object spun
-            # about the pads' normal, in y-z it tilted between the pads.
-            "turn_axis_grasp": _pts(np.array([turn_axis[1], -turn_axis[0], turn_axis[2]]), 3),
+            # The turn's axis in the grasp frame (+x closing, +z approach): along x the
+            # object spun about the pads' normal, in y-z it tilted between the pads.
+            "turn_axis_grasp": _pts(R_GRASP_HAND @ turn_axis, 3),
             "touching_both": touching,
             "held": outcome.held,
             "lifted_level": outcome.lifted_level,

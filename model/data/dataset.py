@@ -255,7 +255,7 @@ def _colliding_poses(d: dict, p: np.ndarray, seen: np.ndarray, count: int,
     from ..refine import COLLISION_MARGIN
 
     pool = np.nonzero(seen)[0]
-    if len(pool) == 0 or count <= 0:
+    if len(pool) == 0 or count <= 0:  # (count 0: no draw from rng)
         return np.zeros((0, 3, 3)), np.zeros((0, 3))
     tries = pool[rng.integers(0, len(pool), size=4 * count)]
     rot = d["all_rot"][tries]
@@ -265,9 +265,11 @@ def _colliding_poses(d: dict, p: np.ndarray, seen: np.ndarray, count: int,
     poses = np.tile(np.eye(4), (len(tries), 1, 1))
     poses[:, :3, :3], poses[:, :3, 3] = rot, centre
     hand = _hand()
-    hits = hand.collides_with_points(poses, d["surface"], width=MAX_OPENING, margin=0.0)
-    clear = ~hand.collides_with_points(poses, p, width=MAX_OPENING, margin=COLLISION_MARGIN)
-    keep = np.concatenate([np.nonzero(hits & clear)[0], np.nonzero(hits & ~clear)[0]])[:count]
+    hits = np.nonzero(hand.collides_with_points(poses, d["surface"], width=MAX_OPENING,
+                                                margin=0.0))[0]
+    clear = ~hand.collides_with_points(poses[hits], p, width=MAX_OPENING,
+                                       margin=COLLISION_MARGIN)
+    keep = np.concatenate([hits[clear], hits[~clear]])[:count]
     return rot[keep], centre[keep]
 
 
@@ -668,9 +670,7 @@ class GraspViewDataset(Dataset):
                                    k=1, distance_upper_bound=HELD_VISIBLE_RADIUS)
         seen = np.isfinite(dist).reshape(-1, 2).any(1)
         label = d["all_label"]
-        crash_rot, crash_centre = (_colliding_poses(d, p, seen, self.held_colliding, rng)
-                                   if self.held_colliding else (np.zeros((0, 3, 3)),
-                                                                np.zeros((0, 3))))
+        crash_rot, crash_centre = _colliding_poses(d, p, seen, self.held_colliding, rng)
         chosen = []
         for pool, share in ((np.nonzero(seen & label)[0], e // 2),
                             (np.nonzero(seen & ~label)[0], e - e // 2 - len(crash_rot))):
