@@ -71,6 +71,9 @@ class TrainConfig:
     #: many failed ones are colliding poses instead (``GraspViewDataset(held_colliding=)``);
     #: only for configs with the held judgement.
     held_colliding: int = 0
+    #: Of the same rows, how many come from the view's planner rows (``planned.npz``,
+    #: ``igsf-data planned``; ``GraspViewDataset(held_planned=)``) where it has them.
+    held_planned: int = 0
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "queries", "log_every", "ckpt_every", "eval_every"):
@@ -91,6 +94,11 @@ class TrainConfig:
         if not 0 <= self.held_colliding <= HELD_GRASPS // 2:
             raise ValueError(f"held_colliding must lie in 0..{HELD_GRASPS // 2} (the failed "
                              f"half of the {HELD_GRASPS} held rows), got {self.held_colliding}")
+        rest = HELD_GRASPS - self.held_planned
+        if not 0 <= self.held_planned <= HELD_GRASPS or self.held_colliding > rest - rest // 2:
+            raise ValueError(f"held_planned must lie in 0..{HELD_GRASPS} (the held rows) and "
+                             f"leave the {self.held_colliding} colliding rows room in the "
+                             f"failed half of the rest, got {self.held_planned}")
         get_config(self.config)  # raises, listing the known names
 
 
@@ -173,7 +181,8 @@ def train(tc: TrainConfig) -> dict:
     ds = GraspViewDataset(tc.data, cfg.encoder.num_points, augment=True, seed=tc.seed,
                           progress=rank == 0,
                           held_grasps=HELD_GRASPS if cfg.use_held_head else 0,
-                          held_colliding=tc.held_colliding if cfg.use_held_head else 0)
+                          held_colliding=tc.held_colliding if cfg.use_held_head else 0,
+                          held_planned=tc.held_planned if cfg.use_held_head else 0)
     sampler = (torch.utils.data.distributed.DistributedSampler(ds, seed=tc.seed)
                if world > 1 else None)
     gen = torch.Generator().manual_seed(tc.seed * 1000 + rank)
@@ -376,7 +385,8 @@ def _cli_args(tc: TrainConfig) -> list[str]:
                 ["--rotation-lr-scale", str(tc.rotation_lr_scale)]
                 if tc.rotation_lr_scale != 1.0 else []) + (
                 ["--init-from", tc.init_from] if tc.init_from else []) + (
-                ["--held-colliding", str(tc.held_colliding)] if tc.held_colliding else [])
+                ["--held-colliding", str(tc.held_colliding)] if tc.held_colliding else []) + (
+                ["--held-planned", str(tc.held_planned)] if tc.held_planned else [])
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -405,6 +415,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"of the {HELD_GRASPS} labelled grasps per view the held judgement "
                         f"learns from, how many failed ones are colliding poses instead "
                         f"(configs with the held judgement; 0: none)")
+    p.add_argument("--held-planned", type=int, default=d.held_planned,
+                   help=f"of the same {HELD_GRASPS} rows, how many come from the view's "
+                        f"planner rows (planned.npz, written by igsf-data planned) where it "
+                        f"has them (0: none)")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--workers", type=int, default=d.workers, help="DataLoader workers")
     p.add_argument("--threads", type=int, default=d.threads, help="torch threads (0 = default)")
@@ -431,7 +445,8 @@ def main(argv: Optional[list[str]] = None) -> int:
                          queries=a.queries, seed=a.seed, workers=a.workers, threads=a.threads,
                          log_every=a.log_every, ckpt_every=a.ckpt_every,
                          eval_every=a.eval_every, val_views=a.val_views, resume=a.resume,
-                         max_minutes=a.max_minutes, held_colliding=a.held_colliding)
+                         max_minutes=a.max_minutes, held_colliding=a.held_colliding,
+                         held_planned=a.held_planned)
         labelled_folders(tc.data)
         if tc.val:
             labelled_folders(tc.val)

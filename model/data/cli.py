@@ -10,6 +10,7 @@ so the same command always regenerates the same data.
     igsf-data views   --root data/train --workers 2           # partial views (views.npz)
     igsf-data all     --split train --count 300 --out data/train --workers 2
     igsf-data all     --split train --count 300 --out /shared/train --ray auto   # docs/ray.md
+    igsf-data planned --root data/train --workers 2           # planner rows (planned.npz)
     igsf-data preview --root data/test --out preview.png
     igsf-data list-test
 """
@@ -297,6 +298,46 @@ def cmd_ceiling(args) -> int:
     return 0
 
 
+def cmd_planned(args) -> int:
+    from .planned import PlannedConfig, plan_folder
+    from .views import VIEWS_FILE
+
+    weights = args.weights
+    if weights is None:
+        weights = Path(__file__).resolve().parents[1] / "weights" / "igsf_compact.safetensors"
+    if not Path(weights).is_file():
+        print(f"igsf-data planned: no weights file {weights}", file=sys.stderr)
+        return 2
+    try:
+        config = PlannedConfig(views=args.views, grasps=args.grasps)
+    except ValueError as e:
+        print(f"igsf-data planned: {e}", file=sys.stderr)
+        return 2
+    folders = [f for f in _object_folders(args.root) if (f / VIEWS_FILE).is_file()]
+    if not folders:
+        print(f"igsf-data planned: no object folder under {args.root} has {VIEWS_FILE} "
+              f"(igsf-data views first)", file=sys.stderr)
+        return 2
+    items = [(_absolute(f), Path(weights).absolute(), config) for f in _round_robin(folders)]
+    with (args.root / "planned_log.jsonl").open("a") as fh:
+        def write(row: dict) -> None:
+            fh.write(json.dumps(row) + "\n")
+            fh.flush()
+
+        rows = _run_pool(plan_folder, items, args.workers, "planned", on_result=write,
+                         ray=args.ray)
+    done = [r for r in rows if not r.get("skipped")]
+    if done:
+        n, k = sum(r["rows"] for r in done), sum(r["stable"] for r in done)
+        secs = sum(r["planned_s"] for r in done)
+        print(f"planned: {len(done)} objects ({len(rows) - len(done)} already fresh), {n} rows, "
+              f"{k} held and lifted level ({100.0 * k / max(n, 1):.1f}%), {secs:.1f} s "
+              f"({secs / len(done):.2f} s per object)")
+    else:
+        print(f"planned: all {len(rows)} objects already fresh")
+    return 0
+
+
 def cmd_list_test(args) -> int:
     from .objects import split_specs
 
@@ -420,6 +461,17 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", type=Path, default=Path("reports/label_ceiling"),
                     help="writes OUT.json and OUT.md (default reports/label_ceiling)")
     sp.set_defaults(fn=cmd_ceiling)
+
+    sp = sub.add_parser("planned", help="the planner's best grasps on some views of each "
+                        "object, verified in the label physics (planned.npz), for the held "
+                        "judgement (igsf-train --held-planned)")
+    sp.add_argument("--root", type=Path, required=True, help="object folders with views")
+    sp.add_argument("--weights", type=Path, default=None,
+                    help="the planner's weights (default: the shipped ones)")
+    sp.add_argument("--views", type=int, default=4, help="views planned per object")
+    sp.add_argument("--grasps", type=int, default=16, help="best grasps kept per view")
+    add_workers(sp)
+    sp.set_defaults(fn=cmd_planned)
 
     sp = sub.add_parser("list-test", help="print the 50 fixed test objects")
     sp.set_defaults(fn=cmd_list_test)

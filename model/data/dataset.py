@@ -473,6 +473,11 @@ class GraspViewDataset(Dataset):
     where the view does not show the side they hit. Their fingers' regions are
     unknown: ``held_contact_valid (E,)`` is 0 there (1 on every other real row), and the
     contact loss skips them.
+
+    With ``held_planned = P > 0``, the first rows of a view that has *planner rows*
+    (``planned.npz``, :mod:`model.data.planned`: a planner's best grasps on that view,
+    verified in the label physics) are up to ``P`` of them, half held and half not where
+    it has both, with the planner's width; the labelled and colliding rows fill the rest.
     """
 
     def __init__(
@@ -489,6 +494,7 @@ class GraspViewDataset(Dataset):
         progress: bool = True,
         held_grasps: int = 0,
         held_colliding: int = 0,
+        held_planned: int = 0,
     ) -> None:
         if num_points < 1:
             raise ValueError(f"num_points must be >= 1, got {num_points}")
@@ -502,6 +508,12 @@ class GraspViewDataset(Dataset):
             raise ValueError(f"held_colliding must lie in 0..{held_grasps - held_grasps // 2} "
                              f"(the failed half of held_grasps), got {held_colliding}")
         self.held_colliding = int(held_colliding)
+        rest = held_grasps - held_planned
+        if not 0 <= held_planned <= held_grasps or held_colliding > rest - rest // 2:
+            raise ValueError(f"held_planned must lie in 0..{held_grasps} (the held rows) and "
+                             f"leave room for the {held_colliding} colliding rows in the "
+                             f"failed half of the rest, got {held_planned}")
+        self.held_planned = int(held_planned)
         self.augmentation = Augmentation() if augment is True else (augment or None)
         self.seed = int(seed)
         self.epoch = 0
@@ -568,6 +580,10 @@ class GraspViewDataset(Dataset):
                 data.update(_labelled_grasps(folder))
             if self.held_colliding:
                 data["surface"] = _surface_samples(folder, COLLIDING_SURFACE_SAMPLES)
+            if self.held_planned:
+                from .planned import load_planned
+
+                data["planned"] = load_planned(folder)
             self._cache[k] = data
         return data
 
@@ -634,7 +650,7 @@ class GraspViewDataset(Dataset):
         held = {}
         if self.held_grasps:
             held = self._held_items(d, p, centroid, rot, np.random.default_rng(
-                [self.seed, self.epoch, i, 1]))
+                [self.seed, self.epoch, i, 1]), view=v)
             held = {k: (torch.from_numpy(v) if k == "held_touched" else f32(v))
                     for k, v in held.items()}
         return {**held,
@@ -660,17 +676,55 @@ class GraspViewDataset(Dataset):
         }
 
     def _held_items(self, d: dict, p: np.ndarray, centroid: np.ndarray, rot: np.ndarray,
-                    rng: np.random.Generator) -> dict[str, np.ndarray]:
-        """``held_grasps`` labelled grasps whose contacts this view saw (class docstring),
-        moved into the item's frame."""
+                    rng: np.random.Generator, view: int = -1) -> dict[str, np.ndarray]:
+        """``held_grasps`` rows (class docstring), moved into the item's frame: the view's
+        planner rows first (``held_planned``), then labelled grasps whose contacts this
+        view saw, then colliding poses."""
         e = self.held_grasps
+        pl_rot, pl_centre, pl_width, pl_label, pl_touched = self._planned_rows(d, view, rng)
+        n_pl = len(pl_rot)
+        out = self._labelled_held_items(d, p, centroid, rot, rng, e - n_pl)
+        if not self.held_colliding:
+            out.pop("held_contact_valid")
+        if n_pl == 0:
+            return out
+        planned = {"held_centre": (pl_centre - centroid) @ rot.T,
+                   "held_quat": matrix_to_quat(rot @ pl_rot),
+                   "held_width": pl_width, "held_label": pl_label.astype(np.float64),
+                   "held_touched": pl_touched, "held_valid": np.ones(n_pl),
+                   "held_contact_valid": np.ones(n_pl)}
+        return {k: np.concatenate([planned[k], v]) for k, v in out.items()}
+
+    def _planned_rows(self, d: dict, view: int, rng: np.random.Generator):
+        """Up to ``held_planned`` of the view's planner rows, half held and half not
+        where the view has both: rotations, centres (object frame), widths, labels,
+        touched regions."""
+        h = self.held_planned
+        pl = d.get("planned") if h else None
+        if pl is None or view < 0:
+            return (np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool),
+                    np.zeros((0, 2), np.int64))
+        mine = np.nonzero(pl["view"] == view)[0]
+        good, bad = mine[pl["label"][mine]], mine[~pl["label"][mine]]
+        good, bad = good[rng.permutation(len(good))], bad[rng.permutation(len(bad))]
+        n_bad = min(len(bad), max(h // 2, h - len(good)))
+        idx = np.concatenate([bad[:n_bad], good[:h - n_bad]])
+        return (pl["rot"][idx], pl["centre"][idx], pl["width"][idx], pl["label"][idx],
+                pl["touched"][idx])
+
+    def _labelled_held_items(self, d: dict, p: np.ndarray, centroid: np.ndarray,
+                             rot: np.ndarray, rng: np.random.Generator,
+                             e: int) -> dict[str, np.ndarray]:
+        """``e`` rows of labelled grasps whose contacts this view saw and colliding poses
+        (class docstring), item frame."""
         contact = d["all_contact"]
         ok = np.isfinite(contact).all(-1)  # (M, 2)
         dist, _ = cKDTree(p).query(np.where(ok[..., None], contact, 1e6).reshape(-1, 3),
                                    k=1, distance_upper_bound=HELD_VISIBLE_RADIUS)
         seen = np.isfinite(dist).reshape(-1, 2).any(1)
         label = d["all_label"]
-        crash_rot, crash_centre = _colliding_poses(d, p, seen, self.held_colliding, rng)
+        crash_rot, crash_centre = _colliding_poses(d, p, seen,
+                                                   min(self.held_colliding, e - e // 2), rng)
         chosen = []
         for pool, share in ((np.nonzero(seen & label)[0], e // 2),
                             (np.nonzero(seen & ~label)[0], e - e // 2 - len(crash_rot))):
@@ -700,8 +754,6 @@ class GraspViewDataset(Dataset):
             centre[k:k + c] = (crash_centre - centroid) @ rot.T
             quat[k:k + c] = matrix_to_quat(rot @ crash_rot)
             valid[k:k + c] = 1.0
-        out = {"held_centre": centre, "held_quat": quat, "held_width": width,
-               "held_label": lab, "held_touched": touched, "held_valid": valid}
-        if self.held_colliding:
-            out["held_contact_valid"] = contact_valid
-        return out
+        return {"held_centre": centre, "held_quat": quat, "held_width": width,
+                "held_label": lab, "held_touched": touched, "held_valid": valid,
+                "held_contact_valid": contact_valid}

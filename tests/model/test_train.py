@@ -45,6 +45,11 @@ def test_bad_config_names_the_field():
         TrainConfig(config="huge")
     with pytest.raises(ValueError, match="held_colliding"):
         TrainConfig(held_colliding=33)
+    with pytest.raises(ValueError, match="held_planned"):
+        TrainConfig(held_planned=65)
+    with pytest.raises(ValueError, match="held_planned"):  # no room for the colliding rows
+        TrainConfig(held_colliding=16, held_planned=40)
+    TrainConfig(held_colliding=16, held_planned=32)
 
 
 def test_the_card_records_colliding_rows_only_when_asked():
@@ -55,6 +60,10 @@ def test_the_card_records_colliding_rows_only_when_asked():
     assert "--held-colliding" not in _cli_args(TrainConfig())
     args = _cli_args(TrainConfig(config="compact-held", held_colliding=16))
     assert args[args.index("--held-colliding") + 1] == "16"
+    assert build_parser().parse_args(["--held-planned", "8"]).held_planned == 8
+    assert "--held-planned" not in _cli_args(TrainConfig())
+    args = _cli_args(TrainConfig(config="compact-held", held_planned=8))
+    assert args[args.index("--held-planned") + 1] == "8"
 
 
 @pytest.mark.slow

@@ -1,0 +1,229 @@
+"""Planner rows: the planner's own best grasps on training views, verified in the label
+physics, so that the held judgement and the contact stream learn to tell apart the
+grasps they actually have to choose between.
+
+The labelled candidates (``grasps.h5``) are antipodal samples spread over the whole
+object; the planner's top grasps on a view are a narrow, hard slice of that space (all
+on the task's region, most of them plausible). A judgement trained on the first sorts
+the second poorly. :func:`plan_object` runs a planner on some of an object's views as
+the benchmark would see them (the cloud placed on the harness's table in front of the
+robot, a task per view), keeps its ``grasps`` best answers and verifies each in the label
+physics (``physics.verify_grasps``, the shared success rule). The rows are written to
+``planned.npz`` in the object folder (object frame), with the weights' sha256 and the
+settings that made them, so a rerun with the same weights and settings skips the
+object. ``GraspViewDataset(held_planned=P)`` mixes up to ``P`` of a view's rows into its
+held items.
+
+Deterministic for an object folder, weights and settings (the placements derive from
+the object's seed; the planner and the physics are deterministic).
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .regions import NO_REGION
+
+__all__ = ["PLANNED_FILE", "PlannedConfig", "load_planned", "plan_object", "planned_is_fresh"]
+
+PLANNED_FILE = "planned.npz"
+FORMAT_VERSION = 1
+
+#: Where the harness stands objects (``sim_harness.scene.SceneConfig``: the robot's base
+#: at the origin, the table top at z = 0.4 m) and how its camera looks at them (the
+#: azimuth from the object -> robot direction), so the planner meets a view in the same
+#: frame as in a trial.
+HARNESS_X = (0.45, 0.62)
+HARNESS_Y = (-0.15, 0.15)
+HARNESS_TABLE_Z = 0.4
+HARNESS_AZIMUTH_DEG = 120.0
+
+
+@dataclass(frozen=True)
+class PlannedConfig:
+    """views : views per object (spread evenly over the folder's views); grasps : the
+    planner's best answers kept per view; tasks : the tasks cycled over the views."""
+
+    views: int = 4
+    grasps: int = 16
+    tasks: tuple[str, ...] = ("pour", "handover", "drink", "lift", "grasp")
+
+    def __post_init__(self) -> None:
+        if self.views < 1:
+            raise ValueError(f"PlannedConfig.views must be >= 1, got {self.views}")
+        if not 1 <= self.grasps <= 64:
+            raise ValueError(f"PlannedConfig.grasps must lie in 1..64, got {self.grasps}")
+        if not self.tasks:
+            raise ValueError("PlannedConfig.tasks must name at least one task")
+
+
+def _rz(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def harness_placement(camera_T: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Object-to-world ``(4, 4)``: the object on the harness's table, turned about ``z``
+    so that the view's camera looks at it from within the harness's azimuth range."""
+    o = np.array([rng.uniform(*HARNESS_X), rng.uniform(*HARNESS_Y), HARNESS_TABLE_Z])
+    towards_robot = np.arctan2(-o[1], -o[0])
+    want = towards_robot + np.deg2rad(rng.uniform(-HARNESS_AZIMUTH_DEG, HARNESS_AZIMUTH_DEG))
+    eye = np.asarray(camera_T, np.float64)[:3, 3]
+    have = np.arctan2(eye[1], eye[0])
+    T = np.eye(4)
+    T[:3, :3] = _rz(want - have)
+    T[:3, 3] = o
+    return T
+
+
+def _view_choice(n_views: int, k: int) -> np.ndarray:
+    k = min(k, n_views)
+    return np.unique(np.round(np.linspace(0, n_views, k, endpoint=False)).astype(int))
+
+
+def plan_object(folder: str | Path, planner, *, config: PlannedConfig | None = None,
+                sim=None) -> dict[str, np.ndarray]:
+    """The planner rows of one object folder (it holds ``views.npz`` and its convex
+    pieces can be built): per row ``view`` int, ``task`` int (index in
+    ``config.tasks``), ``rank`` int, ``centre (3,)``, ``rot (3, 3)`` (object frame),
+    ``width`` (the planner's), ``label`` bool (held and lifted level), ``touched (2,)``
+    regions, ``rise_ratio``, ``turn_deg``. ``sim`` is the label physics'
+    ``SimConfig`` (default: the labels')."""
+    from ..geometry import pose_to_matrix
+    from .mesh import LabelledObject
+    from .physics import convex_pieces, verify_grasps
+    from .views import VIEWS_FILE
+
+    cfg = config or PlannedConfig()
+    folder = Path(folder)
+    seed = int(json.loads((folder / "object.json").read_text())["seed"])
+    with np.load(folder / VIEWS_FILE) as z:
+        pts, offsets, cams = z["points"], z["offsets"], z["camera_T"]
+    rows: dict[str, list] = {k: [] for k in ("view", "task", "rank", "T", "width")}
+    rng = np.random.default_rng([seed, 7])
+    for j, v in enumerate(_view_choice(len(offsets) - 1, cfg.views)):
+        p = np.asarray(pts[offsets[v]:offsets[v + 1]], np.float64)
+        place = harness_placement(cams[v], rng)
+        if len(p) < 64:
+            continue
+        task_i = (seed + j) % len(cfg.tasks)
+        world = p @ place[:3, :3].T + place[:3, 3]
+        try:
+            out = planner.plan(world.astype(np.float32), cfg.tasks[task_i],
+                               num_grasps=cfg.grasps, return_affordance=False)
+        except ValueError:
+            continue
+        if len(out.poses) == 0:
+            continue
+        T = np.linalg.inv(place)[None] @ pose_to_matrix(np.asarray(out.poses, np.float64))
+        k = len(T)
+        rows["view"].append(np.full(k, v))
+        rows["task"].append(np.full(k, task_i))
+        rows["rank"].append(np.arange(k))
+        rows["T"].append(T)
+        rows["width"].append(np.asarray(out.widths, np.float64))
+    if not rows["T"]:
+        return _empty()
+    T = np.concatenate(rows["T"])
+    obj = LabelledObject.load(folder)
+    res = verify_grasps(obj, convex_pieces(obj, folder), T, seed=seed, config=sim)
+    ratio = res.rise / np.maximum(res.hand_rise, 1e-9)
+    return {"view": np.concatenate(rows["view"]).astype(np.int64),
+            "task": np.concatenate(rows["task"]).astype(np.int64),
+            "rank": np.concatenate(rows["rank"]).astype(np.int64),
+            "centre": T[:, :3, 3], "rot": T[:, :3, :3],
+            "width": np.concatenate(rows["width"]),
+            "label": np.asarray(res.object_in_gripper, bool),
+            "touched": np.asarray(res.touched_regions, np.int64),
+            "rise_ratio": ratio, "turn_deg": np.asarray(res.turn_deg, np.float64)}
+
+
+def _empty() -> dict[str, np.ndarray]:
+    return {"view": np.zeros(0, np.int64), "task": np.zeros(0, np.int64),
+            "rank": np.zeros(0, np.int64), "centre": np.zeros((0, 3)),
+            "rot": np.zeros((0, 3, 3)), "width": np.zeros(0), "label": np.zeros(0, bool),
+            "touched": np.full((0, 2), NO_REGION, np.int64), "rise_ratio": np.zeros(0),
+            "turn_deg": np.zeros(0)}
+
+
+def _stamp(sha256: str, config: PlannedConfig) -> str:
+    return json.dumps({"format_version": FORMAT_VERSION, "sha256": sha256,
+                       "config": asdict(config)}, sort_keys=True)
+
+
+def save_planned(folder: str | Path, rows: dict[str, np.ndarray], sha256: str,
+                 config: PlannedConfig, seconds: float = 0.0) -> Path:
+    """Write ``planned.npz`` atomically (a temporary file renamed into place)."""
+    folder = Path(folder)
+    out = folder / PLANNED_FILE
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".planned-", suffix=".npz")
+    os.close(fd)
+    try:
+        np.savez_compressed(tmp, stamp=np.array(_stamp(sha256, config)),
+                            seconds=np.array(seconds), **rows)
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return out
+
+
+def planned_is_fresh(folder: str | Path, sha256: str, config: PlannedConfig) -> bool:
+    """``planned.npz`` exists and was made by these weights with these settings."""
+    path = Path(folder) / PLANNED_FILE
+    if not path.is_file():
+        return False
+    try:
+        with np.load(path) as z:
+            return str(z["stamp"]) == _stamp(sha256, config)
+    except (OSError, ValueError, KeyError):
+        return False
+
+
+def load_planned(folder: str | Path) -> dict[str, np.ndarray] | None:
+    """The rows of ``planned.npz`` (as :func:`plan_object` returns them), or None."""
+    path = Path(folder) / PLANNED_FILE
+    if not path.is_file():
+        return None
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files if k not in ("stamp", "seconds")}
+
+
+def plan_folder(folder: str | Path, weights: str | Path, config: PlannedConfig,
+                threads: int = 1) -> dict:
+    """One unit of ``igsf-data planned``: plan, verify and save one object folder unless
+    its rows are fresh; a summary row."""
+    import torch
+
+    from ..weights import sha256_of
+
+    torch.set_num_threads(threads)
+    folder = Path(folder)
+    sha = sha256_of(weights)
+    if planned_is_fresh(folder, sha, config):
+        return {"object": folder.name, "skipped": True}
+    planner = _planner(weights, sha)
+    t0 = time.perf_counter()
+    rows = plan_object(folder, planner, config=config)
+    seconds = time.perf_counter() - t0
+    save_planned(folder, rows, sha, config, seconds)
+    return {"object": folder.name, "rows": int(len(rows["label"])),
+            "stable": int(rows["label"].sum()), "planned_s": round(seconds, 3)}
+
+
+_PLANNERS: dict = {}
+
+
+def _planner(weights, sha):
+    from ..planner import Planner
+
+    if sha not in _PLANNERS:
+        _PLANNERS.clear()
+        _PLANNERS[sha] = Planner.from_weights(weights)
+    return _PLANNERS[sha]

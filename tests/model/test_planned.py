@@ -1,0 +1,206 @@
+"""Planner rows (``model.data.planned``, ``igsf-data planned``): the harness-like
+placement, rows in the object frame verified by the label physics, resumable files,
+and the dataset's ``held_planned`` rows."""
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from model.data.planned import (
+    HARNESS_AZIMUTH_DEG,
+    HARNESS_TABLE_Z,
+    HARNESS_X,
+    HARNESS_Y,
+    PLANNED_FILE,
+    PlannedConfig,
+    harness_placement,
+    load_planned,
+    plan_folder,
+    plan_object,
+    planned_is_fresh,
+    save_planned,
+)
+
+
+@pytest.fixture(scope="module")
+def planned_data(tiny_data, tmp_path_factory):
+    """A copy of the tiny data set whose objects carry planner rows of the shipped
+    planner (written through the CLI with its default weights, as a user would)."""
+    from pathlib import Path
+
+    from model.data.cli import main
+
+    root = tmp_path_factory.mktemp("planned") / "data"
+    shutil.copytree(tiny_data, root)
+    assert main(["planned", "--root", str(root), "--views", "2", "--grasps", "8"]) == 0
+    weights = Path(__file__).resolve().parents[2] / "model" / "weights" / "igsf_compact.safetensors"
+    return root, weights
+
+
+def test_the_placement_stands_the_object_on_the_harness_table_facing_its_camera():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        cam = np.eye(4)
+        cam[:3, 3] = rng.normal(size=3) * [0.6, 0.6, 0.2] + [0, 0, 0.5]
+        T = harness_placement(cam, rng)
+        o = T[:3, 3]
+        assert HARNESS_X[0] <= o[0] <= HARNESS_X[1] and HARNESS_Y[0] <= o[1] <= HARNESS_Y[1]
+        assert o[2] == HARNESS_TABLE_Z
+        np.testing.assert_allclose(T[:3, 2], [0, 0, 1], atol=1e-12)  # a turn about z only
+        eye = T[:3, :3] @ cam[:3, 3] + o
+        bearing = np.arctan2(*(eye[:2] - o[:2])[::-1])
+        to_robot = np.arctan2(-o[1], -o[0])
+        rel = np.degrees(np.angle(np.exp(1j * (bearing - to_robot))))
+        assert abs(rel) <= HARNESS_AZIMUTH_DEG + 1e-9
+    a = harness_placement(np.eye(4), np.random.default_rng(3))
+    np.testing.assert_array_equal(a, harness_placement(np.eye(4), np.random.default_rng(3)))
+
+
+def test_rows_lie_on_the_object_in_its_frame_and_are_judged_by_the_label_physics(planned_data):
+    from model.data.mesh import LabelledObject
+    from model.data.regions import NO_REGION, REGIONS
+
+    root, _ = planned_data
+    folders = sorted(p for p in root.iterdir() if (p / PLANNED_FILE).is_file())
+    assert len(folders) == 2
+    total = 0
+    for f in folders:
+        rows = load_planned(f)
+        n = len(rows["label"])
+        total += n
+        assert rows["centre"].shape == (n, 3) and rows["rot"].shape == (n, 3, 3)
+        assert rows["touched"].shape == (n, 2) and rows["label"].dtype == bool
+        assert set(np.unique(rows["view"])) <= {0, 1} and (rows["rank"] < 8).all()
+        assert ((rows["touched"] == NO_REGION) | (rows["touched"] < len(REGIONS))).all()
+        np.testing.assert_allclose(rows["rot"] @ rows["rot"].transpose(0, 2, 1),
+                                   np.broadcast_to(np.eye(3), (n, 3, 3)), atol=1e-6)
+        if n == 0:
+            continue
+        # object frame, not the harness's world frame: the grasp centres sit on the object
+        mesh = LabelledObject.load(f).mesh
+        lo, hi = mesh.bounds
+        assert (rows["centre"] > lo - 0.03).all() and (rows["centre"] < hi + 0.03).all()
+        # a row held and lifted level touched the object with both fingers
+        assert (rows["touched"][rows["label"]] != NO_REGION).all()
+    assert total > 0
+
+
+def test_rows_are_deterministic_and_a_rerun_skips_fresh_objects(planned_data):
+    from model.planner import Planner
+
+    root, weights = planned_data
+    folder = sorted(p for p in root.iterdir() if (p / PLANNED_FILE).is_file())[0]
+    rows = load_planned(folder)
+    again = plan_object(folder, Planner.from_weights(weights),
+                        config=PlannedConfig(views=2, grasps=8))
+    for k, v in rows.items():
+        np.testing.assert_array_equal(v, again[k], err_msg=k)
+    cfg = PlannedConfig(views=2, grasps=8)
+    assert plan_folder(folder, weights, cfg) == {"object": folder.name, "skipped": True}
+    from model.weights import sha256_of
+
+    sha = sha256_of(weights)
+    assert planned_is_fresh(folder, sha, cfg)
+    assert not planned_is_fresh(folder, sha, PlannedConfig(views=3, grasps=8))
+    assert not planned_is_fresh(folder, "0" * 64, cfg)
+
+
+def test_save_is_atomic_and_load_reads_what_was_saved(tmp_path):
+    rows = {"view": np.array([0, 1]), "task": np.array([2, 2]), "rank": np.array([0, 1]),
+            "centre": np.zeros((2, 3)), "rot": np.tile(np.eye(3), (2, 1, 1)),
+            "width": np.array([0.01, 0.02]), "label": np.array([True, False]),
+            "touched": np.array([[3, 3], [-1, 1]]), "rise_ratio": np.ones(2),
+            "turn_deg": np.zeros(2)}
+    save_planned(tmp_path, rows, "ab" * 32, PlannedConfig())
+    assert sorted(p.name for p in tmp_path.iterdir()) == [PLANNED_FILE]
+    back = load_planned(tmp_path)
+    for k, v in rows.items():
+        np.testing.assert_array_equal(v, back[k])
+    assert load_planned(tmp_path / "nowhere") is None
+
+
+def test_config_and_cli_refuse_bad_settings(tmp_path, capsys):
+    from model.data.cli import main
+
+    for kw in ({"views": 0}, {"grasps": 0}, {"grasps": 65}, {"tasks": ()}):
+        with pytest.raises(ValueError, match="PlannedConfig"):
+            PlannedConfig(**kw)
+    assert main(["planned", "--root", str(tmp_path), "--weights",
+                 str(tmp_path / "none.safetensors")]) == 2
+    assert "no weights file" in capsys.readouterr().err
+
+
+def test_held_items_take_the_views_planner_rows_first(planned_data):
+    from model.data.dataset import GraspViewDataset
+    from model.geometry import quat_to_matrix
+
+    root, _ = planned_data
+    with pytest.raises(ValueError, match="held_planned"):
+        GraspViewDataset(root, 256, progress=False, held_grasps=16, held_planned=17)
+    with pytest.raises(ValueError, match="held_planned"):
+        GraspViewDataset(root, 256, progress=False, held_grasps=16, held_colliding=6,
+                         held_planned=6)
+    ds = GraspViewDataset(root, 256, augment=True, progress=False, held_grasps=16,
+                          held_planned=6)
+    base = GraspViewDataset(root, 256, augment=True, progress=False, held_grasps=16)
+    used = 0
+    for i in range(len(ds)):
+        item, ref = ds[i], base[i]
+        torch.testing.assert_close(item["points"], ref["points"])
+        assert item["held_centre"].shape == (16, 3)
+        k, v = ds.items[i]
+        rows = load_planned(ds.folders[k])
+        mine = np.nonzero(rows["view"] == v)[0]
+        n = min(6, len(mine))
+        used += n
+        rot, c0 = item["rotation"].numpy().astype(np.float64), item["centroid"].numpy()
+        centre = item["held_centre"].numpy()[:n] @ rot + c0  # back to the object frame
+        r = rot.T @ quat_to_matrix(item["held_quat"].numpy()[:n].astype(np.float64))
+        for j in range(n):  # each of the first n rows is one of the view's planner rows
+            d = np.linalg.norm(rows["centre"][mine] - centre[j], axis=1)
+            m = mine[int(np.argmin(d))]
+            assert d.min() < 1e-5
+            np.testing.assert_allclose(r[j], rows["rot"][m], atol=1e-5)
+            assert item["held_label"][j].item() == float(rows["label"][m])
+            assert item["held_width"][j].item() == pytest.approx(rows["width"][m], abs=1e-6)
+            np.testing.assert_array_equal(item["held_touched"][j].numpy(), rows["touched"][m])
+        labels = rows["label"][mine]
+        if labels.any() and (~labels).any() and n >= 2:  # both kinds present: both taken
+            got = item["held_label"].numpy()[:n]
+            assert 0 < got.sum() < n
+        assert (item["held_valid"].numpy()[:n] == 1).all()
+    assert used > 0
+
+
+@pytest.mark.slow
+def test_train_learns_from_the_planner_rows_when_asked(planned_data, tmp_path, monkeypatch):
+    """``igsf-train --held-planned P`` builds its data set with ``held_planned=P`` and
+    trains the held judgement on those rows (its loss is logged); the card records it."""
+    import json
+
+    import model.data.dataset as dataset_mod
+    import model.train as train_mod
+    from model.weights import read_card
+
+    root, _ = planned_data
+    seen = []
+    real = dataset_mod.GraspViewDataset
+
+    def spy(*a, **kw):
+        ds = real(*a, **kw)
+        seen.append(ds.held_planned)
+        return ds
+
+    monkeypatch.setattr(dataset_mod, "GraspViewDataset", spy)
+    out = tmp_path / "run"
+    train_mod.train(train_mod.TrainConfig(
+        config="compact-held", data=[str(root)], val=None, out=str(out), name="tiny",
+        steps=2, batch_size=2, queries=32, log_every=1, ckpt_every=1, eval_every=100,
+        threads=1, workers=0, held_planned=8))
+    assert seen and seen[0] == 8
+    rows = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    assert any(np.isfinite(r.get("train_held_bce", np.nan)) for r in rows)
+    assert "--held-planned 8" in read_card(out / "tiny.safetensors")["train_command"]
