@@ -30,7 +30,8 @@ from .baselines import BASELINES
 from .gripper import Gripper, PandaHand, build_gripper
 from .pipeline import NetworkOutput, Prepared, Recipe
 from .pipeline.candidates import judge_best, make_scene, network_candidates, within_opening
-from .pipeline.feasibility import select_feasible, select_unfiltered
+from .crop_judge import CROP_POOL
+from .pipeline.feasibility import rerank_by_crop, select_feasible, select_unfiltered
 from .pipeline.network import run_network
 from .pipeline.frame import SceneFrame, scene_frame
 from .pipeline.preprocess import degenerate_reason, prepare
@@ -91,6 +92,8 @@ class Planner:
                  collision_margin: float = COLLISION_MARGIN,
                  mirror_hidden: bool = False,
                  face_origin: bool = False,
+                 crop_judge=None,
+                 crop_weight: float = 0.0,
                  grippers: Optional[dict] = None):
         from .ontology import Ontology
 
@@ -156,6 +159,21 @@ class Planner:
                                    mirror_hidden)
         self.face_origin = _flag("face_origin (the network sees each cloud along +x from its "
                                  "frame's origin)", face_origin)
+        if not (isinstance(crop_weight, (int, float, np.floating))
+                and not isinstance(crop_weight, bool)
+                and np.isfinite(crop_weight) and crop_weight >= 0):
+            raise ValueError(f"crop_weight (the weight of the crop judgement C in the "
+                             f"answers' re-ranking, score + w*C) must be a finite number "
+                             f">= 0, got {crop_weight!r}")
+        self.crop_weight = float(crop_weight)
+        if self.crop_weight > 0 and crop_judge is None:
+            raise ValueError(f"crop_weight {crop_weight} needs crop_judge (a weights file "
+                             f"of model.crop_judge, or a CropJudge)")
+        if isinstance(crop_judge, (str, Path)):
+            from .crop_judge import load_crop_judge
+
+            crop_judge = load_crop_judge(crop_judge)
+        self.crop_judge = crop_judge
         self.candidates_per_request = candidates_per_request
         self.hand = hand or PandaHand()
         if grippers is None:
@@ -185,6 +203,8 @@ class Planner:
                 "sha256": card["sha256"]}
         # The card's planner settings (its "planner" section), unless the caller sets them.
         for key, value in (card.get("planner") or {}).items():
+            if key == "crop_judge" and isinstance(value, str):
+                value = Path(path).parent / value  # a file beside the weights
             kw.setdefault(key, value)
         return cls(net, ontology=ontology, device=device, info=info, **kw)
 
@@ -379,7 +399,12 @@ class Planner:
                                    params=scene.refine_params if do_refine else None,
                                    score=score, num_grasps=item.num_grasps,
                                    chunk=self.candidates_per_request)
-        # 6. feasibility
-        selection = select_feasible(checked, item.num_grasps)
+        # 6. feasibility (and the crop judgement's re-ranking of the answers)
+        rerank = full and self.crop_weight > 0
+        selection = select_feasible(checked, max(item.num_grasps, CROP_POOL) if rerank
+                                    else item.num_grasps)
+        if rerank:
+            selection = rerank_by_crop(selection, scene, self.crop_judge, self.crop_weight,
+                                       item.num_grasps)
         # 7. response
         return to_output(selection, scene, item)

@@ -4,6 +4,8 @@ the support plane; :class:`model.refine.Constraints`), best first by their final
 with near-duplicates suppressed (docs/design.md §5)."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from ..geometry import rotation_angle_between
@@ -44,6 +46,24 @@ def select_feasible(checked: Checked, num_grasps: int) -> Selection:
                   "(the rest collide with the cloud, lie outside it or approach from "
                   "below the support plane)")
     return Selection(checked, np.asarray(keep, dtype=int), reason)
+
+
+def rerank_by_crop(sel: Selection, scene: Scene, judge, weight: float,
+                   num_grasps: int) -> Selection:
+    """The answers of ``sel`` re-ordered by ``score + weight·C(G)``, the crop judgement
+    (:mod:`model.crop_judge`) on the scene's points (gravity frame, ``+z`` up), cut to
+    ``num_grasps``; their scores become the re-ranked ones."""
+    c, keep = sel.checked.candidates, sel.keep
+    if len(keep) == 0:
+        return sel
+    crop = judge.probability(scene.points, c.poses[keep], c.widths[keep])
+    scores = np.array(c.scores, dtype=np.float64, copy=True)
+    scores[keep] = scores[keep] + weight * crop
+    order = np.argsort(-scores[keep], kind="stable")
+    checked = replace(sel.checked, candidates=replace(c, scores=scores))
+    new = keep[order][:num_grasps]
+    reason = sel.reason if len(new) < num_grasps else sel.checked.reason
+    return Selection(checked, new, reason)
 
 
 def select_unfiltered(ranked: Candidates, scene: Scene, num_grasps: int) -> Selection:

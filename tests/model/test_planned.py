@@ -204,3 +204,137 @@ def test_train_learns_from_the_planner_rows_when_asked(planned_data, tmp_path, m
     rows = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
     assert any(np.isfinite(r.get("train_held_bce", np.nan)) for r in rows)
     assert "--held-planned 8" in read_card(out / "tiny.safetensors")["train_command"]
+
+
+# ---------------------------------------------------------------- the crop judgement
+def _random_rotation(rng):
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.random(random_state=int(rng.integers(1 << 30))).as_matrix()
+
+
+def test_crops_are_in_the_grasp_frame_and_move_with_the_scene():
+    from model.crop_judge import BOX_HI, BOX_LO, CROP_POINTS, GLOBAL_DIM, crop_inputs
+
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(600, 3)) * 0.04
+    pts[0] = [5.0, 5.0, 5.0]  # far from every grasp: in no crop
+    poses = np.tile(np.eye(4), (3, 1, 1))
+    for i in range(3):
+        poses[i, :3, :3] = _random_rotation(rng)
+        poses[i, :3, 3] = rng.normal(size=3) * 0.01
+    widths = np.array([0.02, 0.05, 0.08])
+    crops, glob = crop_inputs(pts, poses, widths)
+    assert crops.shape == (3, CROP_POINTS, 3) and glob.shape == (3, GLOBAL_DIM)
+    assert crops.dtype == np.float32 and glob.dtype == np.float32
+    assert (crops > np.array(BOX_LO) - 1e-6).all() and (crops < np.array(BOX_HI) + 1e-6).all()
+    np.testing.assert_allclose(np.linalg.norm(glob[:, :3], axis=1), 1.0, atol=1e-6)
+    np.testing.assert_allclose(glob[:, 6], widths / 0.08, atol=1e-6)
+    # the same scene turned and moved (its up with it): the same inputs
+    R, t = _random_rotation(rng), np.array([0.3, -0.2, 0.5])
+    moved = poses.copy()
+    moved[:, :3, :3] = R @ poses[:, :3, :3]
+    moved[:, :3, 3] = poses[:, :3, 3] @ R.T + t
+    c2, g2 = crop_inputs(pts @ R.T + t, moved, widths, up=R @ [0, 0, 1.0])
+    np.testing.assert_allclose(c2, crops, atol=1e-5)
+    np.testing.assert_allclose(g2, glob, atol=1e-5)
+    # deterministic; a grasp whose box holds no point sees zeros
+    np.testing.assert_array_equal(crop_inputs(pts, poses, widths)[0], crops)
+    far = np.eye(4)[None].copy()
+    far[0, :3, 3] = [-3.0, 0, 0]
+    c3, g3 = crop_inputs(pts, far, [0.05])
+    assert not c3.any() and g3[0, 7] == 0.0
+
+
+def test_the_judgement_is_a_probability_blind_to_point_order():
+    from model.crop_judge import CropJudge, crop_inputs
+
+    torch.manual_seed(0)
+    net = CropJudge().eval()
+    rng = np.random.default_rng(1)
+    pts = rng.normal(size=(400, 3)) * 0.03
+    poses = np.tile(np.eye(4), (4, 1, 1))
+    p = net.probability(pts, poses, np.full(4, 0.04))
+    assert p.shape == (4,) and ((p >= 0) & (p <= 1)).all()
+    crops, glob = crop_inputs(pts, poses, np.full(4, 0.04))
+    with torch.no_grad():
+        a = net(torch.from_numpy(crops), torch.from_numpy(glob))
+        b = net(torch.from_numpy(crops[:, ::-1].copy()), torch.from_numpy(glob))
+    torch.testing.assert_close(a, b)
+    assert net.probability(pts, np.zeros((0, 4, 4)), np.zeros(0)).shape == (0,)
+
+
+@pytest.fixture(scope="module")
+def crop_weights(planned_data, tmp_path_factory):
+    from model.crop_judge import main
+
+    out = tmp_path_factory.mktemp("crop") / "judge.safetensors"
+    root, _ = planned_data
+    assert main(["train", "--data", str(root), "--out", str(out), "--epochs", "60",
+                 "--threads", "1"]) == 0
+    return out
+
+
+def test_training_learns_the_rows_and_the_file_is_checked(planned_data, crop_weights):
+    import json
+
+    from model.crop_judge import load_crop_judge, training_set
+
+    root, _ = planned_data
+    card = json.loads(crop_weights.with_suffix(".json").read_text())
+    assert card["losses"][-1] < card["losses"][0]
+    assert card["planner_rows"] > 0 and card["rows"] > card["planner_rows"]
+    data = training_set(sorted(root.iterdir()), progress=False)
+    assert len(data["label"]) == card["rows"] and data["crops"].shape[1:] == (256, 3)
+    net = load_crop_judge(crop_weights)
+    from sklearn.metrics import roc_auc_score
+
+    with torch.no_grad():
+        logits = net(torch.from_numpy(data["crops"]), torch.from_numpy(data["glob"])).numpy()
+    if 0 < data["label"].sum() < len(data["label"]):
+        assert roc_auc_score(data["label"], logits) > 0.6  # it fitted its rows
+    bad = crop_weights.parent / "bad.safetensors"
+    shutil.copy(crop_weights, bad)
+    bad.with_suffix(".json").write_text(json.dumps({**card, "sha256": "0" * 64}))
+    with pytest.raises(ValueError, match="sha256"):
+        load_crop_judge(bad)
+    with pytest.raises(ValueError, match="not found"):
+        load_crop_judge(crop_weights.parent / "none.safetensors")
+
+
+def test_the_planner_reranks_its_answers_by_the_crop_judgement(planned_data, crop_weights,
+                                                               tmp_path):
+    import json
+
+    from model.crop_judge import load_crop_judge
+    from model.planner import Planner
+
+    root, weights = planned_data
+    folder = sorted(p for p in root.iterdir() if (p / PLANNED_FILE).is_file())[0]
+    with np.load(folder / "views.npz") as z:
+        cloud = z["points"][z["offsets"][0]:z["offsets"][1]].astype(np.float32)
+    cloud = cloud + np.float32([0.55, 0.0, 0.4])
+    plain = Planner.from_weights(weights).plan(cloud, "grasp", num_grasps=10)
+    judge = load_crop_judge(crop_weights)
+    with pytest.raises(ValueError, match="crop_judge"):
+        Planner.from_weights(weights, crop_weight=1.0, crop_judge=None)
+    with pytest.raises(ValueError, match="crop_weight"):
+        Planner.from_weights(weights, crop_weight=-1.0, crop_judge=judge)
+    # the card names the judge's file beside the weights
+    shutil.copy(weights, tmp_path / "w.safetensors")
+    card = json.loads(weights.with_suffix(".json").read_text())
+    card["planner"] = {**card.get("planner", {}), "crop_judge": "judge.safetensors",
+                       "crop_weight": 50.0}
+    (tmp_path / "w.json").write_text(json.dumps(card))
+    for ext in (".safetensors", ".json"):
+        shutil.copy(crop_weights.with_suffix(ext), tmp_path / ("judge" + ext))
+    planner = Planner.from_weights(tmp_path / "w.safetensors")
+    assert planner.crop_weight == 50.0 and planner.crop_judge is not None
+    out = planner.plan(cloud, "grasp", num_grasps=10)
+    assert len(out.poses) == len(plain.poses) > 1
+    assert (np.diff(out.scores) <= 1e-9).all()  # ranked by the re-ranked score
+    # the same answers (the pool is the 10 best), re-ordered by score + w*C
+    key = lambda o: sorted(map(tuple, np.round(o.poses, 5)))  # noqa: E731
+    assert key(out) == key(plain)
+    sent = np.asarray(planner.plan(cloud, "grasp", num_grasps=3).poses)
+    np.testing.assert_allclose(sent, out.poses[:3], atol=1e-9)
