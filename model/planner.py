@@ -203,9 +203,11 @@ class Planner:
                 "sha256": card["sha256"]}
         # The card's planner settings (its "planner" section), unless the caller sets them.
         for key, value in (card.get("planner") or {}).items():
-            if key == "crop_judge" and isinstance(value, str):
-                value = Path(path).parent / value  # a file beside the weights
             kw.setdefault(key, value)
+        # A card names the crop judgement's file by a path relative to the weights' folder.
+        judge = kw.get("crop_judge")
+        if isinstance(judge, str) and not Path(judge).is_absolute():
+            kw["crop_judge"] = Path(path).parent / judge
         return cls(net, ontology=ontology, device=device, info=info, **kw)
 
     @classmethod

@@ -435,9 +435,19 @@ def test_shipped_weights_are_there_for_the_image():
                if not (ROOT / "model" / "weights" / f).is_file()]
     if missing:
         pytest.skip(f"model/weights/ lacks {missing}: `docker build` fails until they ship")
+    # the files the shipped card names (its crop judgement) ship and are checked too
+    import json
+
+    card = json.loads((ROOT / "model" / "weights" / "igsf_compact.json").read_text())
+    named = [card["planner"]["crop_judge"]] if card.get("planner", {}).get("crop_judge") else []
+    for name in named:
+        for f in (name, name.replace(".safetensors", ".json")):
+            assert (ROOT / "model" / "weights" / f).is_file(), f
     for df in DOCKERFILES.values():
         text = df.read_text()
         assert "model/weights/$f" in text and "igsf_compact.safetensors" in text
+        for name in named:
+            assert name in text and name.replace(".safetensors", ".json") in text, df
 
 
 def test_the_weights_check_in_the_image_names_the_files_the_service_loads(dockerfile):

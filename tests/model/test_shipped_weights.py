@@ -130,8 +130,25 @@ def test_feasible_grasps_further_down_the_ranking_are_still_found(planner, mug):
                                                                           num_grasps=10))
 
 
-@pytest.mark.parametrize("path", sorted(DEFAULT_WEIGHTS.parent.glob("*.safetensors")),
-                         ids=lambda p: p.stem)
+#: The shipped networks (the crop judgement beside them is not one: tested below).
+NETWORK_FILES = sorted(p for p in DEFAULT_WEIGHTS.parent.glob("*.safetensors")
+                       if p.stem != "igsf_crop_judge")
+
+
+def test_the_default_card_names_a_crop_judgement_that_loads(planner):
+    """The shipped card re-ranks by the crop judgement of the file beside the weights;
+    its card records the sha256 it loads with and how it was made."""
+    from model.crop_judge import CropJudge
+    from model.weights import read_card
+
+    card = read_card(DEFAULT_WEIGHTS)["planner"]
+    assert card["crop_weight"] > 0 and planner.crop_weight == card["crop_weight"]
+    assert isinstance(planner.crop_judge, CropJudge)
+    judge = read_card(DEFAULT_WEIGHTS.parent / card["crop_judge"])
+    assert judge["train_command"] and judge["data_command"] and judge["rows"] > 0
+
+
+@pytest.mark.parametrize("path", NETWORK_FILES, ids=lambda p: p.stem)
 def test_every_shipped_weights_file_loads_with_its_card(path):
     """Each shipped file (the default and the ablation variants) has a card whose sha256
     matches, the config it names, and the validation metrics it was shipped with."""
