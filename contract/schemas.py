@@ -441,7 +441,10 @@ class Grasp(BaseModel):
                              "grasp field's S, blended with the held judgement H where the "
                              "model's card weighs it (docs/design.md §5.5).")
     affordance: float = Field(description="A(G), task affordance between the finger pads.")
-    score: float = Field(description="Ranking score S + λA − γθ (igsf mode; S + λA with γ = 0).")
+    score: float = Field(description="Ranking score, best first: in the igsf mode "
+                         "S' + λA + μA_c + νP_c − γθ with the model card's weights, plus "
+                         "w·C (the crop judgement) where the card re-ranks by it "
+                         "(docs/design.md §5.5); a baseline mode's own score.")
     contact_angle: float = Field(
         default=0.0, description="θ, degrees between the closing axis and the observed surface "
                                  "at the finger contacts (0 = head-on; 90 = nothing between "

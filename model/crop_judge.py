@@ -256,7 +256,16 @@ def main(argv: Optional[list[str]] = None) -> int:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=0)
     a = p.parse_args(argv)
-    from .data.dataset import object_folders
+    from .data.mesh import is_object_folder
+
+    def object_folders(roots):
+        out = []
+        for r in map(Path, roots):
+            out += [r] if is_object_folder(r) else sorted(
+                q for q in (r.iterdir() if r.is_dir() else []) if is_object_folder(q))
+        if not out:
+            raise ValueError(f"no object folders under {' '.join(map(str, roots))}")
+        return out
 
     if a.epochs < 1:
         print("crop_judge: --epochs must be >= 1", file=sys.stderr)

@@ -298,8 +298,44 @@ def cmd_ceiling(args) -> int:
     return 0
 
 
+def plan_folder(folder: Path, weights: Path, config, threads: int = 1) -> dict:
+    """One unit of ``igsf-data planned``: plan, verify and save one object folder unless
+    its rows (``model.data.planned``) are fresh; a summary row."""
+    import torch
+
+    from ..weights import sha256_of
+    from .planned import plan_object, planned_is_fresh, save_planned
+
+    torch.set_num_threads(threads)
+    folder = Path(folder)
+    sha = sha256_of(weights)
+    if planned_is_fresh(folder, sha, config):
+        return {"object": folder.name, "skipped": True}
+    planner = _planner(weights, sha)
+    t0 = time.perf_counter()
+    rows = plan_object(folder, planner, config=config)
+    seconds = time.perf_counter() - t0
+    save_planned(folder, rows, sha, config, seconds)
+    return {"object": folder.name, "rows": int(len(rows["label"])),
+            "stable": int(rows["label"].sum()), "planned_s": round(seconds, 3)}
+
+
+_PLANNERS: dict = {}
+
+
+def _planner(weights, sha):
+    """The planner of a weights file, kept per process (one pool worker plans many
+    objects)."""
+    from ..planner import Planner
+
+    if sha not in _PLANNERS:
+        _PLANNERS.clear()
+        _PLANNERS[sha] = Planner.from_weights(weights)
+    return _PLANNERS[sha]
+
+
 def cmd_planned(args) -> int:
-    from .planned import PlannedConfig, plan_folder
+    from .planned import PlannedConfig
     from .views import VIEWS_FILE
 
     weights = args.weights

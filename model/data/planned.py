@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -193,37 +192,3 @@ def load_planned(folder: str | Path) -> dict[str, np.ndarray] | None:
         return None
     with np.load(path) as z:
         return {k: z[k] for k in z.files if k not in ("stamp", "seconds")}
-
-
-def plan_folder(folder: str | Path, weights: str | Path, config: PlannedConfig,
-                threads: int = 1) -> dict:
-    """One unit of ``igsf-data planned``: plan, verify and save one object folder unless
-    its rows are fresh; a summary row."""
-    import torch
-
-    from ..weights import sha256_of
-
-    torch.set_num_threads(threads)
-    folder = Path(folder)
-    sha = sha256_of(weights)
-    if planned_is_fresh(folder, sha, config):
-        return {"object": folder.name, "skipped": True}
-    planner = _planner(weights, sha)
-    t0 = time.perf_counter()
-    rows = plan_object(folder, planner, config=config)
-    seconds = time.perf_counter() - t0
-    save_planned(folder, rows, sha, config, seconds)
-    return {"object": folder.name, "rows": int(len(rows["label"])),
-            "stable": int(rows["label"].sum()), "planned_s": round(seconds, 3)}
-
-
-_PLANNERS: dict = {}
-
-
-def _planner(weights, sha):
-    from ..planner import Planner
-
-    if sha not in _PLANNERS:
-        _PLANNERS.clear()
-        _PLANNERS[sha] = Planner.from_weights(weights)
-    return _PLANNERS[sha]

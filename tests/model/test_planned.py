@@ -18,7 +18,6 @@ from model.data.planned import (
     PlannedConfig,
     harness_placement,
     load_planned,
-    plan_folder,
     plan_object,
     planned_is_fresh,
     save_planned,
@@ -99,6 +98,8 @@ def test_rows_are_deterministic_and_a_rerun_skips_fresh_objects(planned_data):
     for k, v in rows.items():
         np.testing.assert_array_equal(v, again[k], err_msg=k)
     cfg = PlannedConfig(views=2, grasps=8)
+    from model.data.cli import plan_folder
+
     assert plan_folder(folder, weights, cfg) == {"object": folder.name, "skipped": True}
     from model.weights import sha256_of
 
