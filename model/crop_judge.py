@@ -154,10 +154,9 @@ def training_set(folders: Sequence[str | Path], *, num_points: int = 1024,
     ``num_points`` as the planner downsamples a cloud. Returns ``crops``, ``glob``,
     ``label`` (1 = held and lifted level), ``object`` (index into ``folders``) and
     ``planned`` (the row is a planner row)."""
-    from scipy.spatial import cKDTree
     from tqdm import tqdm
 
-    from .data.acronym import read_acronym_h5
+    from .data.dataset import labelled_grasps, seen_by_view
     from .data.planned import load_planned
     from .data.views import VIEWS_FILE
     from .pipeline.preprocess import downsample
@@ -178,7 +177,8 @@ def training_set(folders: Sequence[str | Path], *, num_points: int = 1024,
         rows = load_planned(folder)
         if rows is None or len(rows["label"]) == 0:
             continue
-        gs = read_acronym_h5(folder / "grasps.h5") if (folder / "grasps.h5").is_file() else None
+        labelled = (labelled_grasps(folder) if (folder / "grasps.h5").is_file()
+                    and candidates > 0 else None)
         with np.load(folder / VIEWS_FILE) as z:
             points, offsets = z["points"], z["offsets"]
         for v in np.unique(rows["view"]):
@@ -188,22 +188,18 @@ def training_set(folders: Sequence[str | Path], *, num_points: int = 1024,
             poses = np.tile(np.eye(4), (int(m.sum()), 1, 1))
             poses[:, :3, :3], poses[:, :3, 3] = rows["rot"][m], rows["centre"][m]
             add(k, *crop_inputs(p, poses, rows["width"][m]), rows["label"][m], True)
-            if gs is None or candidates <= 0 or gs.contacts is None:
+            if labelled is None:
                 continue
-            contact = np.asarray(gs.contacts, np.float64)
-            ok = np.isfinite(contact).all(-1)
-            d, _ = cKDTree(p).query(np.where(ok[..., None], contact, 1e6).reshape(-1, 3),
-                                    k=1, distance_upper_bound=0.01)
-            seen = np.nonzero(np.isfinite(d).reshape(-1, 2).any(1))[0]
-            lab = np.asarray(gs.success, bool)
+            seen = np.nonzero(seen_by_view(labelled["all_contact"], p))[0]
+            lab = labelled["all_label"]
             pick = np.concatenate([rng.permutation(seen[lab[seen]])[:candidates],
                                    rng.permutation(seen[~lab[seen]])[:candidates]])
             if len(pick) == 0:
                 continue
-            w = (np.asarray(gs.widths, np.float64)[pick] if gs.widths is not None
-                 else np.full(len(pick), 0.08))
-            add(k, *crop_inputs(p, gs.centres[pick], np.nan_to_num(w, nan=0.08)),
-                lab[pick], False)
+            poses = np.tile(np.eye(4), (len(pick), 1, 1))
+            poses[:, :3, :3] = labelled["all_rot"][pick]
+            poses[:, :3, 3] = labelled["all_centre"][pick]
+            add(k, *crop_inputs(p, poses, labelled["all_width"][pick]), lab[pick], False)
     if not out["label"]:
         raise ValueError("no planner rows (planned.npz) under the given folders: run "
                          "igsf-data planned first")
@@ -256,16 +252,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=0)
     a = p.parse_args(argv)
-    from .data.mesh import is_object_folder
-
-    def object_folders(roots):
-        out = []
-        for r in map(Path, roots):
-            out += [r] if is_object_folder(r) else sorted(
-                q for q in (r.iterdir() if r.is_dir() else []) if is_object_folder(q))
-        if not out:
-            raise ValueError(f"no object folders under {' '.join(map(str, roots))}")
-        return out
+    from .data.dataset import object_folders
 
     if a.epochs < 1:
         print("crop_judge: --epochs must be >= 1", file=sys.stderr)

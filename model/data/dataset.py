@@ -203,7 +203,7 @@ def _stable_touched(folder: Path, n_stable: int) -> tuple[np.ndarray, bool]:
     return touched, True
 
 
-def _labelled_grasps(folder: Path) -> dict[str, np.ndarray]:
+def labelled_grasps(folder: Path) -> dict[str, np.ndarray]:
     """Every labelled grasp of an object folder, for the held judgement: ``all_rot (M, 3,
     3)``, ``all_centre (M, 3)``, ``all_width (M,)``, ``all_label (M,)`` bool, ``all_touched
     (M, 2)`` and ``all_contact (M, 2, 3)`` (NaN for a finger that touched nothing)."""
@@ -220,6 +220,15 @@ def _labelled_grasps(folder: Path) -> dict[str, np.ndarray]:
             "all_width": np.where(np.isfinite(width), width, MAX_OPENING),
             "all_label": np.asarray(gs.success, bool), "all_touched": touched,
             "all_contact": contact}
+
+
+def seen_by_view(contacts: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``(M,)`` bool: the grasps with a finger contact (``contacts (M, 2, 3)``, NaN for
+    none) within ``HELD_VISIBLE_RADIUS`` of the view's ``points``: grasps the camera saw."""
+    ok = np.isfinite(contacts).all(-1)  # (M, 2)
+    dist, _ = cKDTree(points).query(np.where(ok[..., None], contacts, 1e6).reshape(-1, 3),
+                                    k=1, distance_upper_bound=HELD_VISIBLE_RADIUS)
+    return np.isfinite(dist).reshape(-1, 2).any(1)
 
 
 def _surface_samples(folder: Path, count: int) -> np.ndarray:
@@ -577,7 +586,7 @@ class GraspViewDataset(Dataset):
             data["touched"], data["touched_known"] = _stable_touched(folder,
                                                                      len(data["centre"]))
             if self.held_grasps:
-                data.update(_labelled_grasps(folder))
+                data.update(labelled_grasps(folder))
             if self.held_colliding:
                 data["surface"] = _surface_samples(folder, COLLIDING_SURFACE_SAMPLES)
             if self.held_planned:
@@ -717,11 +726,7 @@ class GraspViewDataset(Dataset):
                              e: int) -> dict[str, np.ndarray]:
         """``e`` rows of labelled grasps whose contacts this view saw and colliding poses
         (class docstring), item frame."""
-        contact = d["all_contact"]
-        ok = np.isfinite(contact).all(-1)  # (M, 2)
-        dist, _ = cKDTree(p).query(np.where(ok[..., None], contact, 1e6).reshape(-1, 3),
-                                   k=1, distance_upper_bound=HELD_VISIBLE_RADIUS)
-        seen = np.isfinite(dist).reshape(-1, 2).any(1)
+        seen = seen_by_view(d["all_contact"], p)
         label = d["all_label"]
         crash_rot, crash_centre = _colliding_poses(d, p, seen,
                                                    min(self.held_colliding, e - e // 2), rng)

@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .regions import NO_REGION
 
@@ -62,11 +63,6 @@ class PlannedConfig:
             raise ValueError("PlannedConfig.tasks must name at least one task")
 
 
-def _rz(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def harness_placement(camera_T: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Object-to-world ``(4, 4)``: the object on the harness's table, turned about ``z``
     so that the view's camera looks at it from within the harness's azimuth range."""
@@ -76,7 +72,7 @@ def harness_placement(camera_T: np.ndarray, rng: np.random.Generator) -> np.ndar
     eye = np.asarray(camera_T, np.float64)[:3, 3]
     have = np.arctan2(eye[1], eye[0])
     T = np.eye(4)
-    T[:3, :3] = _rz(want - have)
+    T[:3, :3] = Rotation.from_euler("z", want - have).as_matrix()
     T[:3, 3] = o
     return T
 

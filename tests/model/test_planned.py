@@ -58,6 +58,17 @@ def test_the_placement_stands_the_object_on_the_harness_table_facing_its_camera(
     np.testing.assert_array_equal(a, harness_placement(np.eye(4), np.random.default_rng(3)))
 
 
+def test_the_placement_constants_are_the_harness_own():
+    """The model package may not import the harness: its copy of where the harness
+    stands objects and looks at them must stay equal to the harness's defaults."""
+    from sim_harness.scene import ROBOT_BASE, TABLE_TOP, SceneConfig
+
+    sc = SceneConfig()
+    assert (HARNESS_X, HARNESS_Y) == (tuple(sc.object_x), tuple(sc.object_y))
+    assert HARNESS_TABLE_Z == TABLE_TOP and tuple(ROBOT_BASE[:2]) == (0.0, 0.0)
+    assert tuple(sc.camera.azimuth_deg) == (-HARNESS_AZIMUTH_DEG, HARNESS_AZIMUTH_DEG)
+
+
 def test_rows_lie_on_the_object_in_its_frame_and_are_judged_by_the_label_physics(planned_data):
     from model.data.mesh import LabelledObject
     from model.data.regions import NO_REGION, REGIONS
