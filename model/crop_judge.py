@@ -26,6 +26,7 @@ holds fewer); no randomness at inference.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -35,8 +36,9 @@ import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["BOX_HI", "BOX_LO", "CROP_POINTS", "CROP_POOL", "CropJudge", "crop_inputs",
-           "load_crop_judge", "training_set", "train_crop_judge"]
+__all__ = ["BOX_HI", "BOX_LO", "CROP_POINTS", "CROP_POOL", "HEADS", "CropJudge",
+           "crop_inputs", "load_crop_judge", "training_set", "train_crop_judge",
+           "view_task_maps"]
 
 #: The box around the open hand, grasp frame (m): the jaws' span across ``x`` (the
 #: Panda opens 8 cm), the pads' width and a margin across ``y``, from behind the pads
@@ -54,20 +56,24 @@ _POINT_SCALE = 20.0  # metres -> about unit inputs over the box
 
 
 def crop_inputs(points: np.ndarray, poses: np.ndarray, widths: np.ndarray,
-                up: Sequence[float] = (0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
+                up: Sequence[float] = (0.0, 0.0, 1.0), values: Optional[np.ndarray] = None
+                ) -> tuple[np.ndarray, np.ndarray]:
     """The judgement's inputs for grasps ``poses (M, 4, 4)`` (grasp-centre transforms in
     the frame of ``points (P, 3)``, whose gravity-up is ``up``) with openings ``widths
-    (M,)``: crops ``(M, CROP_POINTS, 3)`` and per-grasp inputs ``(M, GLOBAL_DIM)``, float32.
-    A box with no point gives zeros."""
+    (M,)``: crops ``(M, CROP_POINTS, 3 + F)`` (each point in the grasp frame, then its
+    ``values (P, F)`` when given, e.g. the task's affordance ``A_T``) and per-grasp inputs
+    ``(M, GLOBAL_DIM)``, float32. A box with no point gives zeros."""
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     poses = np.asarray(poses, np.float64).reshape(-1, 4, 4)
+    vals = None if values is None else np.asarray(values, np.float32).reshape(len(pts), -1)
     m = len(poses)
-    crops = np.zeros((m, CROP_POINTS, 3), np.float32)
+    crops = np.zeros((m, CROP_POINTS, 3 + (0 if vals is None else vals.shape[1])),
+                     np.float32)
     glob = np.zeros((m, GLOBAL_DIM), np.float32)
     if m == 0:
         return crops, glob
     rot, t = poses[:, :3, :3], poses[:, :3, 3]
-    local = np.einsum("pj,mjk->mpk", pts, rot) - np.einsum("mj,mjk->mk", t, rot)[:, None]
+    local = (pts[None] - t[:, None]) @ rot  # (M, P, 3): every point in each grasp's frame
     inside = np.all((local > np.asarray(BOX_LO)) & (local < np.asarray(BOX_HI)), axis=-1)
     centroid = pts.mean(0) if len(pts) else np.zeros(3)
     u = np.asarray(up, np.float64)
@@ -79,7 +85,9 @@ def crop_inputs(points: np.ndarray, poses: np.ndarray, widths: np.ndarray,
         elif len(idx):
             idx = np.resize(idx, CROP_POINTS)
         if len(idx):
-            crops[i] = local[i, idx]
+            crops[i, :, :3] = local[i, idx]
+            if vals is not None:
+                crops[i, :, 3:] = vals[idx]
     glob[:, :3] = np.einsum("j,mjk->mk", u, rot)
     glob[:, 3:6] = np.einsum("mj,mjk->mk", centroid[None] - t, rot)
     glob[:, 6] = np.asarray(widths, np.float64).reshape(-1) / 0.08
@@ -87,33 +95,60 @@ def crop_inputs(points: np.ndarray, poses: np.ndarray, widths: np.ndarray,
     return crops, glob
 
 
+#: The outputs of a task-aware judgement, in order.
+HEADS = ("level", "task")
+
+
 class CropJudge(nn.Module):
     """Logit that a grasp holds the object and lifts it level, from
-    :func:`crop_inputs`: ``crops (B, K, 3)``, ``glob (B, GLOBAL_DIM)`` -> ``(B,)``."""
+    :func:`crop_inputs`: ``crops (B, K, 3)``, ``glob (B, GLOBAL_DIM)`` -> ``(B,)``.
 
-    def __init__(self, width: int = 256):
+    ``task_aware``: every crop point also carries the task's affordance ``A_T`` (crops
+    ``(B, K, 4)``), and the judgement has two outputs ``(B, 2)`` in :data:`HEADS` order:
+    held and lifted level, and held, lifted level *and* both fingers on the task's
+    target regions."""
+
+    def __init__(self, width: int = 256, task_aware: bool = False):
         super().__init__()
         self.width = int(width)
-        self.point_mlp = nn.Sequential(nn.Linear(3, 64), nn.ReLU(), nn.Linear(64, 128),
-                                       nn.ReLU(), nn.Linear(128, self.width))
+        self.task_aware = bool(task_aware)
+        self.point_mlp = nn.Sequential(nn.Linear(4 if task_aware else 3, 64), nn.ReLU(),
+                                       nn.Linear(64, 128), nn.ReLU(),
+                                       nn.Linear(128, self.width))
         self.head = nn.Sequential(nn.Linear(self.width + GLOBAL_DIM, 128), nn.ReLU(),
-                                  nn.Linear(128, 64), nn.ReLU(), nn.Linear(64, 1))
+                                  nn.Linear(128, 64), nn.ReLU(),
+                                  nn.Linear(64, len(HEADS) if task_aware else 1))
 
     def forward(self, crops: torch.Tensor, glob: torch.Tensor) -> torch.Tensor:
-        f = self.point_mlp(crops * _POINT_SCALE).amax(1)
-        return self.head(torch.cat([f, glob], -1)).squeeze(-1)
+        x = crops[..., :3] * _POINT_SCALE
+        if self.task_aware:
+            x = torch.cat([x, crops[..., 3:4]], -1)
+        out = self.head(torch.cat([self.point_mlp(x).amax(1), glob], -1))
+        return out if self.task_aware else out.squeeze(-1)
 
     @torch.no_grad()
     def probability(self, points: np.ndarray, poses: np.ndarray, widths: np.ndarray,
-                    up: Sequence[float] = (0.0, 0.0, 1.0)) -> np.ndarray:
-        """``C(G)`` in [0, 1] for each grasp, ``(M,)`` float64."""
-        crops, glob = crop_inputs(points, poses, widths, up)
+                    up: Sequence[float] = (0.0, 0.0, 1.0),
+                    task_map: Optional[np.ndarray] = None, head: str = "task") -> np.ndarray:
+        """``C(G)`` in [0, 1] for each grasp, ``(M,)`` float64. A task-aware judgement
+        reads ``task_map (P,)`` (``A_T`` of each point; None: 1 everywhere, every point a
+        target) and answers its ``head`` (:data:`HEADS`); the others ignore both."""
+        if head not in HEADS:
+            raise ValueError(f"head must be one of {', '.join(HEADS)}, got {head!r}")
+        values = None
+        if self.task_aware:
+            n = len(np.asarray(points).reshape(-1, 3))
+            values = (np.ones(n, np.float32) if task_map is None
+                      else np.asarray(task_map, np.float32).reshape(n))
+        crops, glob = crop_inputs(points, poses, widths, up, values=values)
         if len(crops) == 0:
             return np.zeros(0)
         was = self.training
         self.eval()
         out = torch.sigmoid(self(torch.from_numpy(crops), torch.from_numpy(glob)))
         self.train(was)
+        if self.task_aware:
+            out = out[:, HEADS.index(head)]
         return out.numpy().astype(np.float64)
 
 
@@ -129,7 +164,8 @@ def load_crop_judge(path: str | Path) -> CropJudge:
     card = read_card(path)
     if card.get("sha256") != sha256_of(path):
         raise ValueError(f"crop judge weights {path}: sha256 differs from its card's")
-    net = CropJudge(width=int(card.get("width", 256)))
+    net = CropJudge(width=int(card.get("width", 256)),
+                    task_aware=bool(card.get("task_aware", False)))
     net.load_state_dict(load_file(str(path)))
     return net.eval()
 
@@ -142,34 +178,96 @@ def save_crop_judge(net: CropJudge, path: str | Path, card: dict) -> dict:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(path))
-    return write_card(path, {"name": path.stem, "version": "1", "width": net.width, **card})
+    return write_card(path, {"name": path.stem, "version": "2" if net.task_aware else "1",
+                              "width": net.width, "task_aware": net.task_aware, **card})
+
+
+def view_task_maps(planner, points: np.ndarray, tasks: Sequence[str]
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """What ``planner`` makes of a z-up cloud ``points (P, 3)``: its downsampled points
+    ``(N, 3)``, back in the cloud's frame, and the task affordance ``A_T`` of each of
+    them for every one of ``tasks``, ``(len(tasks), N)`` (the planner's own frame,
+    preprocessing, network and ontology)."""
+    from .pipeline.candidates import task_map
+    from .pipeline.frame import scene_frame
+    from .pipeline.network import run_network
+    from .pipeline.preprocess import prepare
+    from .plan_types import PlanItem
+
+    frame = scene_frame(PlanItem(points=np.asarray(points, np.float32), task=tasks[0]),
+                        face_origin=planner.face_origin)
+    prep = prepare(frame.points, planner.num_points)
+    with torch.no_grad():
+        net = run_network(planner.net, [prep], device=planner.device,
+                          num_queries=planner.num_queries)[0]
+    pts = prep.points.astype(np.float64) + prep.centroid
+    if frame.rotation is not None:  # gravity frame -> the cloud's (R^T g, row-wise)
+        pts = pts @ frame.rotation
+    if net.region_probs is None:
+        return pts, np.ones((len(tasks), len(pts)), np.float32)
+    return pts, np.stack([task_map(planner.ontology, net.region_probs, t) for t in tasks])
+
+
+class _AlignedOf:
+    """Touched regions ``(M, 2)`` -> ``(M, T)``: both fingers on one of task ``t``'s
+    target regions (``targets[t]``, region indices; none: never)."""
+
+    def __init__(self, targets: Sequence[Sequence[int]]):
+        self.targets = [np.asarray(t, np.int64) for t in targets]
+
+    def __call__(self, touched: np.ndarray) -> np.ndarray:
+        touched = np.asarray(touched, np.int64).reshape(-1, 2)
+        return np.stack([np.isin(touched, t).all(1) if len(t) else
+                         np.zeros(len(touched), bool) for t in self.targets], 1)
+
+
+def _placed_crops(points, place, values, rot, centre, width):
+    """:func:`crop_inputs` of grasps given in the object's frame (``rot``, ``centre``) on
+    ``points`` that lie in the frame ``place`` puts the object in."""
+    poses = np.tile(np.eye(4), (len(rot), 1, 1))
+    poses[:, :3, :3], poses[:, :3, 3] = rot, centre
+    return crop_inputs(points, place[None] @ poses, width, values=values)
 
 
 def training_set(folders: Sequence[str | Path], *, num_points: int = 1024,
-                 candidates: int = 16, seed: int = 0, progress: bool = True
-                 ) -> dict[str, np.ndarray]:
+                 candidates: int = 16, seed: int = 0, progress: bool = True,
+                 planner=None) -> dict[str, np.ndarray]:
     """Crops of every planner row (``planned.npz``) of ``folders`` and of up to
     ``candidates`` stable and as many failed labelled grasps each planned view saw (a
     finger contact within 1 cm of its points), on the view downsampled to
     ``num_points`` as the planner downsamples a cloud. Returns ``crops``, ``glob``,
     ``label`` (1 = held and lifted level), ``object`` (index into ``folders``) and
-    ``planned`` (the row is a planner row)."""
+    ``planned`` (the row is a planner row).
+
+    With a ``planner`` the set is task-aware: each view is placed on the harness's table
+    (:func:`~model.data.planned.harness_placement`) and ``planner`` downsamples it and
+    predicts ``A_T`` for each of its ontology's tasks; crops are ``(M, K, 3 + T)`` (the
+    points, then their ``A_T`` for every task), ``aligned (M, T)`` says whether both
+    fingers touched target regions of that task (the ontology's targets on the object's
+    regions, as the harness counts), ``tasks`` names them, and for each task up to
+    ``candidates // 4`` more seen grasps that are held level on its targets join."""
     from tqdm import tqdm
 
     from .data.dataset import labelled_grasps, seen_by_view
-    from .data.planned import load_planned
+    from .data.mesh import LabelledObject
+    from .data.planned import harness_placement, load_planned
+    from .data.regions import REGIONS
     from .data.views import VIEWS_FILE
     from .pipeline.preprocess import downsample
 
     rng = np.random.default_rng(seed)
-    out: dict[str, list] = {k: [] for k in ("crops", "glob", "label", "object", "planned")}
+    tasks = tuple(planner.ontology.tasks) if planner is not None else ()
+    keys = ("crops", "glob", "label", "object", "planned") + (("aligned",) if tasks else ())
+    out: dict[str, list] = {k: [] for k in keys}
 
-    def add(k, crops, glob, label, planned):
+    def add(k, crops, glob, label, planned, aligned=None):
         out["crops"].append(crops)
         out["glob"].append(glob)
         out["label"].append(np.asarray(label, bool))
         out["object"].append(np.full(len(label), k))
         out["planned"].append(np.full(len(label), planned))
+        if tasks:
+            out["aligned"].append(np.asarray(aligned, bool).reshape(len(label), len(tasks)))
 
     for k, folder in enumerate(tqdm(list(folders), desc="crops", unit="obj",
                                     disable=not progress)):
@@ -180,47 +278,82 @@ def training_set(folders: Sequence[str | Path], *, num_points: int = 1024,
         labelled = (labelled_grasps(folder) if (folder / "grasps.h5").is_file()
                     and candidates > 0 else None)
         with np.load(folder / VIEWS_FILE) as z:
-            points, offsets = z["points"], z["offsets"]
+            points, offsets, cams = z["points"], z["offsets"], z["camera_T"]
+        aligned_of = None
+        if tasks:
+            obj_seed = int(json.loads((folder / "object.json").read_text())["seed"])
+            place_rng = np.random.default_rng([obj_seed, 11])
+            present = LabelledObject.load(folder).regions
+            aligned_of = _AlignedOf([[REGIONS.index(r) for r in
+                                     planner.ontology.select_targets(t, present)]
+                                    for t in tasks])
         for v in np.unique(rows["view"]):
-            p = downsample(np.asarray(points[offsets[v]:offsets[v + 1]], np.float32),
-                           num_points).astype(np.float64)
+            view = np.asarray(points[offsets[v]:offsets[v + 1]], np.float32)
+            place, values = np.eye(4), None
+            if tasks:
+                place = harness_placement(cams[v], place_rng)
+                p, maps = view_task_maps(planner, view.astype(np.float64) @ place[:3, :3].T
+                                         + place[:3, 3], tasks)
+                values = maps.T
+            else:
+                p = downsample(view, num_points).astype(np.float64)
             m = rows["view"] == v
-            poses = np.tile(np.eye(4), (int(m.sum()), 1, 1))
-            poses[:, :3, :3], poses[:, :3, 3] = rows["rot"][m], rows["centre"][m]
-            add(k, *crop_inputs(p, poses, rows["width"][m]), rows["label"][m], True)
+            add(k, *_placed_crops(p, place, values, rows["rot"][m], rows["centre"][m],
+                                  rows["width"][m]),
+                rows["label"][m], True,
+                None if aligned_of is None else
+                aligned_of(rows["touched"][m]) & rows["label"][m, None])
             if labelled is None:
                 continue
-            seen = np.nonzero(seen_by_view(labelled["all_contact"], p))[0]
+            # which grasps the view saw, in the object's frame
+            p_obj = (p - place[:3, 3]) @ place[:3, :3]
+            seen = np.nonzero(seen_by_view(labelled["all_contact"], p_obj))[0]
             lab = labelled["all_label"]
-            pick = np.concatenate([rng.permutation(seen[lab[seen]])[:candidates],
-                                   rng.permutation(seen[~lab[seen]])[:candidates]])
+            parts = [rng.permutation(seen[lab[seen]])[:candidates],
+                     rng.permutation(seen[~lab[seen]])[:candidates]]
+            if aligned_of is not None:
+                on = aligned_of(labelled["all_touched"][seen]) & lab[seen, None]
+                parts += [rng.permutation(seen[on[:, j]])[:candidates // 4]
+                          for j in range(len(tasks))]
+            pick = np.concatenate(parts).astype(np.int64)
+            if aligned_of is not None:  # a grasp both held level and aligned comes once
+                pick = pick[np.sort(np.unique(pick, return_index=True)[1])]
             if len(pick) == 0:
                 continue
-            poses = np.tile(np.eye(4), (len(pick), 1, 1))
-            poses[:, :3, :3] = labelled["all_rot"][pick]
-            poses[:, :3, 3] = labelled["all_centre"][pick]
-            add(k, *crop_inputs(p, poses, labelled["all_width"][pick]), lab[pick], False)
+            add(k, *_placed_crops(p, place, values, labelled["all_rot"][pick],
+                                  labelled["all_centre"][pick], labelled["all_width"][pick]),
+                lab[pick], False,
+                None if aligned_of is None else
+                aligned_of(labelled["all_touched"][pick]) & lab[pick, None])
     if not out["label"]:
         raise ValueError("no planner rows (planned.npz) under the given folders: run "
                          "igsf-data planned first")
-    return {k: np.concatenate(v) for k, v in out.items()}
+    data = {k: np.concatenate(v) for k, v in out.items()}
+    if tasks:
+        data["tasks"] = np.asarray(tasks)
+    return data
 
 
 def train_crop_judge(data: dict[str, np.ndarray], *, epochs: int = 8, batch_size: int = 256,
-                     lr: float = 1e-3, seed: int = 0, threads: int = 0,
+                     lr: float = 1e-3, seed: int = 0, threads: int = 0, width: int = 256,
                      progress: bool = True, log=None) -> CropJudge:
     """Binary cross-entropy of :class:`CropJudge` on ``data`` (:func:`training_set`),
-    Adam, 1 mm of jitter on the crops' points. Deterministic for a seed (CPU)."""
+    Adam, 1 mm of jitter on the crops' points. A task-aware set (it has ``aligned``)
+    trains a task-aware judgement: each row, each epoch, is seen for one of its tasks
+    drawn at random (that task's ``A_T`` on the points; both heads' labels).
+    Deterministic for a seed (CPU)."""
     from tqdm import tqdm
 
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(seed)
-    net = CropJudge()
+    aware = "aligned" in data
+    net = CropJudge(width=width, task_aware=aware)
     opt = torch.optim.Adam(net.parameters(), lr)
     x = torch.from_numpy(data["crops"])
     g = torch.from_numpy(data["glob"])
     y = torch.from_numpy(data["label"].astype(np.float32))
+    on = torch.from_numpy(data["aligned"].astype(np.float32)) if aware else None
     gen = torch.Generator().manual_seed(seed)
     for ep in range(epochs):
         perm = torch.randperm(len(y), generator=gen)
@@ -228,8 +361,17 @@ def train_crop_judge(data: dict[str, np.ndarray], *, epochs: int = 8, batch_size
         for i in tqdm(range(0, len(perm), batch_size), desc=f"epoch {ep + 1}/{epochs}",
                       disable=not progress):
             b = perm[i:i + batch_size]
-            xb = x[b] + 0.001 * torch.randn(x[b].shape, generator=gen)
-            loss = nn.functional.binary_cross_entropy_with_logits(net(xb, g[b]), y[b])
+            xb = x[b]
+            if aware:  # one task per row: its A_T beside the points, both labels
+                t = torch.randint(on.shape[1], (len(b),), generator=gen)
+                amap = xb[torch.arange(len(b)), :, 3 + t].unsqueeze(-1)
+                xb = torch.cat([xb[..., :3], amap], -1)
+                yb = torch.stack([y[b], on[b, t]], -1)
+            else:
+                yb = y[b]
+            jitter = torch.zeros_like(xb)
+            jitter[..., :3] = 0.001 * torch.randn(xb[..., :3].shape, generator=gen)
+            loss = nn.functional.binary_cross_entropy_with_logits(net(xb + jitter, g[b]), yb)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -249,30 +391,46 @@ def main(argv: Optional[list[str]] = None) -> int:
     t.add_argument("--epochs", type=int, default=8)
     t.add_argument("--candidates", type=int, default=16,
                    help="stable and failed labelled grasps per planned view")
+    t.add_argument("--task-aware", default=None, metavar="WEIGHTS", nargs="?",
+                   const="shipped",
+                   help="train the task-aware judgement: the planner of WEIGHTS (default: "
+                        "the shipped weights) predicts each view's task affordance")
+    t.add_argument("--width", type=int, default=256,
+                   help="features per point before the max pool")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=0)
     a = p.parse_args(argv)
     from .data.dataset import object_folders
 
-    if a.epochs < 1:
-        print("crop_judge: --epochs must be >= 1", file=sys.stderr)
+    if a.epochs < 1 or a.width < 1:
+        print("crop_judge: --epochs and --width must be >= 1", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     try:
         folders = object_folders(a.data)
-        data = training_set(folders, candidates=a.candidates, seed=a.seed)
+        planner = None
+        if a.task_aware is not None:
+            from .planner import Planner
+            from .weights import SHIPPED
+
+            planner = Planner.from_weights(SHIPPED if a.task_aware == "shipped"
+                                           else a.task_aware)
+        data = training_set(folders, candidates=a.candidates, seed=a.seed, planner=planner)
     except (ValueError, FileNotFoundError) as e:
         print(f"crop_judge: {e}", file=sys.stderr)
         return 2
     losses = []
     net = train_crop_judge(data, epochs=a.epochs, seed=a.seed, threads=a.threads,
-                           log=losses.append)
+                           width=a.width, log=losses.append)
     secs = time.perf_counter() - t0
     card = save_crop_judge(net, a.out, {
         "train_command": "python -m model.crop_judge " + " ".join(argv or sys.argv[1:]),
         "rows": int(len(data["label"])), "planner_rows": int(data["planned"].sum()),
         "objects": int(len(np.unique(data["object"]))),
         "held_share": round(float(data["label"].mean()), 4),
+        **({"tasks": [str(t) for t in data["tasks"]],
+            "aligned_share": [round(float(v), 4) for v in data["aligned"].mean(0)]}
+           if "aligned" in data else {}),
         "epochs": a.epochs, "losses": [round(r["loss"], 5) for r in losses],
         "seconds": round(secs, 1)})
     print(f"wrote {a.out} ({card['rows']} rows, {secs:.0f} s)")

@@ -30,7 +30,7 @@ from .baselines import BASELINES
 from .gripper import Gripper, PandaHand, build_gripper
 from .pipeline import NetworkOutput, Prepared, Recipe
 from .pipeline.candidates import judge_best, make_scene, network_candidates, within_opening
-from .crop_judge import CROP_POOL
+from .crop_judge import CROP_POOL, HEADS
 from .pipeline.feasibility import rerank_by_crop, select_feasible, select_unfiltered
 from .pipeline.network import run_network
 from .pipeline.frame import SceneFrame, scene_frame
@@ -94,6 +94,7 @@ class Planner:
                  face_origin: bool = False,
                  crop_judge=None,
                  crop_weight: float = 0.0,
+                 crop_head: str = "task",
                  grippers: Optional[dict] = None):
         from .ontology import Ontology
 
@@ -174,6 +175,11 @@ class Planner:
 
             crop_judge = load_crop_judge(crop_judge)
         self.crop_judge = crop_judge
+        if crop_head not in HEADS:
+            raise ValueError(f"crop_head (which output of a task-aware crop judgement "
+                             f"re-ranks) must be one of {', '.join(HEADS)}, got "
+                             f"{crop_head!r}")
+        self.crop_head = crop_head
         self.candidates_per_request = candidates_per_request
         self.hand = hand or PandaHand()
         if grippers is None:
@@ -407,6 +413,6 @@ class Planner:
                                     else item.num_grasps)
         if rerank:
             selection = rerank_by_crop(selection, scene, self.crop_judge, self.crop_weight,
-                                       item.num_grasps)
+                                       item.num_grasps, head=self.crop_head)
         # 7. response
         return to_output(selection, scene, item)

@@ -14,6 +14,8 @@ import json
 from pathlib import Path
 
 DEFAULT_DIR = Path(__file__).resolve().parent / "weights"
+#: The shipped default's weights.
+SHIPPED = DEFAULT_DIR / "igsf_compact.safetensors"
 
 
 class WeightsError(RuntimeError):

@@ -338,9 +338,9 @@ def cmd_planned(args) -> int:
     from .planned import PlannedConfig
     from .views import VIEWS_FILE
 
-    weights = args.weights
-    if weights is None:
-        weights = Path(__file__).resolve().parents[1] / "weights" / "igsf_compact.safetensors"
+    from ..weights import SHIPPED
+
+    weights = SHIPPED if args.weights is None else args.weights
     if not Path(weights).is_file():
         print(f"igsf-data planned: no weights file {weights}", file=sys.stderr)
         return 2

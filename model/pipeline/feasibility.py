@@ -49,14 +49,16 @@ def select_feasible(checked: Checked, num_grasps: int) -> Selection:
 
 
 def rerank_by_crop(sel: Selection, scene: Scene, judge, weight: float,
-                   num_grasps: int) -> Selection:
+                   num_grasps: int, head: str = "task") -> Selection:
     """The answers of ``sel`` re-ordered by ``score + weight·C(G)``, the crop judgement
-    (:mod:`model.crop_judge`) on the scene's points (gravity frame, ``+z`` up), cut to
-    ``num_grasps``; their scores become the re-ranked ones."""
+    (:mod:`model.crop_judge`) on the scene's points (gravity frame, ``+z`` up; a
+    task-aware judgement also reads the scene's ``A_T`` and answers its ``head``), cut
+    to ``num_grasps``; their scores become the re-ranked ones."""
     c, keep = sel.checked.candidates, sel.keep
     if len(keep) == 0:
         return sel
-    crop = judge.probability(scene.points, c.poses[keep], c.widths[keep])
+    crop = judge.probability(scene.points, c.poses[keep], c.widths[keep],
+                             task_map=scene.task_map, head=head)
     scores = np.array(c.scores, dtype=np.float64, copy=True)
     scores[keep] = scores[keep] + weight * crop
     order = np.argsort(-scores[keep], kind="stable")

@@ -350,3 +350,106 @@ def test_the_planner_reranks_its_answers_by_the_crop_judgement(planned_data, cro
     assert key(out) == key(plain)
     sent = np.asarray(planner.plan(cloud, "grasp", num_grasps=3).poses)
     np.testing.assert_allclose(sent, out.poses[:3], atol=1e-9)
+
+
+# ------------------------------------------------------ the task-aware crop judgement
+def test_crop_points_carry_the_values_of_the_cloud_points_they_are():
+    from model.crop_judge import crop_inputs
+
+    rng = np.random.default_rng(4)
+    pts = rng.normal(size=(500, 3)) * 0.03
+    values = rng.random((500, 2)).astype(np.float32)
+    poses = np.tile(np.eye(4), (3, 1, 1))
+    poses[:, :3, 3] = rng.normal(size=(3, 3)) * 0.01
+    plain, glob = crop_inputs(pts, poses, np.full(3, 0.05))
+    crops, glob2 = crop_inputs(pts, poses, np.full(3, 0.05), values=values)
+    assert crops.shape == plain.shape[:2] + (5,)
+    np.testing.assert_array_equal(crops[..., :3], plain)
+    np.testing.assert_array_equal(glob2, glob)
+    for i in range(3):  # each crop point's values are those of the cloud point it is
+        d = np.linalg.norm((pts - poses[i, :3, 3])[None] - crops[i, :, None, :3], axis=-1)
+        np.testing.assert_array_equal(crops[i, :, 3:], values[d.argmin(1)])
+
+
+@pytest.fixture(scope="module")
+def task_crop(planned_data, tmp_path_factory):
+    """A task-aware judgement trained on the planner rows by the CLI, and its set."""
+    from model.crop_judge import main, training_set
+    from model.planner import Planner
+
+    root, weights = planned_data
+    out = tmp_path_factory.mktemp("crop_task") / "judge.safetensors"
+    assert main(["train", "--data", str(root), "--out", str(out), "--epochs", "40",
+                 "--threads", "1", "--width", "32", "--task-aware", str(weights)]) == 0
+    data = training_set(sorted(root.iterdir()), planner=Planner.from_weights(weights),
+                        progress=False)
+    return out, data
+
+
+def test_the_task_aware_set_labels_every_task_as_the_harness_counts(planned_data, task_crop):
+    from model.crop_judge import BOX_HI, BOX_LO
+    from model.data.regions import NO_REGION
+
+    _, data = task_crop
+    tasks = list(data["tasks"])
+    assert tasks == ["pour", "handover", "drink", "lift", "grasp"]
+    m = len(data["label"])
+    assert data["crops"].shape == (m, 256, 3 + len(tasks)) and data["aligned"].shape == (m, 5)
+    assert not (data["aligned"] & ~data["label"][:, None]).any()  # aligned ones are held
+    xyz, amap = data["crops"][..., :3], data["crops"][..., 3:]
+    occupied = np.abs(xyz).sum(-1) > 0
+    assert (xyz[occupied] > np.array(BOX_LO) - 1e-5).all()
+    assert (xyz[occupied] < np.array(BOX_HI) + 1e-5).all()
+    assert (amap >= 0).all() and (amap <= 1 + 1e-5).all() and amap[occupied].std() > 0
+    # "grasp" counts every region: held level with both fingers on the object
+    root, _ = planned_data
+    rows = [load_planned(f) for f in sorted(root.iterdir()) if (f / PLANNED_FILE).is_file()]
+    order = [np.argsort(r["view"], kind="stable") for r in rows]  # the set goes view by view
+    touched = np.concatenate([r["touched"][o] for r, o in zip(rows, order, strict=True)])
+    label = np.concatenate([r["label"][o] for r, o in zip(rows, order, strict=True)])
+    planner_rows = data["planned"]
+    np.testing.assert_array_equal(data["aligned"][planner_rows, 4],
+                                  label & (touched != NO_REGION).all(1))
+    assert data["aligned"][:, :4].any() and not data["aligned"][:, :4].all()
+
+
+def test_a_task_aware_judgement_reads_the_task_map_and_ranks_with_its_head(planned_data,
+                                                                           task_crop):
+    import json
+
+    from model.crop_judge import load_crop_judge
+    from model.planner import Planner
+
+    path, data = task_crop
+    card = json.loads(path.with_suffix(".json").read_text())
+    assert card["task_aware"] and card["version"] == "2" and card["width"] == 32
+    assert card["tasks"][1] == "handover" and len(card["aligned_share"]) == 5
+    assert card["losses"][-1] < card["losses"][0]
+    net = load_crop_judge(path)
+    assert net.task_aware and net.width == 32
+    rng = np.random.default_rng(2)
+    pts = rng.normal(size=(400, 3)) * 0.03
+    poses = np.tile(np.eye(4), (5, 1, 1))
+    poses[:, :3, 3] = rng.normal(size=(5, 3)) * 0.01
+    w = np.full(5, 0.05)
+    ones = net.probability(pts, poses, w, task_map=np.ones(400))
+    np.testing.assert_allclose(net.probability(pts, poses, w), ones)  # None: all targets
+    zeros = net.probability(pts, poses, w, task_map=np.zeros(400))
+    level = net.probability(pts, poses, w, task_map=np.zeros(400), head="level")
+    assert ones.shape == zeros.shape == level.shape == (5,)
+    assert not np.allclose(ones, zeros) and not np.allclose(level, zeros)
+    with pytest.raises(ValueError, match="head"):
+        net.probability(pts, poses, w, head="stable")
+    root, weights = planned_data
+    with pytest.raises(ValueError, match="crop_head"):
+        Planner.from_weights(weights, crop_judge=net, crop_weight=1.0, crop_head="both")
+    folder = sorted(p for p in root.iterdir() if (p / PLANNED_FILE).is_file())[0]
+    with np.load(folder / "views.npz") as z:
+        cloud = z["points"][z["offsets"][0]:z["offsets"][1]].astype(np.float32)
+    cloud = cloud + np.float32([0.55, 0.0, 0.4])
+    plain = Planner.from_weights(weights, crop_weight=0.0).plan(cloud, "drink", num_grasps=10)
+    key = lambda o: sorted(map(tuple, np.round(o.poses, 5)))  # noqa: E731
+    for head in ("task", "level"):
+        out = Planner.from_weights(weights, crop_judge=net, crop_weight=50.0,
+                                   crop_head=head).plan(cloud, "drink", num_grasps=10)
+        assert key(out) == key(plain) and (np.diff(out.scores) <= 1e-9).all()
