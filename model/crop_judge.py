@@ -45,7 +45,7 @@ __all__ = ["BOX_HI", "BOX_LO", "CROP_POINTS", "CROP_POOL", "HEADS", "CropJudge",
 #: toward the palm to beyond the fingertips along ``z``.
 BOX_LO = (-0.06, -0.04, -0.05)
 BOX_HI = (0.06, 0.04, 0.07)
-#: Points per crop.
+#: Points per crop (a judgement's default; its card records its own).
 CROP_POINTS = 256
 #: Per-crop inputs besides the points: gravity's ``up`` (3) and the cloud's centroid (3)
 #: in the grasp frame, the opening over 8 cm, log(1 + points in the box) / 7.
@@ -56,18 +56,18 @@ _POINT_SCALE = 20.0  # metres -> about unit inputs over the box
 
 
 def crop_inputs(points: np.ndarray, poses: np.ndarray, widths: np.ndarray,
-                up: Sequence[float] = (0.0, 0.0, 1.0), values: Optional[np.ndarray] = None
-                ) -> tuple[np.ndarray, np.ndarray]:
+                up: Sequence[float] = (0.0, 0.0, 1.0), values: Optional[np.ndarray] = None,
+                num: int = CROP_POINTS) -> tuple[np.ndarray, np.ndarray]:
     """The judgement's inputs for grasps ``poses (M, 4, 4)`` (grasp-centre transforms in
     the frame of ``points (P, 3)``, whose gravity-up is ``up``) with openings ``widths
-    (M,)``: crops ``(M, CROP_POINTS, 3 + F)`` (each point in the grasp frame, then its
+    (M,)``: crops ``(M, num, 3 + F)`` (each point in the grasp frame, then its
     ``values (P, F)`` when given, e.g. the task's affordance ``A_T``) and per-grasp inputs
     ``(M, GLOBAL_DIM)``, float32. A box with no point gives zeros."""
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     poses = np.asarray(poses, np.float64).reshape(-1, 4, 4)
     vals = None if values is None else np.asarray(values, np.float32).reshape(len(pts), -1)
     m = len(poses)
-    crops = np.zeros((m, CROP_POINTS, 3 + (0 if vals is None else vals.shape[1])),
+    crops = np.zeros((m, num, 3 + (0 if vals is None else vals.shape[1])),
                      np.float32)
     glob = np.zeros((m, GLOBAL_DIM), np.float32)
     if m == 0:
@@ -80,10 +80,10 @@ def crop_inputs(points: np.ndarray, poses: np.ndarray, widths: np.ndarray,
     u = u / max(np.linalg.norm(u), 1e-12)
     for i in range(m):
         idx = np.nonzero(inside[i])[0]
-        if len(idx) >= CROP_POINTS:
-            idx = idx[np.linspace(0, len(idx) - 1, CROP_POINTS).round().astype(int)]
+        if len(idx) >= num:
+            idx = idx[np.linspace(0, len(idx) - 1, num).round().astype(int)]
         elif len(idx):
-            idx = np.resize(idx, CROP_POINTS)
+            idx = np.resize(idx, num)
         if len(idx):
             crops[i, :, :3] = local[i, idx]
             if vals is not None:
@@ -108,9 +108,11 @@ class CropJudge(nn.Module):
     held and lifted level, and held, lifted level *and* both fingers on the task's
     target regions."""
 
-    def __init__(self, width: int = 256, task_aware: bool = False):
+    def __init__(self, width: int = 256, task_aware: bool = False,
+                 points: int = CROP_POINTS):
         super().__init__()
         self.width = int(width)
+        self.points = int(points)  # per crop, in :meth:`probability`
         self.task_aware = bool(task_aware)
         self.point_mlp = nn.Sequential(nn.Linear(4 if task_aware else 3, 64), nn.ReLU(),
                                        nn.Linear(64, 128), nn.ReLU(),
@@ -140,7 +142,7 @@ class CropJudge(nn.Module):
             n = len(np.asarray(points).reshape(-1, 3))
             values = (np.ones(n, np.float32) if task_map is None
                       else np.asarray(task_map, np.float32).reshape(n))
-        crops, glob = crop_inputs(points, poses, widths, up, values=values)
+        crops, glob = crop_inputs(points, poses, widths, up, values=values, num=self.points)
         if len(crops) == 0:
             return np.zeros(0)
         was = self.training
@@ -165,7 +167,8 @@ def load_crop_judge(path: str | Path) -> CropJudge:
     if card.get("sha256") != sha256_of(path):
         raise ValueError(f"crop judge weights {path}: sha256 differs from its card's")
     net = CropJudge(width=int(card.get("width", 256)),
-                    task_aware=bool(card.get("task_aware", False)))
+                    task_aware=bool(card.get("task_aware", False)),
+                    points=int(card.get("points", CROP_POINTS)))
     net.load_state_dict(load_file(str(path)))
     return net.eval()
 
@@ -179,7 +182,8 @@ def save_crop_judge(net: CropJudge, path: str | Path, card: dict) -> dict:
     path.parent.mkdir(parents=True, exist_ok=True)
     save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(path))
     return write_card(path, {"name": path.stem, "version": "2" if net.task_aware else "1",
-                              "width": net.width, "task_aware": net.task_aware, **card})
+                              "width": net.width, "points": net.points,
+                              "task_aware": net.task_aware, **card})
 
 
 def view_task_maps(planner, points: np.ndarray, tasks: Sequence[str]
@@ -221,30 +225,35 @@ class _AlignedOf:
                          np.zeros(len(touched), bool) for t in self.targets], 1)
 
 
-def _placed_crops(points, place, values, rot, centre, width):
+def _placed_crops(points, place, values, rot, centre, width, num):
     """:func:`crop_inputs` of grasps given in the object's frame (``rot``, ``centre``) on
     ``points`` that lie in the frame ``place`` puts the object in."""
     poses = np.tile(np.eye(4), (len(rot), 1, 1))
     poses[:, :3, :3], poses[:, :3, 3] = rot, centre
-    return crop_inputs(points, place[None] @ poses, width, values=values)
+    return crop_inputs(points, place[None] @ poses, width, values=values, num=num)
 
 
 def training_set(folders: Sequence[str | Path], *, num_points: int = 1024,
                  candidates: int = 16, seed: int = 0, progress: bool = True,
-                 planner=None) -> dict[str, np.ndarray]:
+                 planner=None, points: int = CROP_POINTS, robust: bool = True
+                 ) -> dict[str, np.ndarray]:
     """Crops of every planner row (``planned.npz``) of ``folders`` and of up to
     ``candidates`` stable and as many failed labelled grasps each planned view saw (a
     finger contact within 1 cm of its points), on the view downsampled to
-    ``num_points`` as the planner downsamples a cloud. Returns ``crops``, ``glob``,
-    ``label`` (1 = held and lifted level), ``object`` (index into ``folders``) and
-    ``planned`` (the row is a planner row).
+    ``num_points`` as the planner downsamples a cloud, ``points`` per crop. Returns
+    ``crops``, ``glob``, ``label`` (1 = held and lifted level), ``object`` (index into
+    ``folders``), ``planned`` (the row is a planner row) and ``target``, what training
+    fits: the label, or, for a planner row with robust replays (``igsf-data planned
+    --robust K``) and ``robust`` (then ``replayed``), the share of the row and its
+    replays held level.
 
     With a ``planner`` the set is task-aware: each view is placed on the harness's table
     (:func:`~model.data.planned.harness_placement`) and ``planner`` downsamples it and
     predicts ``A_T`` for each of its ontology's tasks; crops are ``(M, K, 3 + T)`` (the
     points, then their ``A_T`` for every task), ``aligned (M, T)`` says whether both
     fingers touched target regions of that task (the ontology's targets on the object's
-    regions, as the harness counts), ``tasks`` names them, and for each task up to
+    regions, as the harness counts; ``target_aligned`` its share over the replays),
+    ``tasks`` names them, and for each task up to
     ``candidates // 4`` more seen grasps that are held level on its targets join."""
     from tqdm import tqdm
 
@@ -257,17 +266,25 @@ def training_set(folders: Sequence[str | Path], *, num_points: int = 1024,
 
     rng = np.random.default_rng(seed)
     tasks = tuple(planner.ontology.tasks) if planner is not None else ()
-    keys = ("crops", "glob", "label", "object", "planned") + (("aligned",) if tasks else ())
+    keys = ("crops", "glob", "label", "target", "replayed", "object", "planned") + (
+        ("aligned", "target_aligned") if tasks else ())
     out: dict[str, list] = {k: [] for k in keys}
 
-    def add(k, crops, glob, label, planned, aligned=None):
+    def add(k, crops, glob, label, planned, aligned=None, target=None, target_aligned=None):
+        label = np.asarray(label, bool)
         out["crops"].append(crops)
         out["glob"].append(glob)
-        out["label"].append(np.asarray(label, bool))
+        out["label"].append(label)
+        out["target"].append(label.astype(np.float32) if target is None
+                             else np.asarray(target, np.float32))
+        out["replayed"].append(np.full(len(label), target is not None))
         out["object"].append(np.full(len(label), k))
         out["planned"].append(np.full(len(label), planned))
         if tasks:
-            out["aligned"].append(np.asarray(aligned, bool).reshape(len(label), len(tasks)))
+            aligned = np.asarray(aligned, bool).reshape(len(label), len(tasks))
+            out["aligned"].append(aligned)
+            out["target_aligned"].append(aligned.astype(np.float32) if target_aligned is None
+                                         else np.asarray(target_aligned, np.float32))
 
     for k, folder in enumerate(tqdm(list(folders), desc="crops", unit="obj",
                                     disable=not progress)):
@@ -278,7 +295,7 @@ def training_set(folders: Sequence[str | Path], *, num_points: int = 1024,
         labelled = (labelled_grasps(folder) if (folder / "grasps.h5").is_file()
                     and candidates > 0 else None)
         with np.load(folder / VIEWS_FILE) as z:
-            points, offsets, cams = z["points"], z["offsets"], z["camera_T"]
+            cloud, offsets, cams = z["points"], z["offsets"], z["camera_T"]
         aligned_of = None
         if tasks:
             obj_seed = int(json.loads((folder / "object.json").read_text())["seed"])
@@ -288,7 +305,7 @@ def training_set(folders: Sequence[str | Path], *, num_points: int = 1024,
                                      planner.ontology.select_targets(t, present)]
                                     for t in tasks])
         for v in np.unique(rows["view"]):
-            view = np.asarray(points[offsets[v]:offsets[v + 1]], np.float32)
+            view = np.asarray(cloud[offsets[v]:offsets[v + 1]], np.float32)
             place, values = np.eye(4), None
             if tasks:
                 place = harness_placement(cams[v], place_rng)
@@ -298,11 +315,20 @@ def training_set(folders: Sequence[str | Path], *, num_points: int = 1024,
             else:
                 p = downsample(view, num_points).astype(np.float64)
             m = rows["view"] == v
+            aligned = (None if aligned_of is None else
+                       aligned_of(rows["touched"][m]) & rows["label"][m, None])
+            target = target_aligned = None
+            if robust and "robust_label" in rows:  # the row and its shaken replays
+                rl = rows["robust_label"][m]
+                target = (rows["label"][m] + rl.sum(1)) / (1 + rl.shape[1])
+                if aligned is not None:
+                    ra = np.stack([aligned_of(t) for t in
+                                   rows["robust_touched"][m].transpose(1, 0, 2)], 1)
+                    ra &= rl[..., None]  # (n, k, T)
+                    target_aligned = (aligned + ra.sum(1)) / (1 + rl.shape[1])
             add(k, *_placed_crops(p, place, values, rows["rot"][m], rows["centre"][m],
-                                  rows["width"][m]),
-                rows["label"][m], True,
-                None if aligned_of is None else
-                aligned_of(rows["touched"][m]) & rows["label"][m, None])
+                                  rows["width"][m], points),
+                rows["label"][m], True, aligned, target, target_aligned)
             if labelled is None:
                 continue
             # which grasps the view saw, in the object's frame
@@ -321,7 +347,8 @@ def training_set(folders: Sequence[str | Path], *, num_points: int = 1024,
             if len(pick) == 0:
                 continue
             add(k, *_placed_crops(p, place, values, labelled["all_rot"][pick],
-                                  labelled["all_centre"][pick], labelled["all_width"][pick]),
+                                  labelled["all_centre"][pick], labelled["all_width"][pick],
+                                  points),
                 lab[pick], False,
                 None if aligned_of is None else
                 aligned_of(labelled["all_touched"][pick]) & lab[pick, None])
@@ -338,7 +365,8 @@ def train_crop_judge(data: dict[str, np.ndarray], *, epochs: int = 8, batch_size
                      lr: float = 1e-3, seed: int = 0, threads: int = 0, width: int = 256,
                      progress: bool = True, log=None) -> CropJudge:
     """Binary cross-entropy of :class:`CropJudge` on ``data`` (:func:`training_set`),
-    Adam, 1 mm of jitter on the crops' points. A task-aware set (it has ``aligned``)
+    Adam, 1 mm of jitter on the crops' points, fitting ``target`` (soft where a row has
+    robust replays) where the set has it, else ``label``. A task-aware set (it has ``aligned``)
     trains a task-aware judgement: each row, each epoch, is seen for one of its tasks
     drawn at random (that task's ``A_T`` on the points; both heads' labels).
     Deterministic for a seed (CPU)."""
@@ -348,12 +376,13 @@ def train_crop_judge(data: dict[str, np.ndarray], *, epochs: int = 8, batch_size
         torch.set_num_threads(threads)
     torch.manual_seed(seed)
     aware = "aligned" in data
-    net = CropJudge(width=width, task_aware=aware)
+    net = CropJudge(width=width, task_aware=aware, points=data["crops"].shape[1])
     opt = torch.optim.Adam(net.parameters(), lr)
     x = torch.from_numpy(data["crops"])
     g = torch.from_numpy(data["glob"])
-    y = torch.from_numpy(data["label"].astype(np.float32))
-    on = torch.from_numpy(data["aligned"].astype(np.float32)) if aware else None
+    y = torch.from_numpy(np.asarray(data.get("target", data["label"]), np.float32))
+    on = (torch.from_numpy(np.asarray(data.get("target_aligned", data["aligned"]), np.float32))
+          if aware else None)
     gen = torch.Generator().manual_seed(seed)
     for ep in range(epochs):
         perm = torch.randperm(len(y), generator=gen)
@@ -397,13 +426,17 @@ def main(argv: Optional[list[str]] = None) -> int:
                         "the shipped weights) predicts each view's task affordance")
     t.add_argument("--width", type=int, default=256,
                    help="features per point before the max pool")
+    t.add_argument("--points", type=int, default=CROP_POINTS, help="points per crop")
+    t.add_argument("--no-robust", action="store_true",
+                   help="fit the planner rows' own labels even where they have robust "
+                        "replays")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=0)
     a = p.parse_args(argv)
     from .data.dataset import object_folders
 
-    if a.epochs < 1 or a.width < 1:
-        print("crop_judge: --epochs and --width must be >= 1", file=sys.stderr)
+    if min(a.epochs, a.width, a.points) < 1:
+        print("crop_judge: --epochs, --width and --points must be >= 1", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     try:
@@ -415,7 +448,8 @@ def main(argv: Optional[list[str]] = None) -> int:
 
             planner = Planner.from_weights(SHIPPED if a.task_aware == "shipped"
                                            else a.task_aware)
-        data = training_set(folders, candidates=a.candidates, seed=a.seed, planner=planner)
+        data = training_set(folders, candidates=a.candidates, seed=a.seed, planner=planner,
+                            points=a.points, robust=not a.no_robust)
     except (ValueError, FileNotFoundError) as e:
         print(f"crop_judge: {e}", file=sys.stderr)
         return 2
@@ -428,6 +462,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         "rows": int(len(data["label"])), "planner_rows": int(data["planned"].sum()),
         "objects": int(len(np.unique(data["object"]))),
         "held_share": round(float(data["label"].mean()), 4),
+        "replayed_rows": int(data["replayed"].sum()),
         **({"tasks": [str(t) for t in data["tasks"]],
             "aligned_share": [round(float(v), 4) for v in data["aligned"].mean(0)]}
            if "aligned" in data else {}),

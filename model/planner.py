@@ -95,6 +95,7 @@ class Planner:
                  crop_judge=None,
                  crop_weight: float = 0.0,
                  crop_head: str = "task",
+                 crop_pool: int = CROP_POOL,
                  grippers: Optional[dict] = None):
         from .ontology import Ontology
 
@@ -180,6 +181,12 @@ class Planner:
                              f"re-ranks) must be one of {', '.join(HEADS)}, got "
                              f"{crop_head!r}")
         self.crop_head = crop_head
+        if not (isinstance(crop_pool, (int, np.integer)) and not isinstance(crop_pool, bool)
+                and 1 <= crop_pool <= MAX_GRASPS * 4):
+            raise ValueError(f"crop_pool (how many feasible answers the crop judgement "
+                             f"re-orders, at least num_grasps) must be an integer in "
+                             f"1..{MAX_GRASPS * 4}, got {crop_pool!r}")
+        self.crop_pool = int(crop_pool)
         self.candidates_per_request = candidates_per_request
         self.hand = hand or PandaHand()
         if grippers is None:
@@ -403,14 +410,15 @@ class Planner:
             return to_output(select_unfiltered(ranked, scene, item.num_grasps), scene, item)
         # 5. refinement (and the constraint flags of what it examined)
         do_refine = recipe.refine and item.refine and scene.task_map is not None
+        # the crop judgement re-orders a pool of feasible answers: enough are checked
+        rerank = full and self.crop_weight > 0
+        wanted = max(item.num_grasps, self.crop_pool) if rerank else item.num_grasps
         checked = refine_and_check(ranked, scene,
                                    params=scene.refine_params if do_refine else None,
-                                   score=score, num_grasps=item.num_grasps,
+                                   score=score, num_grasps=wanted,
                                    chunk=self.candidates_per_request)
         # 6. feasibility (and the crop judgement's re-ranking of the answers)
-        rerank = full and self.crop_weight > 0
-        selection = select_feasible(checked, max(item.num_grasps, CROP_POOL) if rerank
-                                    else item.num_grasps)
+        selection = select_feasible(checked, wanted)
         if rerank:
             selection = rerank_by_crop(selection, scene, self.crop_judge, self.crop_weight,
                                        item.num_grasps, head=self.crop_head)

@@ -298,26 +298,37 @@ def cmd_ceiling(args) -> int:
     return 0
 
 
-def plan_folder(folder: Path, weights: Path, config, threads: int = 1) -> dict:
+def plan_folder(folder: Path, weights: Path, config, threads: int = 1,
+                robust: int = 0) -> dict:
     """One unit of ``igsf-data planned``: plan, verify and save one object folder unless
-    its rows (``model.data.planned``) are fresh; a summary row."""
+    its rows (``model.data.planned``) are fresh, then give fresh rows ``robust`` shaken
+    replays each unless they have them; a summary row."""
     import torch
 
     from ..weights import sha256_of
-    from .planned import plan_object, planned_is_fresh, save_planned
+    from .planned import (has_robust, load_planned, plan_object, planned_is_fresh,
+                          robust_replays, save_planned)
 
     torch.set_num_threads(threads)
     folder = Path(folder)
     sha = sha256_of(weights)
-    if planned_is_fresh(folder, sha, config):
+    fresh = planned_is_fresh(folder, sha, config)
+    if fresh and (robust == 0 or has_robust(folder, robust)):
         return {"object": folder.name, "skipped": True}
-    planner = _planner(weights, sha)
     t0 = time.perf_counter()
-    rows = plan_object(folder, planner, config=config)
+    if fresh:
+        rows = load_planned(folder)
+    else:
+        rows = plan_object(folder, _planner(weights, sha), config=config)
+    if robust:
+        rows.update(robust_replays(folder, rows, robust))
     seconds = time.perf_counter() - t0
     save_planned(folder, rows, sha, config, seconds)
-    return {"object": folder.name, "rows": int(len(rows["label"])),
-            "stable": int(rows["label"].sum()), "planned_s": round(seconds, 3)}
+    out = {"object": folder.name, "rows": int(len(rows["label"])),
+           "stable": int(rows["label"].sum()), "planned_s": round(seconds, 3)}
+    if robust:
+        out["robust_stable"] = round(float(rows["robust_label"].mean()), 4)
+    return out
 
 
 _PLANNERS: dict = {}
@@ -354,7 +365,11 @@ def cmd_planned(args) -> int:
         print(f"igsf-data planned: no object folder under {args.root} has {VIEWS_FILE} "
               f"(igsf-data views first)", file=sys.stderr)
         return 2
-    items = [(_absolute(f), Path(weights).absolute(), config) for f in _round_robin(folders)]
+    if args.robust < 0:
+        print("igsf-data planned: --robust must be >= 0", file=sys.stderr)
+        return 2
+    items = [(_absolute(f), Path(weights).absolute(), config, 1, args.robust)
+             for f in _round_robin(folders)]
     with (args.root / "planned_log.jsonl").open("a") as fh:
         def write(row: dict) -> None:
             fh.write(json.dumps(row) + "\n")
@@ -506,6 +521,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the planner's weights (default: the shipped ones)")
     sp.add_argument("--views", type=int, default=4, help="views planned per object")
     sp.add_argument("--grasps", type=int, default=16, help="best grasps kept per view")
+    sp.add_argument("--robust", type=int, default=0, metavar="K",
+                    help="replay every row K times with its pose shaken by 2 mm / 2 deg "
+                         "(robust labels for the crop judgement; added to fresh rows)")
     add_workers(sp)
     sp.set_defaults(fn=cmd_planned)
 

@@ -30,7 +30,8 @@ from scipy.spatial.transform import Rotation
 
 from .regions import NO_REGION
 
-__all__ = ["PLANNED_FILE", "PlannedConfig", "load_planned", "plan_object", "planned_is_fresh"]
+__all__ = ["PLANNED_FILE", "PlannedConfig", "has_robust", "load_planned", "plan_object",
+           "planned_is_fresh", "robust_replays"]
 
 PLANNED_FILE = "planned.npz"
 FORMAT_VERSION = 1
@@ -43,6 +44,13 @@ HARNESS_X = (0.45, 0.62)
 HARNESS_Y = (-0.15, 0.15)
 HARNESS_TABLE_Z = 0.4
 HARNESS_AZIMUTH_DEG = 120.0
+
+#: Robust replays (:func:`robust_replays`): each row's pose shaken in its own frame by a
+#: normal offset of this standard deviation per axis (m) and a turn about a random axis
+#: of this standard deviation per component (degrees): a view's depth noise and a
+#: planner's few-millimetre errors, the scale at which the label physics' outcome flips.
+ROBUST_POS_SIGMA = 0.002
+ROBUST_ROT_SIGMA_DEG = 2.0
 
 
 @dataclass(frozen=True)
@@ -137,6 +145,41 @@ def plan_object(folder: str | Path, planner, *, config: PlannedConfig | None = N
             "label": np.asarray(res.object_in_gripper, bool),
             "touched": np.asarray(res.touched_regions, np.int64),
             "rise_ratio": ratio, "turn_deg": np.asarray(res.turn_deg, np.float64)}
+
+
+def robust_replays(folder: str | Path, rows: dict[str, np.ndarray], k: int, *,
+                   sim=None) -> dict[str, np.ndarray]:
+    """``k`` replays of every row of ``rows`` (:func:`plan_object`'s, object frame) in the
+    label physics, each pose shaken (``ROBUST_POS_SIGMA``, ``ROBUST_ROT_SIGMA_DEG``, in
+    the grasp's frame; seeded by the object): ``robust_label (N, k)`` held and lifted
+    level, ``robust_touched (N, k, 2)`` the fingers' regions. Deterministic."""
+    from .mesh import LabelledObject
+    from .physics import convex_pieces, verify_grasps
+
+    folder = Path(folder)
+    n = len(rows["label"])
+    if n == 0 or k < 1:
+        return {"robust_label": np.zeros((n, max(k, 0)), bool),
+                "robust_touched": np.full((n, max(k, 0), 2), NO_REGION, np.int64)}
+    seed = int(json.loads((folder / "object.json").read_text())["seed"])
+    rng = np.random.default_rng([seed, 13])
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = rows["rot"], rows["centre"]
+    shaken = np.tile(np.eye(4), (n * k, 1, 1))
+    shaken[:, :3, :3] = Rotation.from_rotvec(
+        rng.normal(size=(n * k, 3)) * np.radians(ROBUST_ROT_SIGMA_DEG)).as_matrix()
+    shaken[:, :3, 3] = rng.normal(size=(n * k, 3)) * ROBUST_POS_SIGMA
+    poses = np.repeat(T, k, axis=0) @ shaken
+    obj = LabelledObject.load(folder)
+    res = verify_grasps(obj, convex_pieces(obj, folder), poses, seed=seed, config=sim)
+    return {"robust_label": np.asarray(res.object_in_gripper, bool).reshape(n, k),
+            "robust_touched": np.asarray(res.touched_regions, np.int64).reshape(n, k, 2)}
+
+
+def has_robust(folder: str | Path, k: int) -> bool:
+    """``planned.npz`` holds ``k`` robust replays per row."""
+    rows = load_planned(folder)
+    return rows is not None and "robust_label" in rows and rows["robust_label"].shape[1:] == (k,)
 
 
 def _empty() -> dict[str, np.ndarray]:

@@ -453,3 +453,49 @@ def test_a_task_aware_judgement_reads_the_task_map_and_ranks_with_its_head(plann
         out = Planner.from_weights(weights, crop_judge=net, crop_weight=50.0,
                                    crop_head=head).plan(cloud, "drink", num_grasps=10)
         assert key(out) == key(plain) and (np.diff(out.scores) <= 1e-9).all()
+    # a wider pool: the answers come from the plain planner's 20 best feasible ones
+    with pytest.raises(ValueError, match="crop_pool"):
+        Planner.from_weights(weights, crop_judge=net, crop_weight=1.0, crop_pool=0)
+    plain20 = Planner.from_weights(weights, crop_weight=0.0).plan(cloud, "drink", num_grasps=20)
+    wide = Planner.from_weights(weights, crop_judge=net, crop_weight=50.0,
+                                crop_pool=20).plan(cloud, "drink", num_grasps=10)
+    assert len(wide.poses) == 10 and set(key(wide)) <= set(key(plain20))
+    assert set(key(wide)) != set(key(plain))  # it reached past the first 10
+
+
+# ------------------------------------------------------------------ robust replays
+def test_robust_replays_shake_each_row_and_are_added_to_fresh_rows(planned_data, tmp_path):
+    from model.crop_judge import training_set
+    from model.data.cli import main
+    from model.data.planned import has_robust, robust_replays
+
+    root = tmp_path / "data"
+    shutil.copytree(planned_data[0], root)
+    folder = sorted(p for p in root.iterdir() if (p / PLANNED_FILE).is_file())[0]
+    rows = load_planned(folder)
+    n = len(rows["label"])
+    a = robust_replays(folder, rows, 2)
+    assert a["robust_label"].shape == (n, 2) and a["robust_touched"].shape == (n, 2, 2)
+    b = robust_replays(folder, rows, 2)
+    np.testing.assert_array_equal(a["robust_label"], b["robust_label"])  # deterministic
+    # a 2 mm / 2 degree shake keeps most outcomes
+    assert (a["robust_label"] == rows["label"][:, None]).mean() >= 0.6
+    assert not has_robust(folder, 2)
+    assert main(["planned", "--root", str(root), "--views", "2", "--grasps", "8",
+                 "--robust", "2"]) == 0
+    after = load_planned(folder)
+    assert has_robust(folder, 2) and not has_robust(folder, 3)
+    for key in ("centre", "rot", "label"):  # the rows were kept, not planned again
+        np.testing.assert_array_equal(after[key], rows[key])
+    np.testing.assert_array_equal(after["robust_label"], a["robust_label"])
+    assert main(["planned", "--root", str(root), "--robust", "-1"]) == 2
+    # the crop judgement fits the share of the row and its replays held level
+    data = training_set([folder], progress=False)
+    planned = data["planned"]
+    assert data["replayed"][planned].all() and not data["replayed"][~planned].any()
+    order = np.argsort(after["view"], kind="stable")
+    want = (after["label"][order] + after["robust_label"][order].sum(1)) / 3
+    np.testing.assert_allclose(data["target"][planned], want, rtol=1e-6)
+    np.testing.assert_array_equal(data["target"][~planned], data["label"][~planned])
+    plain = training_set([folder], progress=False, robust=False)
+    np.testing.assert_array_equal(plain["target"], plain["label"])
