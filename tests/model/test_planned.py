@@ -278,7 +278,7 @@ def test_the_judgement_is_a_probability_blind_to_point_order():
 
 @pytest.fixture(scope="module")
 def crop_weights(planned_data, tmp_path_factory):
-    from model.crop_judge import main
+    from model.crop_training import main
 
     out = tmp_path_factory.mktemp("crop") / "judge.safetensors"
     root, _ = planned_data
@@ -290,7 +290,8 @@ def crop_weights(planned_data, tmp_path_factory):
 def test_training_learns_the_rows_and_the_file_is_checked(planned_data, crop_weights):
     import json
 
-    from model.crop_judge import load_crop_judge, training_set
+    from model.crop_judge import load_crop_judge
+    from model.crop_training import training_set
 
     root, _ = planned_data
     card = json.loads(crop_weights.with_suffix(".json").read_text())
@@ -374,7 +375,7 @@ def test_crop_points_carry_the_values_of_the_cloud_points_they_are():
 @pytest.fixture(scope="module")
 def task_crop(planned_data, tmp_path_factory):
     """A task-aware judgement trained on the planner rows by the CLI, and its set."""
-    from model.crop_judge import main, training_set
+    from model.crop_training import main, training_set
     from model.planner import Planner
 
     root, weights = planned_data
@@ -465,7 +466,7 @@ def test_a_task_aware_judgement_reads_the_task_map_and_ranks_with_its_head(plann
 
 # ------------------------------------------------------------------ robust replays
 def test_robust_replays_shake_each_row_and_are_added_to_fresh_rows(planned_data, tmp_path):
-    from model.crop_judge import training_set
+    from model.crop_training import training_set
     from model.data.cli import main
     from model.data.planned import has_robust, robust_replays
 

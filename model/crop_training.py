@@ -1,0 +1,316 @@
+"""Training the crop judgement ``C(G)`` (:mod:`model.crop_judge`): its training set from
+the planner rows of ``igsf-data planned`` and the labelled grasps their views saw, and
+the fit.
+
+    python -m model.crop_training train --data data/train \
+        --out model/weights/igsf_crop_judge.safetensors [--task-aware [WEIGHTS]]
+
+A task-aware set needs a planner (its network predicts each view's ``A_T``), so this
+module, not :mod:`model.crop_judge` (which the planner itself uses), builds one.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from .crop_judge import CROP_POINTS, CropJudge, crop_inputs, save_crop_judge
+
+__all__ = ["main", "train_crop_judge", "training_set", "view_task_maps"]
+
+
+def view_task_maps(planner, points: np.ndarray, tasks: Sequence[str]
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """What ``planner`` makes of a z-up cloud ``points (P, 3)``: its downsampled points
+    ``(N, 3)``, back in the cloud's frame, and the task affordance ``A_T`` of each of
+    them for every one of ``tasks``, ``(len(tasks), N)`` (the planner's own frame,
+    preprocessing, network and ontology)."""
+    from .pipeline.candidates import task_map
+    from .pipeline.frame import scene_frame
+    from .pipeline.network import run_network
+    from .pipeline.preprocess import prepare
+    from .plan_types import PlanItem
+
+    frame = scene_frame(PlanItem(points=np.asarray(points, np.float32), task=tasks[0]),
+                        face_origin=planner.face_origin)
+    prep = prepare(frame.points, planner.num_points)
+    with torch.no_grad():
+        net = run_network(planner.net, [prep], device=planner.device,
+                          num_queries=planner.num_queries)[0]
+    pts = prep.points.astype(np.float64) + prep.centroid
+    if frame.rotation is not None:  # gravity frame -> the cloud's (R^T g, row-wise)
+        pts = pts @ frame.rotation
+    if net.region_probs is None:
+        return pts, np.ones((len(tasks), len(pts)), np.float32)
+    return pts, np.stack([task_map(planner.ontology, net.region_probs, t) for t in tasks])
+
+
+class _AlignedOf:
+    """Touched regions ``(M, 2)`` -> ``(M, T)``: both fingers on one of task ``t``'s
+    target regions (``targets[t]``, region indices; none: never)."""
+
+    def __init__(self, targets: Sequence[Sequence[int]]):
+        self.targets = [np.asarray(t, np.int64) for t in targets]
+
+    def __call__(self, touched: np.ndarray) -> np.ndarray:
+        touched = np.asarray(touched, np.int64).reshape(-1, 2)
+        return np.stack([np.isin(touched, t).all(1) if len(t) else
+                         np.zeros(len(touched), bool) for t in self.targets], 1)
+
+
+def _placed_crops(points, place, values, rot, centre, width, num):
+    """:func:`crop_inputs` of grasps given in the object's frame (``rot``, ``centre``) on
+    ``points`` that lie in the frame ``place`` puts the object in."""
+    poses = np.tile(np.eye(4), (len(rot), 1, 1))
+    poses[:, :3, :3], poses[:, :3, 3] = rot, centre
+    return crop_inputs(points, place[None] @ poses, width, values=values, num=num)
+
+
+def training_set(folders: Sequence[str | Path], *, num_points: int = 1024,
+                 candidates: int = 16, seed: int = 0, progress: bool = True,
+                 planner=None, points: int = CROP_POINTS, robust: bool = True
+                 ) -> dict[str, np.ndarray]:
+    """Crops of every planner row (``planned.npz``) of ``folders`` and of up to
+    ``candidates`` stable and as many failed labelled grasps each planned view saw (a
+    finger contact within 1 cm of its points), on the view downsampled to
+    ``num_points`` as the planner downsamples a cloud, ``points`` per crop. Returns
+    ``crops``, ``glob``, ``label`` (1 = held and lifted level), ``object`` (index into
+    ``folders``), ``planned`` (the row is a planner row) and ``target``, what training
+    fits: the label, or, for a planner row with robust replays (``igsf-data planned
+    --robust K``) and ``robust`` (then ``replayed``), the share of the row and its
+    replays held level.
+
+    With a ``planner`` the set is task-aware: each view is placed on the harness's table
+    (:func:`~model.data.planned.harness_placement`) and ``planner`` downsamples it and
+    predicts ``A_T`` for each of its ontology's tasks; crops are ``(M, K, 3 + T)`` (the
+    points, then their ``A_T`` for every task), ``aligned (M, T)`` says whether both
+    fingers touched target regions of that task (the ontology's targets on the object's
+    regions, as the harness counts; ``target_aligned`` its share over the replays),
+    ``tasks`` names them, and for each task up to
+    ``candidates // 4`` more seen grasps that are held level on its targets join."""
+    from tqdm import tqdm
+
+    from .data.dataset import labelled_grasps, seen_by_view
+    from .data.mesh import LabelledObject
+    from .data.planned import harness_placement, load_planned
+    from .data.regions import REGIONS
+    from .data.views import VIEWS_FILE
+    from .pipeline.preprocess import downsample
+
+    rng = np.random.default_rng(seed)
+    tasks = tuple(planner.ontology.tasks) if planner is not None else ()
+    keys = ("crops", "glob", "label", "target", "replayed", "object", "planned") + (
+        ("aligned", "target_aligned") if tasks else ())
+    out: dict[str, list] = {k: [] for k in keys}
+
+    def add(k, crops, glob, label, planned, aligned=None, target=None, target_aligned=None):
+        label = np.asarray(label, bool)
+        out["crops"].append(crops)
+        out["glob"].append(glob)
+        out["label"].append(label)
+        out["target"].append(label.astype(np.float32) if target is None
+                             else np.asarray(target, np.float32))
+        out["replayed"].append(np.full(len(label), target is not None))
+        out["object"].append(np.full(len(label), k))
+        out["planned"].append(np.full(len(label), planned))
+        if tasks:
+            aligned = np.asarray(aligned, bool).reshape(len(label), len(tasks))
+            out["aligned"].append(aligned)
+            out["target_aligned"].append(aligned.astype(np.float32) if target_aligned is None
+                                         else np.asarray(target_aligned, np.float32))
+
+    for k, folder in enumerate(tqdm(list(folders), desc="crops", unit="obj",
+                                    disable=not progress)):
+        folder = Path(folder)
+        rows = load_planned(folder)
+        if rows is None or len(rows["label"]) == 0:
+            continue
+        labelled = (labelled_grasps(folder) if (folder / "grasps.h5").is_file()
+                    and candidates > 0 else None)
+        with np.load(folder / VIEWS_FILE) as z:
+            cloud, offsets, cams = z["points"], z["offsets"], z["camera_T"]
+        aligned_of = None
+        if tasks:
+            obj_seed = int(json.loads((folder / "object.json").read_text())["seed"])
+            place_rng = np.random.default_rng([obj_seed, 11])
+            present = LabelledObject.load(folder).regions
+            aligned_of = _AlignedOf([[REGIONS.index(r) for r in
+                                     planner.ontology.select_targets(t, present)]
+                                    for t in tasks])
+        for v in np.unique(rows["view"]):
+            view = np.asarray(cloud[offsets[v]:offsets[v + 1]], np.float32)
+            place, values = np.eye(4), None
+            if tasks:
+                place = harness_placement(cams[v], place_rng)
+                p, maps = view_task_maps(planner, view.astype(np.float64) @ place[:3, :3].T
+                                         + place[:3, 3], tasks)
+                values = maps.T
+            else:
+                p = downsample(view, num_points).astype(np.float64)
+            m = rows["view"] == v
+            aligned = (None if aligned_of is None else
+                       aligned_of(rows["touched"][m]) & rows["label"][m, None])
+            target = target_aligned = None
+            if robust and "robust_label" in rows:  # the row and its shaken replays
+                rl = rows["robust_label"][m]
+                target = (rows["label"][m] + rl.sum(1)) / (1 + rl.shape[1])
+                if aligned is not None:
+                    ra = np.stack([aligned_of(t) for t in
+                                   rows["robust_touched"][m].transpose(1, 0, 2)], 1)
+                    ra &= rl[..., None]  # (n, k, T)
+                    target_aligned = (aligned + ra.sum(1)) / (1 + rl.shape[1])
+            add(k, *_placed_crops(p, place, values, rows["rot"][m], rows["centre"][m],
+                                  rows["width"][m], points),
+                rows["label"][m], True, aligned, target, target_aligned)
+            if labelled is None:
+                continue
+            # which grasps the view saw, in the object's frame
+            p_obj = (p - place[:3, 3]) @ place[:3, :3]
+            seen = np.nonzero(seen_by_view(labelled["all_contact"], p_obj))[0]
+            lab = labelled["all_label"]
+            parts = [rng.permutation(seen[lab[seen]])[:candidates],
+                     rng.permutation(seen[~lab[seen]])[:candidates]]
+            if aligned_of is not None:
+                on = aligned_of(labelled["all_touched"][seen]) & lab[seen, None]
+                parts += [rng.permutation(seen[on[:, j]])[:candidates // 4]
+                          for j in range(len(tasks))]
+            pick = np.concatenate(parts).astype(np.int64)
+            if aligned_of is not None:  # a grasp both held level and aligned comes once
+                pick = pick[np.sort(np.unique(pick, return_index=True)[1])]
+            if len(pick) == 0:
+                continue
+            add(k, *_placed_crops(p, place, values, labelled["all_rot"][pick],
+                                  labelled["all_centre"][pick], labelled["all_width"][pick],
+                                  points),
+                lab[pick], False,
+                None if aligned_of is None else
+                aligned_of(labelled["all_touched"][pick]) & lab[pick, None])
+    if not out["label"]:
+        raise ValueError("no planner rows (planned.npz) under the given folders: run "
+                         "igsf-data planned first")
+    data = {k: np.concatenate(v) for k, v in out.items()}
+    if tasks:
+        data["tasks"] = np.asarray(tasks)
+    return data
+
+
+def train_crop_judge(data: dict[str, np.ndarray], *, epochs: int = 8, batch_size: int = 256,
+                     lr: float = 1e-3, seed: int = 0, threads: int = 0, width: int = 256,
+                     progress: bool = True, log=None) -> CropJudge:
+    """Binary cross-entropy of :class:`CropJudge` on ``data`` (:func:`training_set`),
+    Adam, 1 mm of jitter on the crops' points, fitting ``target`` (soft where a row has
+    robust replays) where the set has it, else ``label``. A task-aware set (it has ``aligned``)
+    trains a task-aware judgement: each row, each epoch, is seen for one of its tasks
+    drawn at random (that task's ``A_T`` on the points; both heads' labels).
+    Deterministic for a seed (CPU)."""
+    from tqdm import tqdm
+
+    if threads:
+        torch.set_num_threads(threads)
+    torch.manual_seed(seed)
+    aware = "aligned" in data
+    net = CropJudge(width=width, task_aware=aware, points=data["crops"].shape[1])
+    opt = torch.optim.Adam(net.parameters(), lr)
+    x = torch.from_numpy(data["crops"])
+    g = torch.from_numpy(data["glob"])
+    y = torch.from_numpy(np.asarray(data.get("target", data["label"]), np.float32))
+    on = (torch.from_numpy(np.asarray(data.get("target_aligned", data["aligned"]), np.float32))
+          if aware else None)
+    gen = torch.Generator().manual_seed(seed)
+    for ep in range(epochs):
+        perm = torch.randperm(len(y), generator=gen)
+        total = 0.0
+        for i in tqdm(range(0, len(perm), batch_size), desc=f"epoch {ep + 1}/{epochs}",
+                      disable=not progress):
+            b = perm[i:i + batch_size]
+            xb = x[b]
+            if aware:  # one task per row: its A_T beside the points, both labels
+                t = torch.randint(on.shape[1], (len(b),), generator=gen)
+                amap = xb[torch.arange(len(b)), :, 3 + t].unsqueeze(-1)
+                xb = torch.cat([xb[..., :3], amap], -1)
+                yb = torch.stack([y[b], on[b, t]], -1)
+            else:
+                yb = y[b]
+            jitter = torch.zeros_like(xb)
+            jitter[..., :3] = 0.001 * torch.randn(xb[..., :3].shape, generator=gen)
+            loss = nn.functional.binary_cross_entropy_with_logits(net(xb + jitter, g[b]), yb)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(b)
+        if log is not None:
+            log({"epoch": ep + 1, "loss": total / max(len(y), 1)})
+    return net.eval()
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m model.crop_training",
+                                description="train the crop judgement C(G)")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("train", help="train on the planner rows of labelled object folders")
+    t.add_argument("--data", nargs="+", required=True, help="object folders, or folders of them")
+    t.add_argument("--out", type=Path, required=True, help="weights file (.safetensors)")
+    t.add_argument("--epochs", type=int, default=8)
+    t.add_argument("--candidates", type=int, default=16,
+                   help="stable and failed labelled grasps per planned view")
+    t.add_argument("--task-aware", default=None, metavar="WEIGHTS", nargs="?",
+                   const="shipped",
+                   help="train the task-aware judgement: the planner of WEIGHTS (default: "
+                        "the shipped weights) predicts each view's task affordance")
+    t.add_argument("--width", type=int, default=256,
+                   help="features per point before the max pool")
+    t.add_argument("--points", type=int, default=CROP_POINTS, help="points per crop")
+    t.add_argument("--no-robust", action="store_true",
+                   help="fit the planner rows' own labels even where they have robust "
+                        "replays")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--threads", type=int, default=0)
+    a = p.parse_args(argv)
+    from .data.dataset import object_folders
+
+    if min(a.epochs, a.width, a.points) < 1:
+        print("crop_training: --epochs, --width and --points must be >= 1", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    try:
+        folders = object_folders(a.data)
+        planner = None
+        if a.task_aware is not None:
+            from .planner import Planner
+            from .weights import SHIPPED
+
+            planner = Planner.from_weights(SHIPPED if a.task_aware == "shipped"
+                                           else a.task_aware)
+        data = training_set(folders, candidates=a.candidates, seed=a.seed, planner=planner,
+                            points=a.points, robust=not a.no_robust)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"crop_training: {e}", file=sys.stderr)
+        return 2
+    losses = []
+    net = train_crop_judge(data, epochs=a.epochs, seed=a.seed, threads=a.threads,
+                           width=a.width, log=losses.append)
+    secs = time.perf_counter() - t0
+    card = save_crop_judge(net, a.out, {
+        "train_command": "python -m model.crop_training " + " ".join(argv or sys.argv[1:]),
+        "rows": int(len(data["label"])), "planner_rows": int(data["planned"].sum()),
+        "objects": int(len(np.unique(data["object"]))),
+        "held_share": round(float(data["label"].mean()), 4),
+        "replayed_rows": int(data["replayed"].sum()),
+        **({"tasks": [str(t) for t in data["tasks"]],
+            "aligned_share": [round(float(v), 4) for v in data["aligned"].mean(0)]}
+           if "aligned" in data else {}),
+        "epochs": a.epochs, "losses": [round(r["loss"], 5) for r in losses],
+        "seconds": round(secs, 1)})
+    print(f"wrote {a.out} ({card['rows']} rows, {secs:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
