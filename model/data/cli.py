@@ -313,12 +313,11 @@ def plan_folder(folder: Path, weights: Path, config, threads: int = 1,
     folder = Path(folder)
     sha = sha256_of(weights)
     fresh = planned_is_fresh(folder, sha, config)
-    if fresh and (robust == 0 or has_robust(folder, robust)):
+    rows = load_planned(folder) if fresh and robust else None  # read once, when needed
+    if fresh and (robust == 0 or has_robust(rows, robust)):
         return {"object": folder.name, "skipped": True}
     t0 = time.perf_counter()
-    if fresh:
-        rows = load_planned(folder)
-    else:
+    if rows is None:
         rows = plan_object(folder, _planner(weights, sha), config=config)
     if robust:
         rows.update(robust_replays(folder, rows, robust))

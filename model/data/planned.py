@@ -176,9 +176,11 @@ def robust_replays(folder: str | Path, rows: dict[str, np.ndarray], k: int, *,
             "robust_touched": np.asarray(res.touched_regions, np.int64).reshape(n, k, 2)}
 
 
-def has_robust(folder: str | Path, k: int) -> bool:
-    """``planned.npz`` holds ``k`` robust replays per row."""
-    rows = load_planned(folder)
+def has_robust(folder_or_rows: str | Path | dict | None, k: int) -> bool:
+    """``planned.npz`` (a folder's, or its rows as :func:`load_planned` gave them) holds
+    ``k`` robust replays per row."""
+    rows = (folder_or_rows if folder_or_rows is None or isinstance(folder_or_rows, dict)
+            else load_planned(folder_or_rows))
     return rows is not None and "robust_label" in rows and rows["robust_label"].shape[1:] == (k,)
 
 
