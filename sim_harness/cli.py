@@ -194,6 +194,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", type=Path, default=Path("reports"))
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument(
+        "--ceiling",
+        type=Path,
+        default=None,
+        help="a label ceiling (the JSON of igsf-data ceiling, e.g. reports/label_ceiling.json): "
+        "also report GSR and TA without the object-task pairs its labels rule out",
+    )
     return ap
 
 
@@ -325,7 +332,8 @@ def cmd_report(args) -> int:
     from .report import build_report
 
     try:
-        summary = build_report(args.folders, args.out, figures=not args.no_figures)
+        summary = build_report(args.folders, args.out, figures=not args.no_figures,
+                               ceiling=args.ceiling)
     except (FileNotFoundError, ValueError) as e:
         raise SystemExit(f"igsf-harness: {e}") from None
     for m, s in summary.items():

@@ -27,7 +27,9 @@ from .metrics import (
     PRECISION_THRESHOLDS,
     UP_TOLERANCE_DEG,
     clutter_summary,
+    label_impossible_pairs,
     metric_values,
+    pair_key,
     pair_table,
     summarize,
 )
@@ -164,9 +166,20 @@ def _order(methods: Sequence[str]) -> list[str]:
 
 
 # ------------------------------------------------------------------ report
-def build_report(folders: Sequence[str | Path], out: str | Path, *, figures: bool = True) -> dict:
-    """Write ``report.md``, ``summary.json`` and the PNGs into ``out``; returns the summary."""
+def build_report(folders: Sequence[str | Path], out: str | Path, *, figures: bool = True,
+                 ceiling: str | Path | None = None) -> dict:
+    """Write ``report.md``, ``summary.json`` and the PNGs into ``out``; returns the summary.
+    With ``ceiling`` (the JSON of ``igsf-data ceiling`` for the trials' objects) every
+    method's summary also has ``label_allowed``: the same metrics over the object-task
+    pairs whose labels hold a level, aligned grasp (:func:`label_impossible_pairs` left
+    out), and the report a section on them."""
     out = Path(out)
+    impossible = None
+    if ceiling is not None:
+        try:
+            impossible = label_impossible_pairs(json.loads(Path(ceiling).read_text()))
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{ceiling} is not JSON: {e}") from None
     out.mkdir(parents=True, exist_ok=True)
     by, runs = load_results(folders)
     if not by:
@@ -179,6 +192,8 @@ def build_report(folders: Sequence[str | Path], out: str | Path, *, figures: boo
         summaries[m].update(_run_info(m, by[m], runs))
         if m.endswith(CLUTTER_TAG):
             summaries[m]["clutter"] = clutter_summary(by[m])
+        if impossible is not None:
+            summaries[m]["label_allowed"] = _label_allowed(by[m], tasks, impossible)
     summary = {m: summaries[m] for m in methods}
     (out / "summary.json").write_text(json.dumps(_nan_to_none(summary), indent=2) + "\n")
 
@@ -196,6 +211,53 @@ def build_report(folders: Sequence[str | Path], out: str | Path, *, figures: boo
         md += "\n## Figures\n\n" + "".join(f"![{k}]({v})\n\n" for k, v in figs.items())
     (out / "report.md").write_text(md)
     return summary
+
+
+def _label_allowed(rows: list[dict], tasks: Sequence[str],
+                   impossible: set[tuple[str, str]]) -> dict:
+    """The headline metrics (overall and GSR / TA per task) over ``rows`` without the
+    ``impossible`` pairs, and which pairs were left out."""
+    kept = [r for r in rows if pair_key(r) not in impossible]
+    left_out = sorted({pair_key(r) for r in rows if pair_key(r) in impossible})
+    full = summarize(kept, tasks) if kept else {"trials": 0, "pairs": 0, "per_task": {}}
+    out = {k: full[k] for k in ("trials", "pairs", *_ALLOWED_METRICS) if k in full}
+    out["per_task"] = {t: {k: v[k] for k in ("pairs", "gsr", "ta")}
+                       for t, v in full["per_task"].items()}
+    out["left_out"] = [f"{o} {t}" for o, t in left_out]
+    return out
+
+
+_ALLOWED_METRICS = ("gsr", "gsr_std", "ta", "ta_std", "ta_paper", "inside",
+                    "kinematic_validity")
+
+
+def _label_allowed_section(methods: Sequence[str], S: dict, tasks: Sequence[str]) -> list[str]:
+    """GSR and TA over the pairs the labels allow, beside every pair; nothing without a
+    label ceiling."""
+    shown = [m for m in methods if "label_allowed" in S[m]]
+    if not shown:
+        return []
+    L = ["## On the pairs the labels allow\n"]
+    left = sorted({p for m in shown for p in S[m]["label_allowed"]["left_out"]})
+    L.append(
+        "The same metrics without the object-task pairs whose labels (the label ceiling, "
+        "`igsf-data ceiling`) hold no grasp that lifts the object level with both fingers "
+        "on the task's targets"
+        + (f" ({len(left)} left out: " + ", ".join(f"`{p}`" for p in left) + ")" if left
+           else " (none left out)")
+        + ". The headline tables above count every pair.\n"
+    )
+    L.append("| method | pairs | GSR (%) | TA (%) | "
+             + " | ".join(f"TA {t} (%)" for t in tasks) + " |")
+    L.append("|---|---|---|---|" + "---|" * len(tasks))
+    for m in shown:
+        for name, s in ((label(m), S[m]), ("  on the allowed pairs", S[m]["label_allowed"])):
+            per = s.get("per_task", {})
+            cells = [_fmt(per[t]["ta"]) if t in per else "—" for t in tasks]
+            L.append(f"| {name} | {s['pairs']} | {_fmt(s.get('gsr', math.nan))} | "
+                     f"{_fmt(s.get('ta', math.nan))} | " + " | ".join(cells) + " |")
+    L.append("")
+    return L
 
 
 def _comparisons(methods: Sequence[str], ref: str) -> list[tuple[str, str]]:
@@ -352,6 +414,7 @@ def _markdown(folders, methods, S, tables, tests, ref, by, runs, tasks) -> str:
         L.append("")
 
     L.extend(_clutter_section(methods, S, tables))
+    L.extend(_label_allowed_section(methods, S, tasks))
 
     L.append(
         "## Table 4: spatial precision (% of successful trials within d of the target "
