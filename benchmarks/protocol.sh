@@ -47,4 +47,7 @@ for mt in "${METHODS[@]}"; do
   "$BIN/igsf-harness" run --server "http://127.0.0.1:$PORT" --method "$m" --trials "$n" \
     --workers "$WORKERS" --out "$RUNS/$m" || echo "== $m failed (see above); going on" >&2
 done
-"$BIN/igsf-harness" report "$RUNS"/*/ --out "$REPORT"
+# the label ceiling of the test objects, when it has been counted (igsf-data ceiling)
+ceiling=()
+[ -f "$REPORT/label_ceiling.json" ] && ceiling=(--ceiling "$REPORT/label_ceiling.json")
+"$BIN/igsf-harness" report "$RUNS"/*/ --out "$REPORT" "${ceiling[@]}"
