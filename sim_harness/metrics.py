@@ -219,19 +219,6 @@ def pair_key(row: dict) -> tuple[str, str]:
     return (row["object"], row["task"])
 
 
-def label_impossible_pairs(ceiling: dict) -> set[tuple[str, str]]:
-    """The (object, task) pairs of a label ceiling (the JSON of ``igsf-data ceiling``) whose
-    task has targets on the object and whose labels hold no grasp that lifts the object
-    level with both fingers on them: no planner can succeed *and* align there in the
-    label physics. Raises ``ValueError`` for a file without ``pairs``."""
-    pairs = ceiling.get("pairs") if isinstance(ceiling, dict) else None
-    if not isinstance(pairs, list):
-        raise ValueError("a label ceiling (igsf-data ceiling --out NAME: NAME.json) has a "
-                         "\"pairs\" list")
-    return {(p["object"], p["task"]) for p in pairs
-            if p.get("has_targets") and int(p.get("level_aligned", 0)) == 0}
-
-
 def pair_table(rows: Sequence[dict]) -> dict[tuple[str, str], dict]:
     """Per (object, task) pair of one method: every metric of docs/design.md §7.
 

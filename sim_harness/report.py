@@ -27,7 +27,6 @@ from .metrics import (
     PRECISION_THRESHOLDS,
     UP_TOLERANCE_DEG,
     clutter_summary,
-    label_impossible_pairs,
     metric_values,
     pair_key,
     pair_table,
@@ -171,15 +170,15 @@ def build_report(folders: Sequence[str | Path], out: str | Path, *, figures: boo
     """Write ``report.md``, ``summary.json`` and the PNGs into ``out``; returns the summary.
     With ``ceiling`` (the JSON of ``igsf-data ceiling`` for the trials' objects) every
     method's summary also has ``label_allowed``: the same metrics over the object-task
-    pairs whose labels hold a level, aligned grasp (:func:`label_impossible_pairs` left
-    out), and the report a section on them."""
+    pairs whose labels hold a level, aligned grasp (those
+    :attr:`model.data.ceiling.PairCeiling.ruled_out` left out), and the report a section
+    on them."""
     out = Path(out)
     impossible = None
     if ceiling is not None:
-        try:
-            impossible = label_impossible_pairs(json.loads(Path(ceiling).read_text()))
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{ceiling} is not JSON: {e}") from None
+        from model.data.ceiling import read_ceiling
+
+        impossible = {(p.object, p.task) for p in read_ceiling(ceiling) if p.ruled_out}
     out.mkdir(parents=True, exist_ok=True)
     by, runs = load_results(folders)
     if not by:

@@ -50,6 +50,12 @@ class PairCeiling:
     level_aligned: int
 
     @property
+    def ruled_out(self) -> bool:
+        """The object has the task's targets and no labelled grasp both lifts it level and
+        touches only them: no planner can succeed *and* align here in the label physics."""
+        return self.has_targets and self.level_aligned == 0
+
+    @property
     def level_given_aligned(self) -> Optional[float]:
         """``P(level | aligned)``; None without an aligned candidate or targets."""
         if not self.has_targets or self.aligned == 0:
@@ -143,12 +149,29 @@ def to_markdown(rows: list[PairCeiling], summary: list[dict], root: str) -> str:
                      f"{s['aligned_mean']:.1f} | {s['level_aligned_mean']:.1f} |")
     lines += ["", "Object-task pairs whose object has the task's targets and whose labels hold "
               "no level, aligned grasp:", ""]
-    none = [r for r in rows if r.has_targets and r.level_aligned == 0]
+    none = [r for r in rows if r.ruled_out]
     lines += [f"- `{r.object}` {r.task}: {r.aligned} aligned, {r.level} level of "
               f"{r.candidates}" for r in none] or ["- none"]
     lines += ["", f"({len(none)} of {sum(r.has_targets for r in rows)} pairs with targets; "
               f"{len(candidates)} objects.)", ""]
     return "\n".join(lines)
+
+
+def read_ceiling(path: str | Path) -> list[PairCeiling]:
+    """The pairs of a ceiling's JSON (:func:`write_ceiling`). Raises ``ValueError`` for a
+    file that is not JSON or holds no ``pairs`` list of them."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path} is not JSON: {e}") from None
+    pairs = data.get("pairs") if isinstance(data, dict) else None
+    if not isinstance(pairs, list):
+        raise ValueError(f"{path}: a label ceiling (igsf-data ceiling --out NAME: NAME.json) "
+                         f"has a \"pairs\" list")
+    try:
+        return [PairCeiling(**{**p, "targets": tuple(p["targets"])}) for p in pairs]
+    except (TypeError, KeyError) as e:
+        raise ValueError(f"{path}: a pair of the label ceiling is malformed ({e})") from None
 
 
 def write_ceiling(root: str | Path, out: str | Path, ontology=None) -> tuple[Path, Path]:

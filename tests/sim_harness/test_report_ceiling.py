@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from sim_harness.metrics import label_impossible_pairs
+from model.data.ceiling import read_ceiling
 from sim_harness.report import build_report
 
 
@@ -18,21 +18,25 @@ def _row(obj, task, trial, success, aligned, targets=("body",)):
 
 
 def _ceiling(tmp_path):
-    pairs = [
-        {"object": "cup_1", "task": "lift", "has_targets": True, "level_aligned": 12},
-        {"object": "box_1", "task": "handover", "has_targets": True, "level_aligned": 0},
-        {"object": "box_1", "task": "drink", "has_targets": False, "level_aligned": 0},
-    ]
+    def pair(obj, task, targets, level_aligned):
+        return {"object": obj, "category": obj.split("_")[0], "task": task,
+                "targets": list(targets), "has_targets": bool(targets), "candidates": 100,
+                "level": 40, "aligned": 20, "level_aligned": level_aligned}
+
+    pairs = [pair("cup_1", "lift", ["body"], 12), pair("box_1", "handover", ["handle"], 0),
+             pair("box_1", "drink", [], 0)]
     path = tmp_path / "label_ceiling.json"
     path.write_text(json.dumps({"root": "data/test", "pairs": pairs, "summary": []}))
     return path
 
 
 def test_only_pairs_with_targets_and_no_level_aligned_label_are_impossible(tmp_path):
-    ceiling = json.loads(_ceiling(tmp_path).read_text())
-    assert label_impossible_pairs(ceiling) == {("box_1", "handover")}
+    ceiling = read_ceiling(_ceiling(tmp_path))
+    assert {(p.object, p.task) for p in ceiling if p.ruled_out} == {("box_1", "handover")}
+    bare = tmp_path / "bare.json"
+    bare.write_text(json.dumps({"summary": []}))
     with pytest.raises(ValueError, match="pairs"):
-        label_impossible_pairs({"summary": []})
+        read_ceiling(bare)
 
 
 def test_the_report_leaves_the_impossible_pairs_out_of_a_second_table(tmp_path):
