@@ -360,20 +360,22 @@ def format_table(result: PlanResult) -> str:
     if not r.grasps:
         lines.append("no grasps")
         return "\n".join(lines)
-    cols = ("rank", "x", "y", "z", "qw", "qx", "qy", "qz", "width", "stability",
+    cols = ("rank", "x", "y", "z", "qw", "qx", "qy", "qz", "width", "opening", "stability",
             "affordance", "contact°", "score", "flags")
-    widths = (4, 8, 8, 8, 7, 7, 7, 7, 7, 9, 10, 8, 7)
+    widths = (4, 8, 8, 8, 7, 7, 7, 7, 7, 7, 9, 10, 8, 7)
     lines.append(" ".join(c.rjust(w) for c, w in zip(cols[:-1], widths, strict=True)) + "  flags")
     for i, g in enumerate(r.grasps, 1):
         flags = ("R" if g.refined else "-") + ("C" if g.collision_free else "-") + \
                 ("I" if g.inside else "-")
         x, y, z, qw, qx, qy, qz = g.pose
         cells = [f"{i}", f"{x:.4f}", f"{y:.4f}", f"{z:.4f}", f"{qw:.4f}", f"{qx:.4f}",
-                 f"{qy:.4f}", f"{qz:.4f}", f"{g.width:.4f}", f"{g.stability:.3f}",
+                 f"{qy:.4f}", f"{qz:.4f}", f"{g.width:.4f}", f"{g.opening:.3f}",
+                 f"{g.stability:.3f}",
                  f"{g.affordance:.3f}", f"{g.contact_angle:.1f}", f"{g.score:.3f}"]
         row = " ".join(c.rjust(w) for c, w in zip(cells, widths, strict=True))
         lines.append(f"{row}  {flags}")
-    lines.append("x y z, width in metres (grasp centre, cloud frame); contact°: closing "
+    lines.append("x y z, width, opening in metres (grasp centre, cloud frame; opening: how "
+                 "far to open before approaching); contact°: closing "
                  "axis vs the surface at the contacts; flags: R refined, C collision-free, "
                  "I inside the cloud's hull")
     return "\n".join(lines)

@@ -171,7 +171,7 @@ class GrpcGraspClient:
 def response_from_proto(msg: Any) -> GraspResponse:
     """A proto ``PlanResponse`` as the shared ``GraspResponse`` schema."""
     grasps = [
-        Grasp(pose=list(g.pose), width=g.width, stability=g.stability,
+        Grasp(pose=list(g.pose), width=g.width, opening=g.opening, stability=g.stability,
               affordance=g.affordance, score=g.score, refined=g.refined,
               collision_free=g.collision_free, inside=g.inside,
               contact_angle=g.contact_angle,

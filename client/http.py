@@ -43,7 +43,7 @@ class PlanResult:
     Attributes
     ----------
     poses : (K, 7) float64, wxyz, cloud frame, grasp centres
-    widths, stability, affordance, scores : (K,) float64
+    widths, openings, stability, affordance, scores : (K,) float64
     response : the full typed ``GraspResponse``
     """
 
@@ -62,6 +62,11 @@ class PlanResult:
     @property
     def widths(self) -> np.ndarray:
         return np.asarray([g.width for g in self.response.grasps], dtype=np.float64)
+
+    @property
+    def openings(self) -> np.ndarray:
+        """``(K,)`` how far to open the hand before approaching each grasp (m)."""
+        return np.asarray([g.opening for g in self.response.grasps], dtype=np.float64)
 
     @property
     def stability(self) -> np.ndarray:

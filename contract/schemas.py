@@ -437,6 +437,13 @@ class Grasp(BaseModel):
                               description="[x, y, z, qw, qx, qy, qz], cloud frame, grasp centre.")
     width: float = Field(description="Predicted opening (m), at most 0.08 and at most "
                                      "the gripper's max_opening.")
+    opening: float = Field(
+        default=0.08,
+        description="How far to open the hand before approaching (m): the smallest of "
+                    "1, 2, 3, ... cm at which both fingers clear the cloud by 1 cm at the "
+                    "grasp and on the last 10 cm of the way in, else the gripper's "
+                    "max_opening. A hand opened this far does not reach across a cup's "
+                    "mouth to the far rim.")
     stability: float = Field(description="S'(G), predicted probability the grasp holds: the "
                              "grasp field's S, blended with the held judgement H where the "
                              "model's card weighs it (docs/design.md §5.5).")

@@ -33,6 +33,11 @@ PAD_HALF_DEPTH = 0.01
 PAD_HALF_LENGTH = 0.01
 #: The URDF hand link's rotation in the grasp frame: ``R_hand = R_grasp @ R_GRASP_HAND``.
 R_GRASP_HAND = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # Rz(-90°)
+#: Pre-grasp opening (:meth:`Gripper.pregrasp_openings`): the fingers' clearance from the
+#: points (m), the ladder's step (m) and the backed-off poses tested along the way in (m).
+PREGRASP_CLEARANCE = 0.01
+PREGRASP_STEP = 0.01
+PREGRASP_BACKOFFS = (0.025, 0.05, 0.075, 0.1)
 #: Names of the rigid parts, in the order of every per-part result.
 PARTS: tuple[str, ...] = ("hand", "left_finger", "right_finger")
 
@@ -340,6 +345,7 @@ class Gripper:
         width=None,
         margin: float = 0.002,
         chunk: int = 32,
+        parts: tuple[int, ...] | None = None,
     ) -> np.ndarray:
         """Whether any point lies inside a hand part (grown by ``margin``): ``(M,)`` bool.
 
@@ -349,7 +355,8 @@ class Gripper:
         in chunks of ``chunk``.
 
         Shapes: poses (M, 4, 4) grasp-centre, points (P, 3), both in the cloud frame;
-        width scalar or (M,).
+        width scalar or (M,). ``parts`` (indices into ``PARTS``; None: all three) limits
+        the test to those parts.
         """
         poses, single = _as_poses(poses)
         m = len(poses)
@@ -369,6 +376,9 @@ class Gripper:
             raw = [pts32 @ rot[:, :, k].T.astype(f32) for k in range(3)]
             shift = np.einsum("mik,mi->km", rot, t)  # (3, c): t . R[:, k]
             for group, (glo, ghi) in zip(self._groups, self._group_boxes, strict=True):
+                group = tuple(g for g in group if parts is None or g in parts)
+                if not group:
+                    continue
                 # The y/z slab of the group first (the fingers share theirs).
                 slab = (
                     (raw[2] >= (glo[2] - margin + shift[2]).astype(f32))
@@ -411,6 +421,45 @@ class Gripper:
                             if len(sel) == 0:
                                 break
                         out[s + ii[sel]] = True
+        return out[:1] if single else out
+
+    def pregrasp_openings(
+        self,
+        poses: np.ndarray,
+        points: np.ndarray,
+        clearance: float = PREGRASP_CLEARANCE,
+        step: float = PREGRASP_STEP,
+        backoffs: tuple[float, ...] = PREGRASP_BACKOFFS,
+    ) -> np.ndarray:
+        """How far to open before approaching each grasp: ``(M,)`` widths (m).
+
+        The smallest opening of the ladder ``step, 2·step, ...`` (below the largest
+        opening) at which both fingers miss every point by ``clearance``, at the grasp
+        and backed off along ``-z`` by each of ``backoffs`` (the way in), else the largest
+        opening. The backed-off poses keep a finger from being placed inside a solid
+        whose far side the points show: it would have to pass through the near one.
+        A hand opened this far does not reach across a cup's mouth to the far rim.
+
+        Shapes: poses (M, 4, 4) grasp-centre, points (P, 3), both in the cloud frame.
+        """
+        poses, single = _as_poses(poses)
+        m = len(poses)
+        out = np.full(m, float(self.max_opening))
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        rungs = np.arange(1, int(np.floor(self.max_opening / step - 1e-9)) + 1) * step
+        back = np.asarray(backoffs, dtype=np.float64)
+        undecided = np.arange(m)
+        for w in rungs[rungs >= 2 * clearance]:
+            if len(undecided) == 0:
+                break
+            moved = np.repeat(poses[undecided], len(back) + 1, axis=0)
+            shift = np.tile(np.concatenate([[0.0], back]), len(undecided))
+            moved[:, :3, 3] -= shift[:, None] * moved[:, :3, 2]
+            hit = self.collides_with_points(moved, pts, width=w, margin=clearance,
+                                            parts=(1, 2))
+            free = ~hit.reshape(len(undecided), len(back) + 1).any(axis=1)
+            out[undecided[free]] = w
+            undecided = undecided[~free]
         return out[:1] if single else out
 
     # ------------------------------------------------------------------- queries

@@ -47,6 +47,8 @@ class PlanOutput:
     poses : (K, 7) float64, [x, y, z, qw, qx, qy, qz], grasp centres
     base_transforms : (K, 4, 4) transforms of the gripper's base (the Panda's: ACRONYM's)
     widths, stability, affordance, scores : (K,) float64
+    openings : (K,) float64, how far to open the hand before approaching (m; the
+        fingers clear the cloud by 1 cm on the way in, else the largest opening)
     contact_angles : (K,) float64, degrees between the closing axis and the observed
         surface at the contacts (``model.contacts``); ``scores`` of the ``igsf`` mode are
         ``S + λA − γθ`` with it (``model.pipeline.ranking``), a baseline's its own
@@ -76,6 +78,7 @@ class PlanOutput:
     contact_angles: Optional[np.ndarray] = None
     up: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
     up_source: str = "default"
+    openings: Optional[np.ndarray] = None
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -87,4 +90,5 @@ def empty_output(reason: str, points=None, task_map=None, region_probs=None,
     z = np.zeros(0)
     return PlanOutput(np.zeros((0, 7)), np.zeros((0, 4, 4)), z, z, z, z, z.astype(bool),
                       z.astype(bool), z.astype(bool), points, task_map, region_probs,
-                      timings=timings or {}, reason=reason, contact_angles=z.copy())
+                      timings=timings or {}, reason=reason, contact_angles=z.copy(),
+                      openings=z.copy())

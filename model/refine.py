@@ -273,6 +273,13 @@ class Constraints:
             free[free] = ok
         return free
 
+    def openings(self, poses: np.ndarray) -> np.ndarray:
+        """``(K,)`` pre-grasp openings (m, :meth:`model.gripper.Gripper.pregrasp_openings`)
+        against every point the collision test knows: the cloud, the hidden estimate and
+        the obstacles."""
+        pts = [self.points] + [a for a in (self.hidden, self.obstacles) if a is not None]
+        return self.hand.pregrasp_openings(poses, np.concatenate(pts))
+
     def inside(self, poses: np.ndarray) -> np.ndarray:
         if self._planes is None:
             return np.zeros(len(poses), dtype=bool)

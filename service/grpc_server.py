@@ -106,6 +106,7 @@ def response_to_proto(planned: Planned) -> igsf_pb2.PlanResponse:
     transforms = np.asarray(out.base_transforms, dtype=np.float64).reshape(-1, 16)
     for i in range(len(poses)):
         msg.grasps.add(pose=poses[i], width=float(out.widths[i]),
+                       opening=float(out.openings[i]),
                        stability=float(out.stability[i]), affordance=float(out.affordance[i]),
                        score=float(out.scores[i]), refined=bool(out.refined[i]),
                        collision_free=bool(out.collision_free[i]), inside=bool(out.inside[i]),

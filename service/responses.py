@@ -39,6 +39,7 @@ def to_response(planned) -> GraspResponse:
     out = planned.output
     grasps = [
         Grasp(pose=out.poses[i].tolist(), width=float(out.widths[i]),
+              opening=float(out.openings[i]),
               stability=float(out.stability[i]), affordance=float(out.affordance[i]),
               score=float(out.scores[i]), refined=bool(out.refined[i]),
               contact_angle=float(out.contact_angles[i]),

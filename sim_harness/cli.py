@@ -24,7 +24,7 @@ from pathlib import Path
 
 from model.data.ray_backend import add_ray_argument, need_ray
 
-from .clutter import CLOUD_FRAMES
+from .clutter import CLOUD_FRAMES, PREGRASP_MODES
 from .methods import METHODS
 
 
@@ -171,6 +171,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="downward tilt of the cone's axis from the horizontal (default 90: straight "
         "down, which measured best; less tilts it toward the robot's side)",
     )
+    r.add_argument(
+        "--pregrasp",
+        choices=PREGRASP_MODES,
+        default="service",
+        help="how far the hand opens before the approach: service (each grasp's `opening` "
+        "from the answer, else fully; the default) or full (always fully, as every "
+        "run before the answer had an opening)",
+    )
     r.add_argument("--limit", type=int, default=None, help="run at most N trials (smoke tests)")
     r.add_argument("--out", type=Path, required=True, help="result folder")
     r.add_argument(
@@ -269,6 +277,7 @@ def cmd_run(args) -> int:
             if args.approach_cone is None
             else ApproachCone(args.approach_cone, args.approach_tilt),
             cloud_frame=args.cloud_frame,
+            pregrasp=args.pregrasp,
         )
         if trial.clutter is not None and len(folders) < 2:
             raise ValueError("--clutter needs at least two objects (the neighbours are the "

@@ -34,6 +34,9 @@ CLUTTER_TAG = "+clutter"
 #: How a single-object trial may send its cloud (``TrialConfig.cloud_frame``): the
 #: world frame, the camera's optical frame, or the whole scene in it.
 CLOUD_FRAMES = ("world", "camera", "scene")
+#: How far the hand opens before the approach (``TrialConfig.pregrasp``): to each grasp's
+#: ``opening`` from the answer, or fully.
+PREGRASP_MODES = ("service", "full")
 
 
 @dataclass(frozen=True)

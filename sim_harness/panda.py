@@ -129,6 +129,7 @@ class Reach:
     pos_err_mm, rot_err_deg : IK residual at the grasp pose (0 for the floating hand)
     max_pos_err_mm, max_rot_err_deg : the worst over every waypoint
     reachable, collision_free : None where the check stopped before asking
+    opening : the opening between the fingers the approach starts from (m)
     """
 
     centre_T: np.ndarray
@@ -144,6 +145,7 @@ class Reach:
     rot_err_deg: float | None = None
     max_pos_err_mm: float | None = None
     max_rot_err_deg: float | None = None
+    opening: float = 2 * FINGER_OPEN
 
     @property
     def ok(self) -> bool:
@@ -161,6 +163,7 @@ class Reach:
             "ik_rot_deg": r(self.rot_err_deg),
             "ik_max_pos_mm": r(self.max_pos_err_mm),
             "ik_max_rot_deg": r(self.max_rot_err_deg),
+            "opening": r(self.opening),
         }
 
 
@@ -201,25 +204,32 @@ class _Robot:
     #: Each finger's joint position when open (m; the Panda's 0.04).
     finger_open: float = FINGER_OPEN
 
-    def check(self, centre_T: np.ndarray, full: bool = True) -> Reach:
-        """Reach of a grasp, trying its 180° twin when the grasp itself fails.
+    def check(self, centre_T: np.ndarray, full: bool = True,
+              opening: float | None = None) -> Reach:
+        """Reach of a grasp, trying its 180° twin when the grasp itself fails, with the
+        hand opened to ``opening`` (m between the fingers, at most fully; None: fully)
+        from the pre-grasp on.
 
         With ``full=False`` a grasp whose open hand alone already collides along the
         approach is rejected before any IK (``reachable`` stays None: not asked), and
         its twin is not tried (the hand is symmetric under the turn). ``full=True``
         answers both questions, as kinematic validity needs for the top grasp."""
-        first = self._check_one(np.asarray(centre_T, dtype=np.float64), False, full)
+        q = (self.finger_open if opening is None
+             else float(np.clip(opening / 2.0, 0.0, self.finger_open)))
+        first = self._check_one(np.asarray(centre_T, dtype=np.float64), False, full, q)
         if first.ok or not self.cfg.try_flipped or first.reason.startswith("hand collision"):
             return first
         twin = np.array(centre_T, dtype=np.float64, copy=True)
         twin[:3, :3] = flip_about_approach(twin[:3, :3])
-        second = self._check_one(twin, True, full)
+        second = self._check_one(twin, True, full, q)
         if second.ok:
             return second
         # Report the better of the two failures (reachable beats unreachable).
         return second if (second.reachable and not first.reachable) else first
 
-    def _check_one(self, centre_T: np.ndarray, flipped: bool, full: bool = True) -> Reach:
+    def _check_one(self, centre_T: np.ndarray, flipped: bool, full: bool = True,
+                   finger: float = FINGER_OPEN) -> Reach:
+        """One pose's reach, each finger's joint at ``finger`` (m) for the approach."""
         raise NotImplementedError
 
     # ------------------------------------------------------------ collisions
@@ -236,15 +246,17 @@ class _Robot:
         return ""
 
     # ------------------------------------------------------------ fingers
-    def open_fingers(self) -> None:
+    def open_fingers(self, finger: float | None = None) -> None:
+        """Each finger's joint to ``finger`` (m; None: fully open)."""
         p, kw = self.scene.p, self.scene.kw
+        q = self.finger_open if finger is None else finger
         for j in self.fingers:
-            p.resetJointState(self.body, j, self.finger_open, 0.0, **kw)
+            p.resetJointState(self.body, j, q, 0.0, **kw)
             p.setJointMotorControl2(
                 self.body,
                 j,
                 p.POSITION_CONTROL,
-                targetPosition=self.finger_open,
+                targetPosition=q,
                 force=self.cfg.grip_force,
                 **kw,
             )
@@ -418,13 +430,14 @@ class PandaArm(_Robot):
         self.set_joints(best.q)
         return best
 
-    def _check_one(self, centre_T: np.ndarray, flipped: bool, full: bool = True) -> Reach:
+    def _check_one(self, centre_T: np.ndarray, flipped: bool, full: bool = True,
+                   finger: float = FINGER_OPEN) -> Reach:
         cfg = self.cfg
         z = centre_T[:3, 2]
         approach = _hand_path(centre_T, -cfg.pregrasp * z, cfg.approach_waypoints)
         lift = _lift_path(centre_T, cfg.lift_height, cfg.lift_waypoints)
         if not full:
-            hit = self._ghost_collision(approach)
+            hit = self._ghost_collision(approach, finger)
             if hit:
                 return Reach(
                     centre_T=centre_T,
@@ -434,6 +447,7 @@ class PandaArm(_Robot):
                     reason=f"hand collision {hit}",
                     approach=approach,
                     lift=lift,
+                    opening=2 * finger,
                 )
         reach = Reach(
             centre_T=centre_T,
@@ -442,6 +456,7 @@ class PandaArm(_Robot):
             collision_free=None,
             approach=approach,
             lift=lift,
+            opening=2 * finger,
         )
         # The two poses that decide most cases first: pre-grasp and grasp.
         q_pre = self.solve_ik(*approach[0])
@@ -471,7 +486,7 @@ class PandaArm(_Robot):
         reach.max_pos_err_mm = 1000 * float(errs[:, 0].max())
         reach.max_rot_err_deg = float(np.degrees(errs[:, 1].max()))
         # Collisions at the pre-grasp and along the approach, hand open.
-        self.open_fingers()
+        self.open_fingers(finger)
         reach.collision_free = True
         for k, q in enumerate(reach.q_approach):
             self.set_joints(q)
@@ -482,11 +497,12 @@ class PandaArm(_Robot):
                 break
         return reach
 
-    def _ghost_collision(self, approach: list) -> str:
-        """First obstacle the open hand alone meets along ``approach`` (hand-link poses),
-        or ''. The hand is a ghost copy of the floating-hand URDF (the same collision
-        meshes as the arm's hand): it never takes part in the physics, only in
-        ``getClosestPoints``, and waits far below the floor (out of every camera)."""
+    def _ghost_collision(self, approach: list, finger: float = FINGER_OPEN) -> str:
+        """First obstacle the hand alone, each finger's joint at ``finger``, meets along
+        ``approach`` (hand-link poses), or ''. The hand is a ghost copy of the
+        floating-hand URDF (the same collision meshes as the arm's hand): it never takes
+        part in the physics, only in ``getClosestPoints``, and waits far below the floor
+        (out of every camera)."""
         p, kw = self.scene.p, self.scene.kw
         if self._ghost is None:
             from model.data.physics import hand_urdf_path
@@ -500,9 +516,10 @@ class PandaArm(_Robot):
             )
             for link in range(-1, p.getNumJoints(g, **kw)):
                 p.setCollisionFilterGroupMask(g, link, 0, 0, **kw)
-            for j in range(p.getNumJoints(g, **kw)):
-                p.resetJointState(g, j, FINGER_OPEN, 0.0, **kw)
             self._ghost = g
+        g = self._ghost
+        for j in range(p.getNumJoints(g, **kw)):
+            p.resetJointState(g, j, finger, 0.0, **kw)
         tol = -self.cfg.collision_tol
         try:
             for k, (pos, orn) in enumerate(approach):
@@ -548,7 +565,7 @@ class PandaArm(_Robot):
     def start(self, reach: Reach) -> None:
         self.set_joints(reach.q_approach[0])
         self.hold(reach.q_approach[0])
-        self.open_fingers()
+        self.open_fingers(reach.opening / 2.0)
 
     def _follow(self, qs: np.ndarray, seconds: float, on_step=None) -> None:
         n = max(1, self.scene.steps(seconds))
@@ -639,7 +656,8 @@ class FloatingHand(_Robot):
             **self.scene.kw,
         )
 
-    def _check_one(self, centre_T: np.ndarray, flipped: bool, full: bool = True) -> Reach:
+    def _check_one(self, centre_T: np.ndarray, flipped: bool, full: bool = True,
+                   finger: float = FINGER_OPEN) -> Reach:
         cfg = self.cfg
         z = centre_T[:3, 2]
         approach = _hand_path(centre_T, -cfg.pregrasp * z, cfg.approach_waypoints, self.depth)
@@ -655,8 +673,9 @@ class FloatingHand(_Robot):
             rot_err_deg=0.0,
             max_pos_err_mm=0.0,
             max_rot_err_deg=0.0,
+            opening=2 * finger,
         )
-        self.open_fingers()
+        self.open_fingers(finger)
         n = len(approach)
         for k, (pos, orn) in enumerate(approach):
             self._place(pos, orn)
@@ -674,7 +693,7 @@ class FloatingHand(_Robot):
 
     def start(self, reach: Reach) -> None:
         self._place(*reach.approach[0])
-        self.open_fingers()
+        self.open_fingers(reach.opening / 2.0)
 
     def _follow(self, poses: list, seconds: float, on_step=None) -> None:
         n = max(1, self.scene.steps(seconds))

@@ -48,6 +48,7 @@ from .metrics import (
 )
 from .clutter import (
     CLOUD_FRAMES,
+    PREGRASP_MODES,
     CLUTTER_TAG,
     ApproachCone,
     ClutterConfig,
@@ -150,6 +151,10 @@ class TrialConfig:
     #: (table included) in the camera's optical frame with ``up`` and the object as
     #: ``target``. Clutter trials always send the scene.
     cloud_frame: str = "world"
+    #: How far the hand opens before approaching (:data:`PREGRASP_MODES`): ``"service"``,
+    #: each grasp's ``opening`` where the answer gives one (else fully); ``"full"``, always
+    #: fully (as every run did before the answer had an opening).
+    pregrasp: str = "service"
 
     def __post_init__(self) -> None:
         if self.robot not in ("arm", "floating"):
@@ -162,6 +167,9 @@ class TrialConfig:
             raise ValueError(f"TrialConfig.num_grasps must lie in 1..100, got {self.num_grasps}")
         if self.cloud_points < 0:
             raise ValueError(f"TrialConfig.cloud_points must be >= 0, got {self.cloud_points}")
+        if self.pregrasp not in PREGRASP_MODES:
+            raise ValueError(f"TrialConfig.pregrasp must be one of {', '.join(PREGRASP_MODES)}, "
+                             f"got {self.pregrasp!r}")
         if self.cloud_frame not in CLOUD_FRAMES:
             raise ValueError(f"TrialConfig.cloud_frame must be one of {', '.join(CLOUD_FRAMES)}, "
                              f"got {self.cloud_frame!r}")
@@ -242,6 +250,7 @@ class ServicePlanner:
             {
                 "pose": [round(v, 6) for v in g.pose],
                 "width": round(g.width, 5),
+                "opening": round(g.opening, 5),
                 "stability": round(g.stability, 5),
                 "affordance": round(g.affordance, 5),
                 "score": round(g.score, 5),
@@ -469,7 +478,7 @@ class TrialRunner:
             }
 
         t = time.perf_counter()
-        chosen, top = self.choose(reply.poses)
+        chosen, top = self.choose(reply.poses, self._openings(reply))
         timings["choose"] = time.perf_counter() - t
         row["top"] = top
         t = time.perf_counter()
@@ -556,14 +565,23 @@ class TrialRunner:
         return str(rel)
 
     # ------------------------------------------------------------------ choosing
-    def choose(self, poses: np.ndarray) -> tuple[Optional[tuple[int, Reach]], Optional[dict]]:
-        """The first returned grasp the robot can execute, and the check of the top one."""
+    def _openings(self, reply: PlanReply) -> Optional[list]:
+        """Each returned grasp's pre-grasp opening (m), or None: open fully."""
+        if self.cfg.pregrasp != "service" or len(reply.grasps) != len(reply.poses):
+            return None
+        return [g.get("opening") for g in reply.grasps]
+
+    def choose(self, poses: np.ndarray, openings: Optional[list] = None
+               ) -> tuple[Optional[tuple[int, Reach]], Optional[dict]]:
+        """The first returned grasp the robot can execute, and the check of the top one;
+        each opened to its entry of ``openings`` before the approach (None: fully)."""
         top = None
         chosen = None
         for rank, pose in enumerate(np.asarray(poses, dtype=np.float64).reshape(-1, 7)):
             # The top grasp is checked in full (kinematic validity asks both questions);
             # the others may be rejected on a cheap hand-only collision test first.
-            reach = self.robot.check(pose_to_matrix(pose), full=rank == 0)
+            opening = None if openings is None else openings[rank]
+            reach = self.robot.check(pose_to_matrix(pose), full=rank == 0, opening=opening)
             if rank == 0:
                 top = reach.summary()
             if reach.ok:

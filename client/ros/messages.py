@@ -97,9 +97,10 @@ def grasp_messages(response: GraspResponse, frame_id: str, stamp: Sequence[int] 
     (the convention, :data:`TCP`), in ``frame_id`` at ``stamp`` (``(sec, nanosec)``).
 
     Per grasp: ``grasp_pose`` the grasp centre; ``pre_grasp_approach`` along the grasp's
-    +z; ``post_grasp_retreat`` along the plan's ``up``; ``pre_grasp_posture`` the fingers
-    fully open (the opening the service checked for collisions); ``grasp_posture`` each
-    finger at width/2 (the predicted opening at contact); ``grasp_quality`` the score.
+    +z; ``post_grasp_retreat`` along the plan's ``up``; ``pre_grasp_posture`` each finger
+    at opening/2 (the answer's pre-grasp opening: the fingers clear the cloud by 1 cm on
+    the last 10 cm of the way in); ``grasp_posture`` each finger at width/2 (the
+    predicted opening at contact); ``grasp_quality`` the score.
     """
     up = response.frame.up if response.frame is not None else [0.0, 0.0, 1.0]
     grasps, poses = [], []
@@ -109,7 +110,7 @@ def grasp_messages(response: GraspResponse, frame_id: str, stamp: Sequence[int] 
         poses.append(pose)
         grasps.append({
             "id": f"igsf_{rank}",
-            "pre_grasp_posture": _posture(frame_id, stamp, MAX_OPENING / 2),
+            "pre_grasp_posture": _posture(frame_id, stamp, min(g.opening, MAX_OPENING) / 2),
             "grasp_posture": _posture(frame_id, stamp, min(g.width, MAX_OPENING) / 2),
             "grasp_pose": {"header": header(frame_id, stamp), "pose": pose},
             "grasp_quality": _r(g.score),

@@ -75,7 +75,7 @@ class Frame(_message.Message):
     def __init__(self, up: _Optional[_Iterable[float]] = ..., up_source: _Optional[str] = ...) -> None: ...
 
 class Grasp(_message.Message):
-    __slots__ = ("pose", "width", "stability", "affordance", "score", "refined", "collision_free", "inside", "base_transform", "contact_angle")
+    __slots__ = ("pose", "width", "stability", "affordance", "score", "refined", "collision_free", "inside", "base_transform", "contact_angle", "opening")
     POSE_FIELD_NUMBER: _ClassVar[int]
     WIDTH_FIELD_NUMBER: _ClassVar[int]
     STABILITY_FIELD_NUMBER: _ClassVar[int]
@@ -86,6 +86,7 @@ class Grasp(_message.Message):
     INSIDE_FIELD_NUMBER: _ClassVar[int]
     BASE_TRANSFORM_FIELD_NUMBER: _ClassVar[int]
     CONTACT_ANGLE_FIELD_NUMBER: _ClassVar[int]
+    OPENING_FIELD_NUMBER: _ClassVar[int]
     pose: _containers.RepeatedScalarFieldContainer[float]
     width: float
     stability: float
@@ -96,7 +97,8 @@ class Grasp(_message.Message):
     inside: bool
     base_transform: _containers.RepeatedScalarFieldContainer[float]
     contact_angle: float
-    def __init__(self, pose: _Optional[_Iterable[float]] = ..., width: _Optional[float] = ..., stability: _Optional[float] = ..., affordance: _Optional[float] = ..., score: _Optional[float] = ..., refined: _Optional[bool] = ..., collision_free: _Optional[bool] = ..., inside: _Optional[bool] = ..., base_transform: _Optional[_Iterable[float]] = ..., contact_angle: _Optional[float] = ...) -> None: ...
+    opening: float
+    def __init__(self, pose: _Optional[_Iterable[float]] = ..., width: _Optional[float] = ..., stability: _Optional[float] = ..., affordance: _Optional[float] = ..., score: _Optional[float] = ..., refined: _Optional[bool] = ..., collision_free: _Optional[bool] = ..., inside: _Optional[bool] = ..., base_transform: _Optional[_Iterable[float]] = ..., contact_angle: _Optional[float] = ..., opening: _Optional[float] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
     __slots__ = ("name", "version", "sha256")

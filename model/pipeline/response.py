@@ -28,6 +28,7 @@ def to_output(sel: Selection, scene: Scene, item: PlanItem) -> PlanOutput:
         poses=matrix_to_pose(final).reshape(-1, 7),
         base_transforms=centre_to_base(final, scene.hand.depth).reshape(-1, 4, 4),
         widths=np.asarray(c.widths)[keep].astype(np.float64),
+        openings=scene.constraints.openings(c.poses[keep]),
         stability=np.asarray(c.stability)[keep].astype(np.float64),
         affordance=np.asarray(c.affordance)[keep].astype(np.float64),
         scores=np.asarray(c.scores)[keep].astype(np.float64),

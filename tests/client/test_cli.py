@@ -16,7 +16,8 @@ from client.schemas import GraspRequest, GraspResponse
 
 def grasp(score, refined=True):
     return {"pose": [0.01, -0.02, 0.3, 0.9238795, 0.0, 0.3826834, 0.0], "width": 0.052,
-            "stability": 0.91, "affordance": 0.7, "score": score, "refined": refined,
+            "opening": 0.07, "stability": 0.91, "affordance": 0.7, "score": score,
+            "refined": refined,
             "contact_angle": 12.34, "collision_free": True, "inside": False,
             "base_transform": [[1, 0, 0, 0.01], [0, 1, 0, -0.02], [0, 0, 1, 0.1966],
                                [0, 0, 0, 1]]}
@@ -89,11 +90,12 @@ def test_plan_prints_a_table_and_sends_the_cloud(fake, cloud_file, capsys):
     lines = out.splitlines()
     assert lines[0].startswith("task handover, model igsf-compact v1.0 (0123456789ab), 3 grasps")
     header = lines[1].split()
-    assert header == ["rank", "x", "y", "z", "qw", "qx", "qy", "qz", "width", "stability",
-                      "affordance", "contact°", "score", "flags"]
+    assert header == ["rank", "x", "y", "z", "qw", "qx", "qy", "qz", "width", "opening",
+                      "stability", "affordance", "contact°", "score", "flags"]
     rows = [ln.split() for ln in lines[2:5]]
     assert [r[0] for r in rows] == ["1", "2", "3"]
     assert rows[0][1:5] == ["0.0100", "-0.0200", "0.3000", "0.9239"]
+    assert rows[0][8:10] == ["0.0520", "0.070"]  # width, opening
     assert rows[0][-3:] == ["12.3", "1.600", "RC-"] and rows[1][-1] == "-C-"
     assert "flags: R refined" in lines[5]
     sent = GraspRequest.model_validate(fake.last_body)

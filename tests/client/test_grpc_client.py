@@ -111,7 +111,7 @@ def test_plan_matches_the_http_path(target, settings, planner, cloud):
     # float32 on the gRPC wire, float64 JSON over HTTP.
     np.testing.assert_allclose(got.poses, want.poses, atol=1e-6)
     np.testing.assert_allclose(got.base_transforms(), want.base_transforms(), atol=1e-6)
-    for name in ("widths", "stability", "affordance", "scores", "contact_angles"):
+    for name in ("widths", "openings", "stability", "affordance", "scores", "contact_angles"):
         np.testing.assert_allclose(getattr(got, name), getattr(want, name), atol=1e-5)
     assert (want.contact_angles > 0).any()
     for g, w in zip(got.response.grasps, want.response.grasps, strict=True):

@@ -386,7 +386,8 @@ def test_format_ros_and_the_mcap_recording(run_cli, recordings, tmp_path):
             "min_distance"] > 0
         pos = g["grasp_posture"]["points"][0]["positions"]
         assert pos == [pytest.approx(want.width / 2, abs=1e-6)] * 2
-        assert g["pre_grasp_posture"]["points"][0]["positions"] == [0.04, 0.04]
+        pre = g["pre_grasp_posture"]["points"][0]["positions"]
+        assert pre == [pytest.approx(want.opening / 2, abs=1e-6)] * 2 and pre[0] <= 0.04
         assert g["grasp_posture"]["joint_names"] == ["panda_finger_joint1",
                                                      "panda_finger_joint2"]
 

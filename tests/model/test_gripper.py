@@ -183,3 +183,53 @@ def test_masks_at_several_openings_match_one_call_per_opening():
     tmap = rng.uniform(0, 1, len(pts))
     np.testing.assert_array_equal(contact_affordance(hand, poses, pts, tmap, inside=full),
                                   contact_affordance(hand, poses, pts, tmap))
+
+
+def _open_cup(radius=0.03, wall=0.004, height=0.08, n=160, rows=24):
+    """Points on an open cup's inner and outer walls (no bottom), z up from 0."""
+    a, z = np.meshgrid(np.linspace(0, 2 * np.pi, n, endpoint=False), np.linspace(0, height, rows))
+    return np.concatenate([np.stack([r * np.cos(a).ravel(), r * np.sin(a).ravel(), z.ravel()], 1)
+                           for r in (radius, radius - wall)])
+
+
+def test_the_parts_argument_limits_the_collision_test(hand):
+    palm_only = np.array([[0.0, 0.0, -0.06]])  # inside the palm, far from the fingers
+    t = np.eye(4)
+    assert hand.collides_with_points(t, palm_only)[0]
+    assert not hand.collides_with_points(t, palm_only, parts=(1, 2))[0]
+    assert hand.collides_with_points(t, palm_only, parts=(0,))[0]
+
+
+def test_a_rim_pinch_opens_only_as_far_as_clears_the_wall_and_misses_the_far_rim(hand):
+    """On a narrow cup's rim, the fully open inner finger reaches across the mouth to the
+    far wall; the pre-grasp opening keeps both fingers 1 cm clear of everything."""
+    pts = _open_cup(radius=0.035)
+    rim = _pose([0.033, 0.0, 0.075])  # top-down, closing across the wall
+    assert hand.collides_with_points(rim, pts, width=MAX_OPENING)[0]
+    w = hand.pregrasp_openings(rim, pts)[0]
+    assert 0.02 <= w < MAX_OPENING
+    assert not hand.collides_with_points(rim, pts, width=w, margin=0.0099)[0]
+    # one rung narrower would not clear the wall by the clearance
+    assert hand.collides_with_points(rim, pts, width=w - 0.01, margin=0.0099, parts=(1, 2))[0]
+
+
+def test_a_finger_is_never_opened_into_a_solid_whose_near_side_is_seen(hand):
+    """A side grasp of a 6 cm bottle: a narrow opening would put the fingers inside the
+    body between its near and far walls, which the way in (backed-off poses) rules out."""
+    a, z = np.meshgrid(np.linspace(0, 2 * np.pi, 160, endpoint=False), np.linspace(0, 0.1, 30))
+    bottle = np.stack([0.03 * np.cos(a).ravel(), 0.03 * np.sin(a).ravel(), z.ravel()], 1)
+    side = _pose([0.0, 0.0, 0.05], approach=(0, 1, 0), closing=(1, 0, 0))
+    assert not hand.collides_with_points(side, bottle, width=MAX_OPENING)[0]
+    assert not hand.collides_with_points(side, bottle, width=0.03)[0]  # fingers inside
+    assert hand.pregrasp_openings(side, bottle)[0] == MAX_OPENING
+
+
+def test_openings_are_per_pose_on_the_ladder_and_need_no_points(hand):
+    pts = _open_cup(radius=0.035)
+    poses = np.stack([_pose([0.033, 0.0, 0.075]), _pose([0.0, 0.0, 0.2])])
+    w = hand.pregrasp_openings(poses, pts)
+    assert w.shape == (2,)
+    np.testing.assert_allclose(w[1], 0.02)  # nothing near: the ladder's first rung
+    np.testing.assert_allclose(np.round(w / 0.01), w / 0.01, atol=1e-9)
+    np.testing.assert_allclose(hand.pregrasp_openings(poses, np.zeros((0, 3))), [0.02, 0.02])
+    assert hand.pregrasp_openings(np.zeros((0, 4, 4)), pts).shape == (0,)

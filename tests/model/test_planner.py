@@ -25,9 +25,10 @@ def test_every_mode_returns_consistent_arrays(planner, cloud, mode):
     out = planner.plan(cloud, "handover", num_grasps=6, mode=mode)
     k = len(out)
     assert k <= 6 and out.poses.shape == (k, 7) and out.base_transforms.shape == (k, 4, 4)
-    for name in ("widths", "stability", "affordance", "scores", "contact_angles", "refined",
-                 "collision_free", "inside"):
+    for name in ("widths", "openings", "stability", "affordance", "scores", "contact_angles",
+                 "refined", "collision_free", "inside"):
         assert getattr(out, name).shape == (k,), name
+    assert ((out.openings > 0) & (out.openings <= 0.08 + 1e-12)).all()
     assert ((out.contact_angles >= 0) & (out.contact_angles <= 90)).all()
     if k:
         np.testing.assert_allclose(np.linalg.norm(out.poses[:, 3:], axis=1), 1, atol=1e-9)
@@ -196,3 +197,31 @@ def test_a_wider_collision_margin_keeps_every_grasp_that_far_from_the_cloud(clou
     for bad in (-0.001, 0.05, float("nan"), True):
         with pytest.raises(ValueError, match="collision_margin"):
             Planner.random_init("compact", collision_margin=bad)
+
+
+def test_every_grasp_opened_to_its_opening_clears_the_cloud_on_the_way_in(cloud):
+    """``openings`` (the shipped weights): below the largest opening, the fingers at it
+    miss the cloud the network saw by the 1 cm clearance at the grasp and backed off
+    along the approach."""
+    from model.gripper import PREGRASP_BACKOFFS, PREGRASP_CLEARANCE, PandaHand
+    from model.pipeline.preprocess import downsample
+    from service.settings import DEFAULT_WEIGHTS
+
+    planner = Planner.from_weights(DEFAULT_WEIGHTS)
+    hand = PandaHand()
+    pts = downsample(np.asarray(cloud, np.float32), planner.num_points).astype(np.float64)
+    seen = 0
+    for task in ("drink", "handover", "lift"):
+        out = planner.plan(cloud, task, num_grasps=10)
+        poses = pose_to_matrix(out.poses)
+        for t, w in zip(poses, out.openings, strict=True):
+            if w >= hand.max_opening:
+                continue
+            seen += 1
+            for back in (0.0, *PREGRASP_BACKOFFS):
+                moved = t.copy()
+                moved[:3, 3] -= back * moved[:3, 2]
+                assert not hand.collides_with_points(moved, pts, width=w,
+                                                     margin=PREGRASP_CLEARANCE - 1e-6,
+                                                     parts=(1, 2))[0]
+    assert seen > 0  # the mug's grasps are not all opened fully

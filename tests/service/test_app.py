@@ -273,6 +273,7 @@ def test_an_inline_box_gripper_is_planned_for(client, mug_cloud):
     res = r.json()
     assert res["gripper"] == "narrow"
     assert all(g["width"] <= 0.03 for g in res["grasps"])
+    assert all(0 < g["opening"] <= 0.03 for g in res["grasps"])  # the gripper's own ladder
 
 
 def test_igsf_grippers_file(tmp_path, settings, planner):

@@ -17,7 +17,7 @@ def test_contract_has_the_design_routes_and_fields():
     assert {"points", "points_b64", "task", "num_grasps", "refine", "return_affordance",
             "model", "mode"} <= set(req)
     grasp = spec["components"]["schemas"]["Grasp"]["properties"]
-    assert {"pose", "width", "stability", "affordance", "score", "contact_angle", "refined",
-            "collision_free", "inside", "base_transform"} <= set(grasp)
+    assert {"pose", "width", "opening", "stability", "affordance", "score", "contact_angle",
+            "refined", "collision_free", "inside", "base_transform"} <= set(grasp)
     codes = set(spec["paths"]["/v1/grasp"]["post"]["responses"])
     assert {"200", "401", "413", "415", "422", "503", "504"} <= codes

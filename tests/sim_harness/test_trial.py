@@ -151,3 +151,47 @@ def test_full_trial_row_and_determinism(cylinder_folder, tmp_path):
         assert a["timings"][k] >= 0
     # The object was placed inside the sampled area, yaw included.
     assert 0.45 <= a["placement"]["x"] <= 0.62 and -0.15 <= a["placement"]["y"] <= 0.15
+
+
+def test_the_hand_opens_as_far_as_the_answer_says(runner, cylinder_folder):
+    """``check(opening=...)``: the approach starts from that opening (clipped to the
+    hand's), so an opening narrower than the 5 cm cylinder puts the fingers into it."""
+    hobj = runner.object(cylinder_folder)
+    runner.setup(hobj, np.random.default_rng(1))
+    grasp = _grasp(runner.scene.object_pose(), 0.07)
+    narrow = runner.robot.check(grasp, opening=0.03)
+    assert not narrow.ok and narrow.collision_free is False and "object" in narrow.reason
+    assert narrow.opening == pytest.approx(0.03)
+    assert runner.robot.check(grasp).opening == pytest.approx(0.08)
+    assert runner.robot.check(grasp, opening=0.5).opening == pytest.approx(0.08)
+    reach = runner.robot.check(grasp, opening=0.065)
+    assert reach.ok, reach.reason
+    assert reach.summary()["opening"] == pytest.approx(0.065)
+    runner.robot.start(reach)
+    assert runner.robot.finger_width() == pytest.approx(0.065, abs=1e-6)
+    ex = runner.execute(reach, hobj)
+    assert ex["success"] and 0.045 < ex["closing"]["width"] < 0.06
+
+
+def _opening_planner(opening):
+    def plan(points, spec, k):
+        reply = _centroid_planner(points, spec, k)
+        reply.grasps = [{"pose": list(p), "opening": opening} for p in reply.poses]
+        return reply
+    return plan
+
+
+@pytest.mark.parametrize("mode, expected", [("service", 0.07), ("full", 0.08)])
+def test_the_trial_opens_to_the_answers_opening_unless_told_to_open_fully(
+        cylinder_folder, mode, expected):
+    r = TrialRunner(TrialConfig(robot="floating", pregrasp=mode), _opening_planner(0.07))
+    try:
+        row = r.run(TrialSpec(str(cylinder_folder), "cyl_test", "lift", 0,
+                              trial_seed("cyl_test", "lift", 0), robot="floating"))
+    finally:
+        r.close()
+    assert row["chosen"]["opening"] == pytest.approx(expected)
+    assert row["top"]["opening"] == pytest.approx(expected)
+    assert row["flags"]["executed"]
+    with pytest.raises(ValueError, match="pregrasp"):
+        TrialConfig(pregrasp="half")
