@@ -34,10 +34,12 @@ PAD_HALF_LENGTH = 0.01
 #: The URDF hand link's rotation in the grasp frame: ``R_hand = R_grasp @ R_GRASP_HAND``.
 R_GRASP_HAND = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # Rz(-90°)
 #: Pre-grasp opening (:meth:`Gripper.pregrasp_openings`): the fingers' clearance from the
-#: points (m), the ladder's step (m) and the backed-off poses tested along the way in (m).
+#: points (m), the ladder's step (m) and the backed-off poses tested along the way in (m;
+#: with the grasp pose they cover the fingers' sweep over the last 10 cm: a finger is
+#: 5.4 cm long).
 PREGRASP_CLEARANCE = 0.01
 PREGRASP_STEP = 0.01
-PREGRASP_BACKOFFS = (0.025, 0.05, 0.075, 0.1)
+PREGRASP_BACKOFFS = (0.05, 0.1)
 #: Names of the rigid parts, in the order of every per-part result.
 PARTS: tuple[str, ...] = ("hand", "left_finger", "right_finger")
 
@@ -434,32 +436,67 @@ class Gripper:
         """How far to open before approaching each grasp: ``(M,)`` widths (m).
 
         The smallest opening of the ladder ``step, 2·step, ...`` (below the largest
-        opening) at which both fingers miss every point by ``clearance``, at the grasp
-        and backed off along ``-z`` by each of ``backoffs`` (the way in), else the largest
-        opening. The backed-off poses keep a finger from being placed inside a solid
-        whose far side the points show: it would have to pass through the near one.
-        A hand opened this far does not reach across a cup's mouth to the far rim.
+        opening, and at least ``2·clearance``) at which both fingers miss every point by
+        ``clearance`` (each finger's hull grown by it, as :meth:`collides_with_points`
+        grows it), at the grasp and backed off along ``-z`` by each of ``backoffs`` (the
+        way in); else the largest opening. The backed-off poses keep a finger from being
+        placed inside a solid whose near side the points show: between a body's walls
+        lies no point, but the way in passes through the near one. A hand opened this far
+        does not reach across a cup's mouth to the far rim.
+
+        A finger slides along ``x`` with the opening, so each point meets the grown hull
+        of the ``+x`` finger for an interval of half-openings ``s`` (the line ``q - s·x``
+        through a convex set); the ``-x`` finger is the same hull turned half a turn about
+        ``z``. One pass over the points gives every interval, and a rung is free when
+        its half-opening lies in none of its grasp's intervals.
 
         Shapes: poses (M, 4, 4) grasp-centre, points (P, 3), both in the cloud frame.
         """
         poses, single = _as_poses(poses)
         m = len(poses)
         out = np.full(m, float(self.max_opening))
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         rungs = np.arange(1, int(np.floor(self.max_opening / step - 1e-9)) + 1) * step
-        back = np.asarray(backoffs, dtype=np.float64)
-        undecided = np.arange(m)
-        for w in rungs[rungs >= 2 * clearance]:
-            if len(undecided) == 0:
-                break
-            moved = np.repeat(poses[undecided], len(back) + 1, axis=0)
-            shift = np.tile(np.concatenate([[0.0], back]), len(undecided))
-            moved[:, :3, 3] -= shift[:, None] * moved[:, :3, 2]
-            hit = self.collides_with_points(moved, pts, width=w, margin=clearance,
-                                            parts=(1, 2))
-            free = ~hit.reshape(len(undecided), len(back) + 1).any(axis=1)
-            out[undecided[free]] = w
-            undecided = undecided[~free]
+        rungs = rungs[rungs >= 2 * clearance - 1e-12]
+        if m == 0 or len(rungs) == 0:
+            return out[:1] if single else out
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        hull = self._hulls[1]
+        lo, hi = hull.lo - clearance, hull.hi + clearance
+        ax = hull.A[:, 0]
+        pos, neg, flat = ax > 1e-12, ax < -1e-12, np.abs(ax) <= 1e-12
+        back = np.concatenate([[0.0], np.asarray(backoffs, dtype=np.float64)])
+        blocked = np.zeros((m, len(rungs)), dtype=bool)
+        half = rungs / 2.0
+        rot = poses[:, :3, :3]
+        # Grasp-frame coordinates as (P, M) float32 planes, one GEMM per axis; each
+        # backoff only shifts them (x_k = p . R[:, k] - t . R[:, k]).
+        pts32 = pts.astype(np.float32)
+        raw = [pts32 @ rot[:, :, k].T.astype(np.float32) for k in range(3)]
+        f32 = np.float32
+        for b in back:
+            t = poses[:, :3, 3] - b * poses[:, :3, 2]
+            shift = np.einsum("mik,mi->km", rot, t)  # (3, M)
+            x, y, z = (raw[k] - shift[k].astype(f32) for k in range(3))
+            zin = (z >= f32(lo[2])) & (z <= f32(hi[2]))
+            for sign in (1.0, -1.0):  # the +x finger, then the -x one as its mirror
+                xs, ys = (x, y) if sign > 0 else (-x, -y)
+                near = (zin & (ys >= f32(lo[1])) & (ys <= f32(hi[1])) & (xs >= f32(lo[0]))
+                        & (xs <= f32(hi[0] + half[-1])))
+                pi, gi = np.nonzero(near)
+                if len(gi) == 0:
+                    continue
+                qq = np.stack([xs[pi, gi], ys[pi, gi], z[pi, gi]], 1).astype(np.float64)
+                d = qq @ hull.A.T + hull.b - clearance  # inside: d - s·a_x <= 0 per plane
+                ok = np.all(d[:, flat] <= 0.0, axis=1) if flat.any() else np.ones(len(qq), bool)
+                s_lo = (d[:, pos] / ax[pos]).max(axis=1) if pos.any() else np.full(len(qq), -np.inf)
+                s_hi = (d[:, neg] / ax[neg]).min(axis=1) if neg.any() else np.full(len(qq), np.inf)
+                hit = ok[:, None] & (s_lo[:, None] <= half[None]) & (half[None] <= s_hi[:, None])
+                for r in range(len(rungs)):
+                    blocked[gi[hit[:, r]], r] = True
+        free = ~blocked
+        first = np.argmax(free, axis=1)
+        has = free.any(axis=1)
+        out[has] = rungs[first[has]]
         return out[:1] if single else out
 
     # ------------------------------------------------------------------- queries

@@ -201,10 +201,10 @@ def test_the_parts_argument_limits_the_collision_test(hand):
 
 
 def test_a_rim_pinch_opens_only_as_far_as_clears_the_wall_and_misses_the_far_rim(hand):
-    """On a narrow cup's rim, the fully open inner finger reaches across the mouth to the
+    """On a 6 cm cup's rim, the fully open inner finger reaches across the mouth to the
     far wall; the pre-grasp opening keeps both fingers 1 cm clear of everything."""
-    pts = _open_cup(radius=0.035)
-    rim = _pose([0.033, 0.0, 0.075])  # top-down, closing across the wall
+    pts = _open_cup(radius=0.03)
+    rim = _pose([0.028, 0.0, 0.075])  # top-down, closing across the wall
     assert hand.collides_with_points(rim, pts, width=MAX_OPENING)[0]
     w = hand.pregrasp_openings(rim, pts)[0]
     assert 0.02 <= w < MAX_OPENING
@@ -213,20 +213,53 @@ def test_a_rim_pinch_opens_only_as_far_as_clears_the_wall_and_misses_the_far_rim
     assert hand.collides_with_points(rim, pts, width=w - 0.01, margin=0.0099, parts=(1, 2))[0]
 
 
-def test_a_finger_is_never_opened_into_a_solid_whose_near_side_is_seen(hand):
-    """A side grasp of a 6 cm bottle: a narrow opening would put the fingers inside the
-    body between its near and far walls, which the way in (backed-off poses) rules out."""
-    a, z = np.meshgrid(np.linspace(0, 2 * np.pi, 160, endpoint=False), np.linspace(0, 0.1, 30))
-    bottle = np.stack([0.03 * np.cos(a).ravel(), 0.03 * np.sin(a).ravel(), z.ravel()], 1)
-    side = _pose([0.0, 0.0, 0.05], approach=(0, 1, 0), closing=(1, 0, 0))
-    assert not hand.collides_with_points(side, bottle, width=MAX_OPENING)[0]
-    assert not hand.collides_with_points(side, bottle, width=0.03)[0]  # fingers inside
-    assert hand.pregrasp_openings(side, bottle)[0] == MAX_OPENING
+def test_the_way_in_counts_as_well_as_the_grasp(hand):
+    """Points above the grasp, beyond the palm's reach but on the narrow fingers' way in
+    (13-14 cm back along the approach, 0.5-2.5 cm off the centre): the full hand misses
+    them at the grasp, and the opening is the first rung whose fingers pass them by."""
+    grasp = _pose([0.0, 0.0, 0.0])  # top-down: the way in comes from +z
+    g = np.meshgrid(np.linspace(0.005, 0.025, 9), np.linspace(-0.01, 0.01, 9), [0.135, 0.14])
+    plate = np.stack([a.ravel() for a in g], 1)
+    plate = np.concatenate([plate, plate * [-1, 1, 1]])  # on both sides of the centre
+    assert not hand.collides_with_points(grasp, plate, width=MAX_OPENING)[0]
+    assert hand.pregrasp_openings(grasp, np.zeros((0, 3)))[0] == pytest.approx(0.02)
+    w = hand.pregrasp_openings(grasp, plate)[0]
+    assert w >= 0.07
+    for back in (0.05, 0.1):
+        moved = grasp.copy()
+        moved[:3, 3] -= back * moved[:3, 2]
+        assert not hand.collides_with_points(moved, plate, width=w, margin=0.0099, parts=(1, 2))[0]
+    moved = grasp.copy()
+    moved[:3, 3] -= 0.1 * moved[:3, 2]
+    assert hand.collides_with_points(moved, plate, width=w - 0.01, margin=0.0099, parts=(1, 2))[0]
+
+
+def test_the_interval_test_agrees_with_the_collision_test(hand):
+    """Each rung's verdict equals the fingers' own collision test (grown by the
+    clearance) at the grasp and along the way in, on random poses near a cup."""
+    from model.gripper import PREGRASP_BACKOFFS
+
+    rng = np.random.default_rng(3)
+    pts = _open_cup(radius=0.03)
+    poses = _random_poses(40, rng, spread=0.03)
+    poses[:, 2, 3] += 0.07
+    got = hand.pregrasp_openings(poses, pts)
+    for t, w in zip(poses, got, strict=True):
+        want = hand.max_opening
+        for rung in np.arange(0.02, hand.max_opening - 1e-9, 0.01):
+            moved = np.repeat(t[None], len(PREGRASP_BACKOFFS) + 1, axis=0)
+            moved[:, :3, 3] -= np.r_[0.0, PREGRASP_BACKOFFS][:, None] * t[:3, 2]
+            if not hand.collides_with_points(moved, pts, width=rung, margin=0.01,
+                                             parts=(1, 2)).any():
+                want = rung
+                break
+        assert w == pytest.approx(want)
+    assert (got < hand.max_opening).any() and (got == hand.max_opening).any()
 
 
 def test_openings_are_per_pose_on_the_ladder_and_need_no_points(hand):
-    pts = _open_cup(radius=0.035)
-    poses = np.stack([_pose([0.033, 0.0, 0.075]), _pose([0.0, 0.0, 0.2])])
+    pts = _open_cup(radius=0.03)
+    poses = np.stack([_pose([0.028, 0.0, 0.075]), _pose([0.0, 0.0, 0.2])])
     w = hand.pregrasp_openings(poses, pts)
     assert w.shape == (2,)
     np.testing.assert_allclose(w[1], 0.02)  # nothing near: the ladder's first rung
