@@ -73,6 +73,15 @@ def _flag(what: str, value) -> bool:
     return bool(value)
 
 
+def _clearance(what: str, value) -> float:
+    """A planner setting in metres within [0, 0.02] (a JSON number in a card), as a
+    float; ValueError naming ``what`` for anything else."""
+    if not (isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
+            and np.isfinite(value) and 0 <= value <= 0.02):
+        raise ValueError(f"{what} must lie in [0, 0.02], got {value!r}")
+    return float(value)
+
+
 class Planner:
     """Wraps a trained ``IGSF`` network, the ontology and the grippers it plans for.
 
@@ -90,6 +99,7 @@ class Planner:
                  joint_ranking: bool = False,
                  judge_top_k: Optional[int] = None,
                  collision_margin: float = COLLISION_MARGIN,
+                 finger_clearance: float = 0.0,
                  mirror_hidden: bool = False,
                  face_origin: bool = False,
                  crop_judge=None,
@@ -150,12 +160,11 @@ class Planner:
                              f"stream judges; null: all) must be an integer >= 1 or null, "
                              f"got {judge_top_k!r}")
         self.judge_top_k = None if judge_top_k is None else int(judge_top_k)
-        if not (isinstance(collision_margin, (int, float, np.floating))
-                and not isinstance(collision_margin, bool)
-                and np.isfinite(collision_margin) and 0 <= collision_margin <= 0.02):
-            raise ValueError(f"collision_margin (the hand's clearance from the cloud, m) must "
-                             f"lie in [0, 0.02], got {collision_margin!r}")
-        self.collision_margin = float(collision_margin)
+        self.collision_margin = _clearance(
+            "collision_margin (the hand's clearance from the cloud, m)", collision_margin)
+        self.finger_clearance = _clearance(
+            "finger_clearance (the fingers' clearance from the cloud for a grasp approached "
+            "fully open, m)", finger_clearance)
         self.mirror_hidden = _flag("mirror_hidden (the collision test also counts the view "
                                    "turned half a turn about the object's axis)",
                                    mirror_hidden)
@@ -391,7 +400,8 @@ class Planner:
                            rank_contacts=full and self.contact_weight > 0,
                            rank_contact_stream=full and self.contact_head_weight > 0,
                            held_weight=self.held_weight if full else 0.0, frame=frame,
-                           margin=self.collision_margin, mirror_hidden=self.mirror_hidden)
+                           margin=self.collision_margin, mirror_hidden=self.mirror_hidden,
+                           finger_clearance=self.finger_clearance)
         # 3. candidates
         # With judge_top_k the contact stream judges only the best candidates by the
         # other terms (judge_best), not all of them.

@@ -212,7 +212,10 @@ class Constraints:
     ``hidden (H, 3)`` are points the collision test at the grasp counts beside ``points``
     (an estimate of the side the camera did not see, :func:`mirrored_back`), without the
     margin: the estimate is only as good as its fit; the hull and the support plane stay
-    the observed cloud's.
+    the observed cloud's. ``finger_clearance`` (m, 0: off) is what a grasp the hand must
+    approach fully open (no narrower pre-grasp opening, :meth:`openings`) needs between
+    its fingers and those points: such a grasp holds an object about as wide as the hand
+    opens, and its fingers pass the object's sides closely on the way in.
     """
 
     def __init__(self, points: np.ndarray, hand, *, up: np.ndarray | None = None,
@@ -221,7 +224,7 @@ class Constraints:
                  obstacles: np.ndarray | None = None, floor: float | None = None,
                  approach: tuple[np.ndarray, float] | None = None,
                  approach_steps: tuple[float, ...] = (0.025, 0.05, 0.075, 0.1),
-                 hidden: np.ndarray | None = None):
+                 hidden: np.ndarray | None = None, finger_clearance: float = 0.0):
         from scipy.spatial import ConvexHull, QhullError
 
         self.points = np.asarray(points, dtype=np.float64)
@@ -232,6 +235,7 @@ class Constraints:
         self.width = float(getattr(hand, "max_opening", 0.08)) if width is None else width
         self.depth = float(getattr(hand, "depth", HAND_DEPTH))
         self.margin = margin
+        self.finger_clearance = float(finger_clearance)
         self.up = np.asarray(up if up is not None else (0.0, 0.0, 1.0), dtype=np.float64)
         self.up = self.up / np.linalg.norm(self.up)
         self.floor = float((self.points @ self.up).min()) if floor is None else float(floor)
@@ -255,6 +259,15 @@ class Constraints:
         if self.hidden is not None and free.any():  # an estimate: no margin on top of it
             free[free] = ~self.hand.collides_with_points(poses[free], self.hidden,
                                                          width=self.width, margin=0.0)
+        if self.finger_clearance > 0 and free.any():
+            idx = np.nonzero(free)[0]
+            seen = self._known_points(obstacles=False)
+            tight = idx[self.hand.collides_with_points(
+                poses[idx], seen, width=self.width, margin=self.finger_clearance,
+                parts=(1, 2))]
+            if len(tight):  # fine if the hand may open less than fully for it
+                wide = self.hand.pregrasp_openings(poses[tight], seen) >= self.width - 1e-9
+                free[tight[wide]] = False
         if self.obstacles is None and not self.support_plane:
             return free
         for back in (0.0, *self.approach_steps):  # at the grasp, then backing off
@@ -277,8 +290,12 @@ class Constraints:
         """``(K,)`` pre-grasp openings (m, :meth:`model.gripper.Gripper.pregrasp_openings`)
         against every point the collision test knows: the cloud, the hidden estimate and
         the obstacles."""
-        pts = [self.points] + [a for a in (self.hidden, self.obstacles) if a is not None]
-        return self.hand.pregrasp_openings(poses, np.concatenate(pts))
+        return self.hand.pregrasp_openings(poses, self._known_points())
+
+    def _known_points(self, obstacles: bool = True) -> np.ndarray:
+        """The cloud, the hidden estimate and (with ``obstacles``) the obstacles."""
+        extra = (self.hidden, self.obstacles) if obstacles else (self.hidden,)
+        return np.concatenate([self.points] + [a for a in extra if a is not None])
 
     def inside(self, poses: np.ndarray) -> np.ndarray:
         if self._planes is None:

@@ -30,7 +30,8 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
                up: Optional[np.ndarray] = None, with_normals: bool = False,
                rank_contacts: bool = False, rank_contact_stream: bool = False,
                held_weight: float = 0.0, frame: Optional[SceneFrame] = None,
-               margin: float = COLLISION_MARGIN, mirror_hidden: bool = False) -> Scene:
+               margin: float = COLLISION_MARGIN, mirror_hidden: bool = False,
+               finger_clearance: float = 0.0) -> Scene:
     """The scene of one cloud; ``with_normals`` estimates its surface normals (for a
     ranking that weighs the contact angle), ``rank_contacts`` gives every candidate its
     contact affordance and ``rank_contact_stream`` its ``P_c`` (the contact stream's
@@ -42,7 +43,9 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
     and its obstacles, support height and approach cone enter the constraints.
     ``margin`` is the hand's clearance in the constraints' collision test;
     ``mirror_hidden`` adds the view turned half a turn about the object's vertical axis
-    to that test (:func:`model.refine.mirrored_back`: the side the camera missed)."""
+    to that test (:func:`model.refine.mirrored_back`: the side the camera missed);
+    ``finger_clearance`` is the constraints' clearance for grasps the hand approaches
+    fully open (:class:`model.refine.Constraints`)."""
     from ..contacts import estimate_normals
     from ..refine import Constraints, mirrored_back
 
@@ -59,9 +62,11 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
         constraints = Constraints(
             pts, hand, obstacles=None if frame.obstacles is None else frame.obstacles - c,
             floor=None if frame.floor is None else frame.floor - c[2],
-            approach=frame.approach, margin=margin, hidden=hidden)
+            approach=frame.approach, margin=margin, hidden=hidden,
+            finger_clearance=finger_clearance)
     else:
-        constraints = Constraints(pts, hand, up=up, margin=margin, hidden=hidden)
+        constraints = Constraints(pts, hand, up=up, margin=margin, hidden=hidden,
+                                  finger_clearance=finger_clearance)
     p_c = judge = None  # unmeasured without the stream's output (e.g. a caller's own)
     targets = ()
     if rank_contact_stream and net.contact_logits is not None:

@@ -272,3 +272,36 @@ def test_hidden_points_count_for_the_collision_test_only(hand):
     plain, with_hidden = Constraints(far, hand), Constraints(far, hand, hidden=held)
     assert plain.collision_free(grasp[None])[0] and not with_hidden.collision_free(grasp[None])[0]
     assert plain.inside(grasp[None])[0] == with_hidden.inside(grasp[None])[0]
+
+
+def _cylinder_points(radius, height=0.1, wall=None):
+    a, z = np.meshgrid(np.linspace(0, 2 * np.pi, 160, endpoint=False), np.linspace(0, height, 30))
+    radii = (radius,) if wall is None else (radius, radius - wall)
+    return np.concatenate([np.stack([r * np.cos(a).ravel(), r * np.sin(a).ravel(), z.ravel()], 1)
+                           for r in radii])
+
+
+def _frame(centre, approach, closing=(1.0, 0.0, 0.0)):
+    t = np.eye(4)
+    t[:3, :3] = grasp_frame(np.asarray(approach, float), np.asarray(closing, float))
+    t[:3, 3] = centre
+    return t
+
+
+def test_finger_clearance_refuses_only_grasps_the_hand_must_approach_fully_open(hand):
+    """A side grasp of a 7.2 cm bottle passes its open fingers within 4 mm of the body: free
+    at the 2 mm margin, refused with a 4 mm finger clearance. A rim pinch whose open finger
+    passes as close to a cup's far wall stays free: the hand opens 4 cm for it."""
+    bottle = _cylinder_points(0.0361)
+    side = _frame([0.0, -0.006, 0.05], approach=(0.0, 1.0, 0.0))[None]
+    cup = _cylinder_points(0.034, height=0.08, wall=0.004)
+    rim = _frame([0.032, 0.0, 0.075], approach=(0.0, 0.0, -1.0))[None]
+    for pts, pose, opens_less in ((bottle, side, False), (cup, rim, True)):
+        assert hand.collides_with_points(pose, pts, margin=0.004, parts=(1, 2))[0]
+        assert Constraints(pts, hand).collision_free(pose)[0]
+        assert (Constraints(pts, hand).openings(pose)[0] < hand.max_opening) == opens_less
+        assert Constraints(pts, hand, finger_clearance=0.004).collision_free(pose)[0] == opens_less
+    with pytest.raises(ValueError, match="finger_clearance"):
+        from model.planner import Planner
+
+        Planner.random_init("compact", finger_clearance=0.05)
