@@ -63,7 +63,8 @@ DEFINITIONS = [
         "Kin. validity",
         "% of trials whose top returned grasp (or its 180° twin) is reachable by "
         "IK within the joint limits and 5 mm / 3° and collision-free at the "
-        "pre-grasp and along the approach",
+        "pre-grasp and along the approach, the hand opened as the run opens it (the "
+        "answer's `opening`, or fully with `--pregrasp full`)",
     ),
     (
         "Pose MSE (m²)",
