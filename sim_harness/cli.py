@@ -122,6 +122,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--hfov", type=float, default=60.0, help="horizontal field of view (deg)")
     r.add_argument("--grip-force", type=float, default=40.0, help="N per finger")
     r.add_argument(
+        "--ik-restarts",
+        type=int,
+        default=0,
+        metavar="N",
+        help="IK starts for the pre-grasp beyond the five fixed ones, drawn within the "
+        "joint limits (the same draw every time; default 0, the protocol's)",
+    )
+    r.add_argument(
         "--cloud-points",
         type=int,
         default=2048,
@@ -269,7 +277,7 @@ def cmd_run(args) -> int:
                     width=w, height=h, hfov_deg=args.hfov, depth_noise=args.depth_noise
                 )
             ),
-            control=ControlConfig(grip_force=args.grip_force),
+            control=ControlConfig(grip_force=args.grip_force, ik_restarts=args.ik_restarts),
             clutter=None
             if args.clutter is None
             else ClutterConfig(objects=parse_clutter(args.clutter), no_up_share=args.no_up_share),

@@ -80,6 +80,10 @@ class ControlConfig:
     max_joint_step: float = 0.6
     hand_force: float = 500.0
     try_flipped: bool = True
+    #: IK starts beyond ``IK_SEEDS`` for a pose with no motion to continue (the
+    #: pre-grasp): configurations drawn uniformly within the joint limits, the same draw
+    #: every time; 0 keeps the five fixed starts alone.
+    ik_restarts: int = 0
 
     def __post_init__(self) -> None:
         for name in (
@@ -99,6 +103,9 @@ class ControlConfig:
         for name in ("pregrasp", "lift_height", "hold_time", "rise_tolerance", "collision_tol"):
             if getattr(self, name) < 0:
                 raise ValueError(f"ControlConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 <= self.ik_restarts <= 1000:
+            raise ValueError(
+                f"ControlConfig.ik_restarts must lie in 0..1000, got {self.ik_restarts}")
         if self.approach_waypoints < 1 or self.lift_waypoints < 1:
             raise ValueError("ControlConfig.approach_waypoints and lift_waypoints must be >= 1")
 
@@ -348,6 +355,9 @@ class PandaArm(_Robot):
         self.lower = np.array([i[8] for i in info])
         self.upper = np.array([i[9] for i in info])
         self.max_force = np.array([i[10] for i in info])
+        restarts = np.random.default_rng(0).uniform(self.lower, self.upper,
+                                                    (self.cfg.ik_restarts, len(ARM_JOINTS)))
+        self._seeds = IK_SEEDS + tuple(tuple(q) for q in restarts)
         self._ik_kw = dict(
             lowerLimits=self.lower.tolist() + [0.0, 0.0],
             upperLimits=self.upper.tolist() + [FINGER_OPEN, FINGER_OPEN],
@@ -388,14 +398,15 @@ class PandaArm(_Robot):
     def solve_ik(self, pos, orn, seed=None, iterations: int = 15) -> IKResult:
         """Joint angles (7,) putting the hand link at ``pos`` / ``orn`` (xyzw), checked by
         forward kinematics. From ``seed`` alone when given (a waypoint of a continuous
-        motion), else from ``IK_SEEDS``. Each start iterates PyBullet's null-space IK
+        motion), else from ``IK_SEEDS`` and then ``ControlConfig.ik_restarts`` random
+        starts. Each start iterates PyBullet's null-space IK
         (joint limits) with the rest pose set to the previous iterate, so the null-space
         pull does not bias the answer. Leaves the arm at the answer (callers reset it)."""
         p, kw = self.scene.p, self.scene.kw
         pos = np.asarray(pos, dtype=np.float64)
         orn = [float(v) for v in orn]
         best: IKResult | None = None
-        seeds = IK_SEEDS if seed is None else (tuple(seed),)
+        seeds = self._seeds if seed is None else (tuple(seed),)
         ik_kw = dict(self._ik_kw)
         for s in seeds:
             q = np.asarray(s, dtype=np.float64)
