@@ -248,6 +248,12 @@ class Constraints:
             self.obstacles = self.obstacles[above]
         self.approach = approach
         self.approach_steps = tuple(approach_steps)
+        # What the fingers' clearance tests read: the cloud and the hidden estimate, and
+        # for the pre-grasp opening the obstacles too.
+        self._seen = np.concatenate([self.points] + ([] if self.hidden is None
+                                                     else [self.hidden]))
+        self._known = (self._seen if self.obstacles is None
+                       else np.concatenate([self._seen, self.obstacles]))
         try:  # facet planes a·p + b <= 0 inside; a point test is one small GEMM
             self._planes = ConvexHull(self.points).equations
         except (QhullError, ValueError):  # degenerate cloud (flat, a line): nothing inside
@@ -261,12 +267,12 @@ class Constraints:
                                                          width=self.width, margin=0.0)
         if self.finger_clearance > 0 and free.any():
             idx = np.nonzero(free)[0]
-            seen = self._known_points(obstacles=False)
             tight = idx[self.hand.collides_with_points(
-                poses[idx], seen, width=self.width, margin=self.finger_clearance,
+                poses[idx], self._seen, width=self.width, margin=self.finger_clearance,
                 parts=(1, 2))]
             if len(tight):  # fine if the hand may open less than fully for it
-                wide = self.hand.pregrasp_openings(poses[tight], seen) >= self.width - 1e-9
+                wide = (self.hand.pregrasp_openings(poses[tight], self._seen)
+                        >= self.width - 1e-9)
                 free[tight[wide]] = False
         if self.obstacles is None and not self.support_plane:
             return free
@@ -290,12 +296,7 @@ class Constraints:
         """``(K,)`` pre-grasp openings (m, :meth:`model.gripper.Gripper.pregrasp_openings`)
         against every point the collision test knows: the cloud, the hidden estimate and
         the obstacles."""
-        return self.hand.pregrasp_openings(poses, self._known_points())
-
-    def _known_points(self, obstacles: bool = True) -> np.ndarray:
-        """The cloud, the hidden estimate and (with ``obstacles``) the obstacles."""
-        extra = (self.hidden, self.obstacles) if obstacles else (self.hidden,)
-        return np.concatenate([self.points] + [a for a in extra if a is not None])
+        return self.hand.pregrasp_openings(poses, self._known)
 
     def inside(self, poses: np.ndarray) -> np.ndarray:
         if self._planes is None:
