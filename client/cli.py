@@ -97,6 +97,12 @@ def _floats(*counts: int):
     return parse
 
 
+def _reach(base: list[float]) -> dict:
+    """``--reach-base`` as the request's ``reach`` (the Panda's)."""
+    pose = {"position": base[:3], **({"quat": base[3:]} if len(base) == 7 else {})}
+    return {"robot": "panda", "base": pose}
+
+
 def _target(args: argparse.Namespace, cloud) -> Optional[dict]:
     """The request's ``target`` from ``--target-box`` / ``--target-indices``."""
     if args.target_box is not None:
@@ -184,6 +190,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "row x width + column; whitespace/comma separated text or .npy)")
     plan.add_argument("--approach", type=_floats(4), metavar="DX,DY,DZ,DEG",
                       help="only grasps approaching within DEG degrees of this direction")
+    plan.add_argument("--reach-base", type=_floats(3, 7), metavar="X,Y,Z[,QW,QX,QY,QZ]",
+                      help="only grasps a Panda arm reaches with its base at this pose "
+                      "(cloud frame; orientation optional)")
     plan.add_argument("--no-affordance", action="store_true",
                       help="leave the per-point affordance maps out of --json/--save output "
                       "(the table never needs them)")
@@ -305,7 +314,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         cloud.points, args.task, num_grasps=args.num_grasps, refine=not args.no_refine,
         return_affordance=full, model=args.model, mode=args.mode, up=args.up,
         target=target, gripper=args.gripper,
-        approach=None if args.approach is None else (args.approach[:3], args.approach[3])))
+        approach=None if args.approach is None else (args.approach[:3], args.approach[3]),
+        reach=None if args.reach_base is None else _reach(args.reach_base)))
     text = result.response.model_dump_json(indent=2)
     if args.save is not None:
         try:

@@ -116,9 +116,11 @@ class GrpcGraspClient:
     def plan(self, points: np.ndarray, task: str, num_grasps: int = 10, refine: bool = True,
              return_affordance: bool = True, model: Optional[str] = None,
              mode: Optional[str] = None, up: Any = None, target: Any = None,
-             approach: Any = None, gripper: Optional[str] = None) -> PlanResult:
+             approach: Any = None, gripper: Optional[str] = None, reach: Any = None
+             ) -> PlanResult:
         """Plan grasps for ``points (M, 3)`` (metres, any frame) and a task; the same
-        arguments (``up``, ``target``, ``approach``: ``client.http.scene_fields``) and
+        arguments (``up``, ``target``, ``approach``, ``reach``:
+        ``client.http.scene_fields``) and
         result type as ``GraspClient.plan``, except that ``gripper`` is a hosted
         gripper's name only (a description travels over HTTP)."""
         if gripper is not None and not isinstance(gripper, str):
@@ -135,7 +137,7 @@ class GrpcGraspClient:
             num_grasps=int(num_grasps), refine=bool(refine),
             return_affordance=bool(return_affordance), model=model or "", mode=mode or "",
             gripper=gripper or "")
-        self._scene(req, scene_fields(len(pts), up, target, approach))
+        self._scene(req, scene_fields(len(pts), up, target, approach, reach))
         return PlanResult(response_from_proto(self._call(self._planner.Plan, req)))
 
     def _scene(self, req: Any, fields: dict) -> None:
@@ -159,6 +161,11 @@ class GrpcGraspClient:
         if a is not None:
             req.approach.direction.extend(a["direction"])
             req.approach.max_angle_deg = float(a["max_angle_deg"])
+        r = fields.get("reach")
+        if r is not None:
+            req.reach.robot = r["robot"]
+            req.reach.base_position.extend(r["base"]["position"])
+            req.reach.base_quat.extend(r["base"].get("quat") or [])
 
     def health(self, service: str = "") -> str:
         """The ``grpc.health.v1`` status of ``service`` ("" = the whole server, or

@@ -95,11 +95,13 @@ class PlanResult:
 
 
 def scene_fields(n_points: int, up: Any = None, target: Any = None,
-                 approach: Any = None) -> dict:
-    """The request's ``up``, ``target`` and ``approach`` as the contract's JSON fields
-    (absent ones left out). ``target`` is a contract dict (``{"indices": ...}``,
+                 approach: Any = None, reach: Any = None) -> dict:
+    """The request's ``up``, ``target``, ``approach`` and ``reach`` as the contract's JSON
+    fields (absent ones left out). ``target`` is a contract dict (``{"indices": ...}``,
     ``{"mask_b64": ...}``, ``{"box": {...}}``), a bool array of ``n_points`` (a mask) or
-    an int array (indices); ``approach`` a dict or ``(direction, max_angle_deg)``."""
+    an int array (indices); ``approach`` a dict or ``(direction, max_angle_deg)``;
+    ``reach`` a dict or ``(robot, base)`` with ``base`` a ``(4, 4)`` base-to-cloud
+    transform or a ``[x, y, z]`` position (the cloud frame's axes)."""
     from contract.scene import encode_mask
 
     out: dict[str, Any] = {}
@@ -123,6 +125,19 @@ def scene_fields(n_points: int, up: Any = None, target: Any = None,
             approach = {"direction": [float(x) for x in np.asarray(direction).reshape(-1)],
                         "max_angle_deg": float(angle)}
         out["approach"] = approach
+    if reach is not None:
+        if not isinstance(reach, dict):
+            robot, base = reach
+            base = np.asarray(base, dtype=np.float64)
+            if base.shape == (4, 4):
+                from contract.scene import matrix_quat
+
+                pose = {"position": [float(x) for x in base[:3, 3]],
+                        "quat": [float(x) for x in matrix_quat(base[:3, :3])]}
+            else:
+                pose = {"position": [float(x) for x in base.reshape(-1)]}
+            reach = {"robot": str(robot), "base": pose}
+        out["reach"] = reach
     return out
 
 
@@ -198,15 +213,15 @@ class GraspClient(_Base):
     def plan(self, points: np.ndarray, task: str, *, num_grasps: int = 10, refine: bool = True,
              return_affordance: bool = True, model: Optional[str] = None,
              mode: Optional[str] = None, up: Any = None, target: Any = None,
-             approach: Any = None, gripper: Any = None) -> PlanResult:
-        """Plan for ``points (M, 3)``; ``up``, ``target`` and ``approach`` as in
+             approach: Any = None, gripper: Any = None, reach: Any = None) -> PlanResult:
+        """Plan for ``points (M, 3)``; ``up``, ``target``, ``approach`` and ``reach`` as in
         :func:`scene_fields` (docs/design.md §9); ``gripper`` a hosted gripper's name
         (:meth:`grippers`) or a description dict (``contract.gripper``), None the
         service's default (``panda``)."""
         body = _request_body(points, task, b64=self.b64, num_grasps=num_grasps, refine=refine,
                              return_affordance=return_affordance, model=model, mode=mode,
                              gripper=gripper,
-                             **scene_fields(len(points), up, target, approach))
+                             **scene_fields(len(points), up, target, approach, reach))
         resp = self._send("POST", "/v1/grasp", json=body)
         return PlanResult(GraspResponse.model_validate(resp.json()))
 
@@ -262,11 +277,11 @@ class AsyncGraspClient(_Base):
                    refine: bool = True, return_affordance: bool = True,
                    model: Optional[str] = None, mode: Optional[str] = None, up: Any = None,
                    target: Any = None, approach: Any = None,
-                   gripper: Any = None) -> PlanResult:
+                   gripper: Any = None, reach: Any = None) -> PlanResult:
         body = _request_body(points, task, b64=self.b64, num_grasps=num_grasps, refine=refine,
                              return_affordance=return_affordance, model=model, mode=mode,
                              gripper=gripper,
-                             **scene_fields(len(points), up, target, approach))
+                             **scene_fields(len(points), up, target, approach, reach))
         resp = await self._send("POST", "/v1/grasp", json=body)
         return PlanResult(GraspResponse.model_validate(resp.json()))
 

@@ -70,6 +70,26 @@ def quat_matrix(q) -> np.ndarray:
     ], -2)
 
 
+def matrix_quat(r) -> np.ndarray:
+    """A rotation ``(3, 3)`` as a unit quaternion ``(4,)`` [w, x, y, z] with ``w >= 0``."""
+    r = np.asarray(r, dtype=np.float64)
+    # the largest of 4w², 4x², 4y², 4z² (from the trace and the diagonal) is well conditioned
+    d = np.array([r.trace(), r[0, 0] - r[1, 1] - r[2, 2], r[1, 1] - r[0, 0] - r[2, 2],
+                  r[2, 2] - r[0, 0] - r[1, 1]])
+    k = int(np.argmax(d))
+    s = 2.0 * np.sqrt(max(1.0 + d[k], 1e-12))
+    if k == 0:
+        q = [s / 4, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
+    elif k == 1:
+        q = [(r[2, 1] - r[1, 2]) / s, s / 4, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
+    elif k == 2:
+        q = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, s / 4, (r[1, 2] + r[2, 1]) / s]
+    else:
+        q = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, s / 4]
+    q = np.asarray(q) / np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
 def box_mask(points: np.ndarray, center: Sequence[float], size: Sequence[float],
              quat: Optional[Sequence[float]] = None) -> np.ndarray:
     """Which of ``points (M, 3)`` lie inside the box (boundary included)."""

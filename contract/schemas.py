@@ -26,7 +26,7 @@ from .gripper import DEFAULT_GRIPPER, RequestGripper, request_gripper
 from .limits import (
     DEFAULT_NUM_GRASPS, MAX_COORD, MAX_GRASPS, MIN_GRASPS, MIN_POINTS, MODES, ServerLimits,
 )
-from .scene import SceneError, decode_mask, select_target, unit_vector
+from .scene import SceneError, decode_mask, quat_matrix, select_target, unit_vector
 from .wire import (
     B64_CHARS_PER_POINT, CloudError, b64_points_pattern, check_cloud, points_from_b64,
     points_from_rows, points_to_b64,
@@ -236,6 +236,64 @@ class Approach(BaseModel):
         return v
 
 
+#: Robots whose reach the service knows (``reach.robot``).
+REACH_ROBOTS = ("panda",)
+
+
+class RobotBase(BaseModel):
+    """The pose of a robot arm's base in the cloud's frame."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    position: list[float] = _vec(3, "The base's origin [x, y, z], metres, cloud frame.")
+    quat: Optional[list[float]] = _vec(
+        4, "The base's orientation [w, x, y, z] in the cloud frame (normalised); absent: "
+           "the cloud frame's axes.", default=None, json_schema_extra=_NONZERO)
+
+    @field_validator("position")
+    @classmethod
+    def _position(cls, v: list[float]) -> list[float]:
+        return _finite(v, "position")
+
+    @field_validator("quat")
+    @classmethod
+    def _quat(cls, v: Optional[list[float]]) -> Optional[list[float]]:
+        if v is None:
+            return v
+        _finite(v, "quat")
+        try:
+            return unit_vector(v, "quat", 4)
+        except SceneError as exc:
+            raise ValueError(str(exc).removeprefix("quat: ")) from None
+
+    def matrix(self) -> np.ndarray:
+        """``(4, 4)`` base-to-cloud transform."""
+        t = np.eye(4)
+        if self.quat is not None:
+            t[:3, :3] = quat_matrix(self.quat)
+        t[:3, 3] = self.position
+        return t
+
+
+class Reach(BaseModel):
+    """The arm that will execute the grasp: only grasps it reaches are returned (the
+    pre-grasp 10 cm back along the approach, the straight approach and a straight
+    10 cm lift, inside its joint limits; docs/design.md §5.0)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    robot: str = Field(json_schema_extra={"enum": list(REACH_ROBOTS)},
+                       description="The arm: " + ", ".join(REACH_ROBOTS) + ".")
+    base: RobotBase = Field(description="Where the arm's base is, in the cloud's frame.")
+
+    @field_validator("robot")
+    @classmethod
+    def _robot(cls, v: str) -> str:
+        if v not in REACH_ROBOTS:
+            raise ValueError(f"unknown robot {v!r}; known: {', '.join(REACH_ROBOTS)}")
+        return v
+
+
 class GraspOptions(BaseModel):
     """Everything of a request but the cloud; gRPC sends the cloud as raw bytes and
     validates these fields with this model (``for_server``)."""
@@ -270,6 +328,8 @@ class GraspOptions(BaseModel):
                                   "point is an obstacle. Absent: the cloud is one object.")
     approach: Optional[Approach] = Field(
         default=None, description="Only grasps approaching within this cone.")
+    reach: Optional[Reach] = Field(
+        default=None, description="Only grasps this arm reaches from where its base is.")
     gripper: str | RequestGripper = Field(
         default=DEFAULT_GRIPPER,
         description="The gripper to plan for: a hosted one's name (GET /v1/grippers), or "

@@ -18,7 +18,9 @@ class PlanItem:
     plane when ``target`` is given, else ``+z``); the planner plans in a frame where it
     is ``+z`` and answers in the sender's. ``target (T,)`` int: the indices of the object
     to grasp when ``points`` is a scene (the rest are obstacles); ``approach``
-    ``(direction (3,), max_angle_deg)``: only grasps approaching within that cone.
+    ``(direction (3,), max_angle_deg)``: only grasps approaching within that cone;
+    ``reach`` ``(robot, base (4, 4))``: only grasps that robot's arm reaches from its
+    base pose (base-to-sender transform; :mod:`model.reach`).
     ``refine`` turns the task-conditioned refinement off when False. ``gripper`` is the
     name of a gripper the planner hosts, or a ``contract.gripper.GripperDescription``
     (None: the planner's default hand, the Panda's); its geometry drives the collision
@@ -37,6 +39,7 @@ class PlanItem:
     up: Optional[np.ndarray] = None
     target: Optional[np.ndarray] = None
     approach: Optional[tuple] = None
+    reach: Optional[tuple] = None
     gripper: Optional[Any] = None
 
 

@@ -47,6 +47,7 @@ from .pipeline.ranking import (
 from .pipeline.refinement import refine_and_check
 from .pipeline.response import to_output
 from .plan_types import PlanItem, PlanOutput, empty_output
+from .reach import ROBOTS
 from .refine import COLLISION_MARGIN
 
 __all__ = ["ANTIPODAL_WEIGHT", "DEFAULT_LAM", "MAX_GRASPS", "MODES", "PlanItem",
@@ -338,6 +339,15 @@ class Planner:
                 if not 0.0 < float(angle) <= 180.0:
                     raise SceneError(f"approach.max_angle_deg: must lie in (0, 180], got "
                                      f"{angle}")
+            if item.reach is not None:
+                robot, base = item.reach
+                if robot not in ROBOTS:
+                    raise SceneError(f"reach.robot: unknown robot {robot!r}; known: "
+                                     f"{', '.join(ROBOTS)}")
+                base = np.asarray(base, dtype=np.float64)
+                if base.shape != (4, 4) or not np.isfinite(base).all() or not np.allclose(
+                        base[:3, :3] @ base[:3, :3].T, np.eye(3), atol=1e-6):
+                    raise SceneError("reach.base: must be a finite rigid (4, 4) transform")
         except SceneError as exc:
             return exc
         return None

@@ -208,7 +208,10 @@ class Constraints:
     each of those poses (one dot product per hull vertex instead of a test per point;
     a table is most of a scene's points). ``approach`` ``(direction (3,),
     cos_limit)`` keeps only poses whose approach axis lies within that cone (folded
-    into ``above_support``: both are about where the hand comes from).
+    into ``above_support``: both are about where the hand comes from), and ``reach``
+    ``(model, to_base (4, 4))`` only poses a robot's arm reaches
+    (:class:`model.reach.ReachModel` of the poses mapped by ``to_base`` into its base
+    frame; folded in there too).
     ``hidden (H, 3)`` are points the collision test at the grasp counts beside ``points``
     (an estimate of the side the camera did not see, :func:`mirrored_back`), without the
     margin: the estimate is only as good as its fit; the hull and the support plane stay
@@ -224,7 +227,8 @@ class Constraints:
                  obstacles: np.ndarray | None = None, floor: float | None = None,
                  approach: tuple[np.ndarray, float] | None = None,
                  approach_steps: tuple[float, ...] = (0.025, 0.05, 0.075, 0.1),
-                 hidden: np.ndarray | None = None, finger_clearance: float = 0.0):
+                 hidden: np.ndarray | None = None, finger_clearance: float = 0.0,
+                 reach: tuple | None = None):
         from scipy.spatial import ConvexHull, QhullError
 
         self.points = np.asarray(points, dtype=np.float64)
@@ -247,6 +251,7 @@ class Constraints:
             above = self.obstacles @ self.up > self.floor + SUPPORT_BAND
             self.obstacles = self.obstacles[above]
         self.approach = approach
+        self.reach = reach
         self.approach_steps = tuple(approach_steps)
         # What the fingers' clearance tests read: the cloud and the hidden estimate, and
         # for the pre-grasp opening the obstacles too.
@@ -314,6 +319,9 @@ class Constraints:
         if self.approach is not None:
             direction, cos_limit = self.approach
             ok &= z @ direction >= cos_limit - 1e-12
+        if self.reach is not None and ok.any():
+            model, to_base = self.reach
+            ok[ok] = model.reachable(to_base @ poses[ok])
         return ok
 
     def check(self, poses: np.ndarray, lazy: bool = False) -> dict[str, np.ndarray]:

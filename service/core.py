@@ -144,6 +144,8 @@ class PlanService:
                         approach=(None if opts.approach is None else
                                   (np.asarray(opts.approach.direction, np.float64),
                                    float(opts.approach.max_angle_deg))),
+                        reach=(None if opts.reach is None else
+                               (opts.reach.robot, opts.reach.base.matrix())),
                         gripper=opts.gripper)
         batcher = self.batchers[name]
         self.metrics.queue_depth.set(batcher.depth)

@@ -61,6 +61,11 @@ def request_from_proto(msg: igsf_pb2.PlanRequest, svc: PlanService
         "approach": ({"direction": list(msg.approach.direction),
                       "max_angle_deg": msg.approach.max_angle_deg}
                      if msg.HasField("approach") else None),
+        "reach": ({"robot": msg.reach.robot,
+                   "base": {"position": list(msg.reach.base_position),
+                            **({"quat": list(msg.reach.base_quat)}
+                               if msg.reach.base_quat else {})}}
+                  if msg.HasField("reach") else None),
         **({"gripper": msg.gripper} if msg.gripper else {}),
     }
     try:

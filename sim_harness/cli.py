@@ -9,7 +9,9 @@
     igsf-harness run --server URL --approach-cone 60 --run-name igsf_cone --out results/cone
     igsf-harness run --server URL --ray auto --objects /shared/test --out /shared/igsf
     igsf-harness run --spawn-server --ray auto ...    # one service per Ray node (docs/ray.md)
+    igsf-harness run --server URL --reach panda --run-name igsf_reach --out results/reach
     igsf-harness report results/igsf results/clutter results/ta --out reports/
+    igsf-harness reach-samples --out data/reach --samples 60000 --workers 2
 
 ``run`` is resumable: run the same command again and finished trials are skipped.
 """
@@ -180,6 +182,13 @@ def build_parser() -> argparse.ArgumentParser:
         "down, which measured best; less tilts it toward the robot's side)",
     )
     r.add_argument(
+        "--reach",
+        choices=("panda",),
+        default=None,
+        help="send reach = {robot, base: the arm's base pose in the cloud's frame}: only "
+        "grasps the service's model of that arm reaches (default: not sent)",
+    )
+    r.add_argument(
         "--pregrasp",
         choices=PREGRASP_MODES,
         default="service",
@@ -200,6 +209,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--report", action="store_true", help="write OUT/report after the run")
     r.add_argument("--no-progress", action="store_true")
+
+    s = sub.add_parser("reach-samples", help="grasp poses labelled with whether the arm reaches "
+                       "them, for the service's reachability model (python -m model.reach)")
+    s.add_argument("--out", type=Path, required=True, help="folder of chunk_*.npz (resumable)")
+    s.add_argument("--samples", type=int, default=60000)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--workers", type=int, default=1)
+    s.add_argument("--no-progress", action="store_true")
 
     p = sub.add_parser("report", help="tables, tests and plots from result folders")
     p.add_argument(
@@ -286,6 +303,7 @@ def cmd_run(args) -> int:
             else ApproachCone(args.approach_cone, args.approach_tilt),
             cloud_frame=args.cloud_frame,
             pregrasp=args.pregrasp,
+            reach=args.reach,
         )
         if trial.clutter is not None and len(folders) < 2:
             raise ValueError("--clutter needs at least two objects (the neighbours are the "
@@ -362,9 +380,21 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_reach_samples(args) -> int:
+    from .reach import generate
+
+    if args.samples < 1 or args.workers < 1:
+        raise SystemExit("igsf-harness: --samples and --workers must be >= 1")
+    out = generate(args.out, args.samples, seed=args.seed, workers=args.workers,
+                   progress=not args.no_progress)
+    print(f"wrote {out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return {"run": cmd_run, "report": cmd_report}[args.cmd](args)
+    return {"run": cmd_run, "report": cmd_report,
+            "reach-samples": cmd_reach_samples}[args.cmd](args)
 
 
 if __name__ == "__main__":

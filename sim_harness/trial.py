@@ -145,6 +145,9 @@ class TrialConfig:
     clutter: Optional[ClutterConfig] = None
     #: Ask for grasps approaching from the robot's side; None: no ``approach`` sent.
     approach: Optional[ApproachCone] = None
+    #: Send ``reach = {robot, base}`` (the arm's base pose in the cloud's frame) for this
+    #: robot (``contract.schemas.REACH_ROBOTS``); None: no ``reach`` sent. Arm trials only.
+    reach: Optional[str] = None
     #: How a single-object trial sends its cloud (:data:`CLOUD_FRAMES`): ``"world"``, the
     #: object's points in the z-up world frame (the protocol's); ``"camera"``, the same
     #: points in the camera's optical frame with ``up``; ``"scene"``, the whole render
@@ -167,6 +170,15 @@ class TrialConfig:
             raise ValueError(f"TrialConfig.num_grasps must lie in 1..100, got {self.num_grasps}")
         if self.cloud_points < 0:
             raise ValueError(f"TrialConfig.cloud_points must be >= 0, got {self.cloud_points}")
+        if self.reach is not None:
+            from contract.schemas import REACH_ROBOTS
+
+            if self.reach not in REACH_ROBOTS:
+                raise ValueError(f"TrialConfig.reach must be one of {', '.join(REACH_ROBOTS)}, "
+                                 f"got {self.reach!r}")
+            if self.robot != "arm":
+                raise ValueError("TrialConfig.reach is for arm trials (the floating hand "
+                                 "reaches everything)")
         if self.pregrasp not in PREGRASP_MODES:
             raise ValueError(f"TrialConfig.pregrasp must be one of {', '.join(PREGRASP_MODES)}, "
                              f"got {self.pregrasp!r}")
@@ -206,9 +218,10 @@ class PlanReply:
 
 
 #: A planner: (cloud (P, 3) float32 world frame, spec, num_grasps) -> PlanReply, poses in
-#: the cloud's frame. Clutter trials and approach cones also pass the request's ``up``,
-#: ``target`` (a bool mask) and ``approach`` (``(direction, max_angle_deg)``) as keywords
-#: (those given only); the cloud is then in the camera's optical frame.
+#: the cloud's frame. Clutter trials, approach cones and reach also pass the request's
+#: ``up``, ``target`` (a bool mask), ``approach`` (``(direction, max_angle_deg)``) and
+#: ``reach`` (``(robot, base (4, 4))``) as keywords (those given only); the cloud is then in
+#: the camera's optical frame unless it is a plain world-frame trial.
 Planner = Callable[..., PlanReply]
 
 
@@ -448,6 +461,11 @@ class TrialRunner:
                                "tilt_deg": cone.tilt_deg}
             sent = direction_to_camera(axis, cam_T) if in_camera else axis
             fields["approach"] = (sent, cone.max_angle_deg)
+        if self.cfg.reach is not None:
+            base = np.eye(4)
+            base[:3, 3] = ROBOT_BASE
+            row["reach"] = {"robot": self.cfg.reach, "base": _pts(ROBOT_BASE, 5)}
+            fields["reach"] = (self.cfg.reach, np.linalg.inv(cam_T) @ base if in_camera else base)
 
         t = time.perf_counter()
         if len(cap.points) == 0:
@@ -764,11 +782,11 @@ class TrialRunner:
 
 def trial_config_dict(cfg: TrialConfig) -> dict:
     """The config as plain JSON (for the run's ``config.json``). Clutter, the approach
-    cone and a cloud frame other than the world's appear only when set, so a
+    cone, reach and a cloud frame other than the world's appear only when set, so a
     single-object run's config is what it always was (and its folders resume)."""
     d = asdict(cfg)
     d["scene"]["camera"]["intrinsics"] = cfg.scene.camera.intrinsics.as_array().tolist()
-    for k in ("clutter", "approach"):
+    for k in ("clutter", "approach", "reach"):
         if d[k] is None:
             del d[k]
     if d["cloud_frame"] == "world":

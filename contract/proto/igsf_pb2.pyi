@@ -40,8 +40,18 @@ class Approach(_message.Message):
     max_angle_deg: float
     def __init__(self, direction: _Optional[_Iterable[float]] = ..., max_angle_deg: _Optional[float] = ...) -> None: ...
 
+class Reach(_message.Message):
+    __slots__ = ("robot", "base_position", "base_quat")
+    ROBOT_FIELD_NUMBER: _ClassVar[int]
+    BASE_POSITION_FIELD_NUMBER: _ClassVar[int]
+    BASE_QUAT_FIELD_NUMBER: _ClassVar[int]
+    robot: str
+    base_position: _containers.RepeatedScalarFieldContainer[float]
+    base_quat: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, robot: _Optional[str] = ..., base_position: _Optional[_Iterable[float]] = ..., base_quat: _Optional[_Iterable[float]] = ...) -> None: ...
+
 class PlanRequest(_message.Message):
-    __slots__ = ("points_f32", "task", "num_grasps", "refine", "return_affordance", "model", "mode", "up", "target", "approach", "gripper")
+    __slots__ = ("points_f32", "task", "num_grasps", "refine", "return_affordance", "model", "mode", "up", "target", "approach", "gripper", "reach")
     POINTS_F32_FIELD_NUMBER: _ClassVar[int]
     TASK_FIELD_NUMBER: _ClassVar[int]
     NUM_GRASPS_FIELD_NUMBER: _ClassVar[int]
@@ -53,6 +63,7 @@ class PlanRequest(_message.Message):
     TARGET_FIELD_NUMBER: _ClassVar[int]
     APPROACH_FIELD_NUMBER: _ClassVar[int]
     GRIPPER_FIELD_NUMBER: _ClassVar[int]
+    REACH_FIELD_NUMBER: _ClassVar[int]
     points_f32: bytes
     task: str
     num_grasps: int
@@ -64,7 +75,8 @@ class PlanRequest(_message.Message):
     target: Target
     approach: Approach
     gripper: str
-    def __init__(self, points_f32: _Optional[bytes] = ..., task: _Optional[str] = ..., num_grasps: _Optional[int] = ..., refine: _Optional[bool] = ..., return_affordance: _Optional[bool] = ..., model: _Optional[str] = ..., mode: _Optional[str] = ..., up: _Optional[_Iterable[float]] = ..., target: _Optional[_Union[Target, _Mapping]] = ..., approach: _Optional[_Union[Approach, _Mapping]] = ..., gripper: _Optional[str] = ...) -> None: ...
+    reach: Reach
+    def __init__(self, points_f32: _Optional[bytes] = ..., task: _Optional[str] = ..., num_grasps: _Optional[int] = ..., refine: _Optional[bool] = ..., return_affordance: _Optional[bool] = ..., model: _Optional[str] = ..., mode: _Optional[str] = ..., up: _Optional[_Iterable[float]] = ..., target: _Optional[_Union[Target, _Mapping]] = ..., approach: _Optional[_Union[Approach, _Mapping]] = ..., gripper: _Optional[str] = ..., reach: _Optional[_Union[Reach, _Mapping]] = ...) -> None: ...
 
 class Frame(_message.Message):
     __slots__ = ("up", "up_source")

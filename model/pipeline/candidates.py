@@ -40,7 +40,7 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
     the stream's held judgement into every candidate's stability (from ``net.judge``;
     ignored without it). With a rotated ``frame``
     (:func:`model.pipeline.frame.scene_frame`) ``up`` is ignored: the frame's is ``+z``,
-    and its obstacles, support height and approach cone enter the constraints.
+    and its obstacles, support height, approach cone and reach enter the constraints.
     ``margin`` is the hand's clearance in the constraints' collision test;
     ``mirror_hidden`` adds the view turned half a turn about the object's vertical axis
     to that test (:func:`model.refine.mirrored_back`: the side the camera missed);
@@ -63,7 +63,7 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
             pts, hand, obstacles=None if frame.obstacles is None else frame.obstacles - c,
             floor=None if frame.floor is None else frame.floor - c[2],
             approach=frame.approach, margin=margin, hidden=hidden,
-            finger_clearance=finger_clearance)
+            finger_clearance=finger_clearance, reach=_centred_reach(frame.reach, c))
     else:
         constraints = Constraints(pts, hand, up=up, margin=margin, hidden=hidden,
                                   finger_clearance=finger_clearance)
@@ -170,3 +170,13 @@ def judge_best(cands: Candidates, scene: Scene, score, k: int) -> Candidates:
         p_c = np.zeros(len(cands))
         p_c[best] = p_c_best
     return replace(cands, stability=stability, contact_probability=p_c)
+
+
+def _centred_reach(reach: Optional[tuple], centroid: np.ndarray) -> Optional[tuple]:
+    """``frame.reach`` for poses centred on ``centroid`` (the constraints' frame)."""
+    if reach is None:
+        return None
+    model, to_base = reach
+    shift = np.eye(4)
+    shift[:3, 3] = centroid
+    return model, to_base @ shift

@@ -15,7 +15,7 @@ the stages need:
   pre-grasp distance), and the support plane is fitted to them
 - ``up`` when none is given but a target is: the normal of the scene's dominant plane
   (RANSAC), turned toward the target
-- the approach cone in the gravity frame
+- the approach cone in the gravity frame, and the robot's base pose for ``reach``
 
 With none of ``up``, ``target`` and ``approach`` the cloud is taken as z-up: it goes on
 as it came (no rotation, not even the identity), or with ``face_origin`` only turned
@@ -63,6 +63,8 @@ class SceneFrame:
     obstacles : (P, 3) float64 or None; floor : the support height (z), or None (the
         lowest of ``points``)
     approach : (direction (3,), cos of the half-angle), or None
+    reach : (the robot's :class:`~model.reach.ReachModel`, (4, 4) gravity frame -> the
+        robot's base frame), or None
     """
 
     rotation: Optional[np.ndarray]
@@ -72,6 +74,7 @@ class SceneFrame:
     obstacles: Optional[np.ndarray] = None
     floor: Optional[float] = None
     approach: Optional[tuple[np.ndarray, float]] = None
+    reach: Optional[tuple] = None
 
 
 def rotation_to_z(up: np.ndarray) -> np.ndarray:
@@ -192,9 +195,10 @@ def scene_frame(item, face_origin: bool = False) -> SceneFrame:
     """The :class:`SceneFrame` of ``item`` (a valid :class:`~model.plan_types.PlanItem`);
     ``face_origin`` turns the gravity frame about ``+z`` so that the horizontal part of
     the item's ``approach`` direction is ``+x`` (:func:`facing_approach`) or, without
-    one (or with one about vertical), so that the cloud lies along ``+x`` from the sent
-    frame's origin (:func:`facing`)."""
-    if item.up is None and item.target is None and item.approach is None:
+    one (or with one about vertical), so that the cloud lies along ``+x`` from the
+    ``reach`` base's origin, or without one from the sent frame's origin
+    (:func:`facing`)."""
+    if item.up is None and item.target is None and item.approach is None and item.reach is None:
         pts = finite_rows(item.points)
         if not face_origin or not len(pts):
             return SceneFrame(None, Z.copy(), "default", pts)
@@ -223,7 +227,11 @@ def scene_frame(item, face_origin: bool = False) -> SceneFrame:
     if face_origin and len(target):
         turned = (None if item.approach is None
                   else facing_approach(rot, item.approach[0]))
-        rot = turned if turned is not None else facing(rot, target.astype(np.float64).mean(0))
+        # seen from the robot's base when the request says where it is, else from the
+        # sent frame's origin
+        origin = np.zeros(3) if item.reach is None else np.asarray(item.reach[1])[:3, 3]
+        rot = (turned if turned is not None
+               else facing(rot, target.astype(np.float64).mean(0) - origin))
     pts = (target.astype(np.float64) @ rot.T).astype(np.float32)
     frame = SceneFrame(rot, up, source, pts)
     if others is not None and len(pts):
@@ -239,4 +247,12 @@ def scene_frame(item, face_origin: bool = False) -> SceneFrame:
         direction, angle = item.approach
         d = rot @ (np.asarray(direction, np.float64) / np.linalg.norm(direction))
         frame.approach = (d, float(np.cos(np.deg2rad(angle))))
+    if item.reach is not None:
+        from ..reach import robot_model
+
+        robot, base = item.reach
+        base_g = np.eye(4)  # the base in the gravity frame
+        base_g[:3, :3] = rot @ np.asarray(base, np.float64)[:3, :3]
+        base_g[:3, 3] = rot @ np.asarray(base, np.float64)[:3, 3]
+        frame.reach = (robot_model(robot), np.linalg.inv(base_g))
     return frame

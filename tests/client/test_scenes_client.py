@@ -102,6 +102,22 @@ def test_plan_sends_up_target_approach():
     np.testing.assert_array_equal(res.up, [0, 0, 1])
 
 
+def test_plan_sends_reach_from_a_transform_or_a_position():
+    from model.geometry import random_rotations
+
+    echo = Echo()
+    pts = np.random.default_rng(0).normal(size=(100, 3)).astype(np.float32)
+    base = np.eye(4)
+    base[:3, :3] = random_rotations(1, np.random.default_rng(3))[0]
+    base[:3, 3] = [0.1, -0.2, 0.3]
+    with GraspClient(transport=httpx.MockTransport(echo)) as c:
+        c.plan(pts, "handover", reach=("panda", base))
+        sent = GraspRequest.model_validate(echo.bodies[-1])
+        np.testing.assert_allclose(sent.reach.base.matrix(), base, atol=1e-9)
+        c.plan(pts, "handover", reach=("panda", [0.5, 0, 0]))
+    assert echo.bodies[-1]["reach"] == {"robot": "panda", "base": {"position": [0.5, 0.0, 0.0]}}
+
+
 @pytest.fixture
 def echo_cli(monkeypatch):
     echo = Echo()
@@ -118,11 +134,13 @@ def test_cli_flags_become_the_fields(echo_cli, tmp_path):
     idx = tmp_path / "mug.txt"
     idx.write_text(" ".join(str(i) for i in range(4, 104)))
     assert cli.main(["plan", str(path), "--task", "handover", "--up=0,-1,0",
-                     "--target-indices", str(idx), "--approach", "0,0,1,60"]) == 0
+                     "--target-indices", str(idx), "--approach", "0,0,1,60",
+                     "--reach-base", "0.5,0,0"]) == 0
     body = echo_cli.bodies[-1]
     assert body["up"] == [0.0, -1.0, 0.0]
     assert body["target"] == {"indices": list(range(3, 103))}  # row 4 is point 3
     assert body["approach"] == {"direction": [0.0, 0.0, 1.0], "max_angle_deg": 60.0}
+    assert body["reach"] == {"robot": "panda", "base": {"position": [0.5, 0.0, 0.0]}}
     assert cli.main(["plan", str(path), "--task", "handover",
                      "--target-box", "0,0,0,1,1,1,1,0,0,0"]) == 0
     assert echo_cli.bodies[-1]["target"] == {"box": {"center": [0.0] * 3, "size": [1.0] * 3,

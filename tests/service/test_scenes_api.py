@@ -1,4 +1,4 @@
-"""`up`, `target` and `approach` at the edge (issue 21): every bad one is a 422 naming
+"""`up`, `target`, `approach` and `reach` at the edge (issue 21): every bad one is a 422 naming
 its field; the three target selections give the same answer; the answer's frame."""
 import base64
 
@@ -74,6 +74,12 @@ def bad_cases(scene):
         ({"approach": {"direction": [0, 0, 1], "max_angle_deg": 180.5}},
          "approach.max_angle_deg"),
         ({"approach": {"direction": [0, 0, 0], "max_angle_deg": 30}}, "approach.direction"),
+        ({"reach": {"robot": "ur5", "base": {"position": [0, 0, 0]}}}, "reach.robot"),
+        ({"reach": {"robot": "panda"}}, "reach.base"),
+        ({"reach": {"robot": "panda", "base": {"position": [0, 0]}}}, "reach.base.position"),
+        ({"reach": {"robot": "panda", "base": {"position": [0, 0, 0], "quat": [0, 0, 0, 0]}}},
+         "reach.base.quat"),
+        ({"reach": {"robot": "panda", "base": {"position": [0, 0, 0]}, "arm": 1}}, "reach.arm"),
     ]
 
 
@@ -117,8 +123,38 @@ def test_the_frame_says_which_up(client, scene):
     assert given["grasps"] == plain["grasps"]
 
 
+def test_reach_keeps_grasps_the_arm_reaches(mug_cloud):
+    """The shipped weights, the mug 0.55 m in front of a Panda's base: without `reach`
+    some top grasps are out of the arm's reach, with it none is; with the base 3 m away
+    nothing is reached, and the answer says why."""
+    from pathlib import Path
+
+    from model.geometry import pose_to_matrix
+    from model.planner import Planner
+    from model.reach import robot_model
+    from service.settings import Settings
+
+    weights = Path(__file__).resolve().parents[2] / "model/weights/igsf_compact.safetensors"
+    settings = Settings(grpc_port=0, worker_mode="thread")
+    shifted = mug_cloud + np.float32([0.55, 0.0, 0.0])
+    reached = robot_model("panda").reachable
+
+    def poses(r):
+        assert r.status_code == 200, r.text
+        return pose_to_matrix(np.array([g["pose"] for g in r.json()["grasps"]]).reshape(-1, 7))
+
+    with TestClient(create_app(settings, planners={"igsf": Planner.from_weights(weights)})) as c:
+        near = {"robot": "panda", "base": {"position": [0, 0, 0]}}
+        assert not reached(poses(c.post("/v1/grasp", json=body(shifted, num_grasps=10)))).all()
+        got = poses(c.post("/v1/grasp", json=body(shifted, num_grasps=10, reach=near)))
+        assert len(got) == 10 and reached(got).all()
+        far = {"robot": "panda", "base": {"position": [-2.5, 0, 0], "quat": [1, 0, 0, 0]}}
+        r = c.post("/v1/grasp", json=body(shifted, reach=far))
+        assert len(poses(r)) == 0 and r.json()["reason"], r.text
+
+
 def test_grpc_takes_the_same_fields(scene):
-    """The proto request's up, target and approach, validated like HTTP's."""
+    """The proto request's up, target, approach and reach, validated like HTTP's."""
     from contract.limits import MODES, ServerLimits
     from contract.proto import igsf_pb2
     from contract.schemas import GraspOptions
@@ -139,6 +175,19 @@ def test_grpc_takes_the_same_fields(scene):
     msg.approach.max_angle_deg = 45
     opts, cloud, target = request_from_proto(msg, Svc)
     assert opts.up == [0.0, 0.0, 1.0] and opts.approach.max_angle_deg == 45
+    assert opts.reach is None
+    msg.reach.robot = "panda"
+    msg.reach.base_position.extend([0.1, 0.2, 0.3])
+    opts, _, _ = request_from_proto(msg, Svc)
+    assert opts.reach.robot == "panda" and opts.reach.base.position == [0.1, 0.2, 0.3]
+    assert opts.reach.base.quat is None
+    msg.reach.base_quat.extend([0, 0, 0, 2])
+    opts, _, _ = request_from_proto(msg, Svc)
+    assert opts.reach.base.quat == [0.0, 0.0, 0.0, 1.0]
+    msg.reach.robot = "ur5"
+    with pytest.raises(ApiError, match="reach.robot"):
+        request_from_proto(msg, Svc)
+    msg.ClearField("reach")
     np.testing.assert_array_equal(target, np.arange(n))
     msg.target.mask = b"\x01" * 3
     with pytest.raises(ApiError, match="target.mask_b64"):

@@ -195,3 +195,33 @@ def test_the_trial_opens_to_the_answers_opening_unless_told_to_open_fully(
     assert row["flags"]["executed"]
     with pytest.raises(ValueError, match="pregrasp"):
         TrialConfig(pregrasp="half")
+
+
+@pytest.mark.parametrize("frame", ["world", "camera"])
+def test_an_arm_trial_sends_its_base_as_reach(cylinder_folder, frame):
+    """``TrialConfig(reach="panda")``: the planner gets ``reach = (robot, base)`` with the
+    arm's base pose in the cloud's frame (the camera's, for a camera-frame trial)."""
+    from sim_harness.scene import ROBOT_BASE
+
+    seen = {}
+
+    def plan(points, spec, k, **fields):
+        seen.update(fields)
+        return PlanReply(np.zeros((0, 7)), error="nothing")
+
+    r = TrialRunner(TrialConfig(robot="arm", reach="panda", cloud_frame=frame), plan)
+    try:
+        row = r.run(TrialSpec(str(cylinder_folder), "cyl_test", "lift", 0,
+                              trial_seed("cyl_test", "lift", 0), robot="arm"))
+    finally:
+        r.close()
+    robot, base = seen["reach"]
+    assert robot == "panda" and row["reach"]["robot"] == "panda"
+    cam_T = np.asarray(row["camera"]["T"])
+    world = cam_T @ base if frame == "camera" else base
+    np.testing.assert_allclose(world[:3, 3], ROBOT_BASE, atol=1e-4)
+    np.testing.assert_allclose(world[:3, :3], np.eye(3), atol=1e-4)
+    with pytest.raises(ValueError, match="reach"):
+        TrialConfig(robot="floating", reach="panda")
+    with pytest.raises(ValueError, match="reach"):
+        TrialConfig(reach="ur5")

@@ -1,0 +1,110 @@
+"""What the Panda reaches: labelled grasp poses for the service's reachability model
+(``model.reach``, the request's ``reach``).
+
+A sample is a grasp-centre pose in the arm's base frame and whether the harness's arm
+(:class:`~sim_harness.panda.PandaArm`, its ``ControlConfig``) reaches the whole motion:
+the pre-grasp, the straight approach and the straight lift, inside the joint limits and
+within the IK tolerances, the grasp or its 180° twin about the approach. Collisions are
+not part of it (the service checks the hand against the cloud; an arm link against the
+table is the scene's business).
+
+Positions are drawn uniformly in a box in front of the base (:data:`BOX`); approaches
+uniformly over the directions the planner can return (at most ``MAX_UPWARD`` upward,
+the refinement's ``max_upward``), with a uniform turn about the approach. Samples come
+in chunks of :data:`CHUNK`, each a pure function of ``(seed, chunk)``, one ``.npz`` file
+per chunk: a run that stops resumes where it left off.
+
+    igsf-harness reach-samples --out data/reach --samples 60000 --workers 2
+    python -m model.reach train --data data/reach --out model/weights/reach_panda.safetensors
+
+pybullet is imported where a scene is made (STYLE §6).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .scene import ROBOT_BASE
+
+#: Grasp centres, base frame (m): x forward, y left, z up from the base's mounting plane.
+BOX = ((0.2, 0.9), (-0.45, 0.45), (-0.05, 0.45))
+#: Largest upward component of a sampled approach (the refinement's ``max_upward``).
+MAX_UPWARD = 0.2
+CHUNK = 500
+
+
+def sample_poses(n: int, rng: np.random.Generator, box=BOX) -> np.ndarray:
+    """``(n, 4, 4)`` grasp-centre poses in the base frame (see the module doc)."""
+    z = np.zeros((0, 3))
+    while len(z) < n:  # uniform directions, those pointing up by more than MAX_UPWARD out
+        d = rng.normal(size=(2 * n, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        z = np.concatenate([z, d[d[:, 2] <= MAX_UPWARD]])
+    z = z[:n]
+    helper = np.where(np.abs(z[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    x0 = np.cross(helper, z)
+    x0 /= np.linalg.norm(x0, axis=1, keepdims=True)
+    y0 = np.cross(z, x0)
+    a = rng.uniform(0.0, 2.0 * np.pi, size=(n, 1))
+    x = np.cos(a) * x0 + np.sin(a) * y0
+    y = np.cross(z, x)
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, :3, 0], T[:, :3, 1], T[:, :3, 2] = x, y, z
+    T[:, :3, 3] = np.stack([rng.uniform(*box[i], size=n) for i in range(3)], axis=1)
+    return T
+
+
+def label_chunk(args: tuple) -> dict:
+    """One chunk ``(seed, chunk, n)``: poses (base frame) and reachability."""
+    seed, chunk, n = args
+    from .panda import PandaArm
+    from .scene import Scene, SceneConfig
+
+    rng = np.random.default_rng([seed, chunk])
+    poses = sample_poses(n, rng)
+    base = np.eye(4)
+    base[:3, 3] = ROBOT_BASE
+    sc = Scene(SceneConfig())
+    try:
+        sc.reset()
+        arm = PandaArm(sc)
+        reach = np.array([bool(arm.check(base @ T, full=True).reachable) for T in poses])
+    finally:
+        sc.close()
+    return {"poses": poses.astype(np.float32), "reachable": reach}
+
+
+def generate(out: Path, samples: int, seed: int = 0, workers: int = 1,
+             progress: bool = True) -> Path:
+    """Label ``samples`` poses into ``out/chunk_XXXXX.npz`` (missing chunks only)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    n_chunks = -(-samples // CHUNK)
+    todo = [(seed, k, CHUNK) for k in range(n_chunks)
+            if not (out / f"chunk_{k:05d}.npz").exists()]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_chunks, initial=n_chunks - len(todo), unit="chunk",
+                   desc="reach samples")
+
+    def save(args, res):
+        np.savez(out / f"chunk_{args[1]:05d}.npz", **res)
+        if bar is not None:
+            bar.update(1)
+
+    if workers <= 1:
+        for args in todo:
+            save(args, label_chunk(args))
+    else:
+        from multiprocessing import get_context
+
+        with get_context("spawn").Pool(workers) as pool:
+            for args, res in zip(todo, pool.imap(label_chunk, todo), strict=True):
+                save(args, res)
+    if bar is not None:
+        bar.close()
+    return out
+
