@@ -12,7 +12,7 @@ in the constraints (a refined grasp that leaves the reachable set is not returne
 The input is flip-invariant, as the parallel-jaw hand is: the grasp centre in the base
 frame, its approach axis ``z``, and the closing axis ``x`` as ``x xᵀ`` (its sign does
 not matter). Weights live beside the model's (``model/weights/reach_<robot>.safetensors``
-with a card); inference is a few small matrix products in numpy.
+with a card); inference is three small matrix products.
 
     python -m model.reach train --data data/reach --out model/weights/reach_panda.safetensors
 """
@@ -50,20 +50,31 @@ def reach_features(poses: np.ndarray) -> np.ndarray:
 
 
 class ReachModel:
-    """The MLP's weights (numpy) and its forward pass."""
+    """The MLP's layers ``[(weight (out, in), bias (out,)), ...]`` and its forward pass.
+
+    The pass runs in torch on the caller's torch threads: numpy's BLAS starts its own
+    thread pool per product, which for a few dozen poses on a busy machine costs 10x
+    the arithmetic."""
 
     def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]], card: Optional[dict] = None):
-        self.layers = [(np.asarray(w, np.float32), np.asarray(b, np.float32)) for w, b in layers]
+        import torch
+
+        self.layers = [(torch.as_tensor(np.asarray(w, np.float32)),
+                        torch.as_tensor(np.asarray(b, np.float32))) for w, b in layers]
         self.card = card or {}
 
     def probability(self, poses: np.ndarray) -> np.ndarray:
         """``(K,)`` float64 probability that each pose ``(K, 4, 4)`` (base frame) is reached."""
-        h = reach_features(poses)
-        for i, (w, b) in enumerate(self.layers):
-            h = h @ w.T + b
-            if i < len(self.layers) - 1:
-                np.maximum(h, 0.0, out=h)
-        return 1.0 / (1.0 + np.exp(-h[:, 0].astype(np.float64)))
+        import torch
+        from torch.nn.functional import linear
+
+        with torch.no_grad():
+            h = torch.from_numpy(reach_features(poses))
+            for i, (w, b) in enumerate(self.layers):
+                h = linear(h, w, b)
+                if i < len(self.layers) - 1:
+                    h = torch.relu_(h)
+            return torch.sigmoid(h[:, 0]).double().numpy()
 
     def reachable(self, poses: np.ndarray) -> np.ndarray:
         return self.probability(poses) >= THRESHOLD
@@ -83,7 +94,7 @@ def _net(width: int, depth: int):
 def _layers(net) -> list[tuple[np.ndarray, np.ndarray]]:
     from torch import nn
 
-    return [(m.weight.detach().numpy(), m.bias.detach().numpy())
+    return [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy())
             for m in net if isinstance(m, nn.Linear)]
 
 
@@ -164,7 +175,7 @@ def train(data: Path, out: Path, *, width: int = 128, depth: int = 3, epochs: in
     metrics = evaluate(model, poses[hold], reach[hold])
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    save_file({f"{i}.{k}": v for i, (w, b) in enumerate(model.layers)
+    save_file({f"{i}.{k}": v.numpy() for i, (w, b) in enumerate(model.layers)
                for k, v in (("weight", w), ("bias", b))}, str(out))
     return write_card(out, {"name": out.stem, "version": "1", "width": width, "depth": depth,
                             "samples": int(len(poses)), "reachable_share":
