@@ -4,10 +4,12 @@
 A robot stack that sends ``reach = {robot, base}`` (the arm's base pose in the cloud's
 frame) gets only grasps its arm reaches: the pre-grasp, the straight approach onto the
 grasp and the straight lift, inside the joint limits (the harness's motion,
-``sim_harness.panda``). The planner asks a small MLP per robot, trained on poses the
-harness's arm was asked to reach (``igsf-harness reach-samples``); a pose counts as
-reachable at probability >= :data:`THRESHOLD`, and the test joins the approach cone's
-in the constraints (a refined grasp that leaves the reachable set is not returned).
+``sim_harness.panda``; a model trained on ``--label ok`` also keeps the arm clear of the
+table it is mounted on). The planner
+asks a small MLP per robot, trained on poses the harness's arm was asked to reach
+(``igsf-harness reach-samples``); a pose counts as reachable at probability >=
+:data:`THRESHOLD`, and the test joins the approach cone's in the constraints (a refined
+grasp that leaves the reachable set is not returned).
 
 The input is flip-invariant, as the parallel-jaw hand is: the grasp centre in the base
 frame, its approach axis ``z``, and the closing axis ``x`` as ``x xᵀ`` (its sign does
@@ -123,22 +125,29 @@ def robot_model(robot: str) -> ReachModel:
     return load_reach_model(Path(__file__).parent / "weights" / ROBOTS[robot])
 
 
-def load_samples(folder: Path) -> tuple[np.ndarray, np.ndarray]:
+def load_samples(folder: Path, label: str = "reachable") -> tuple[np.ndarray, np.ndarray]:
     """Every ``chunk_*.npz`` under ``folder`` (``igsf-harness reach-samples``): grasp-centre
-    poses ``(N, 4, 4)`` in the base frame and reachable ``(N,)``."""
+    poses ``(N, 4, 4)`` in the base frame and their ``label`` ``(N,)``: ``reachable``
+    (the kinematics alone) or ``ok`` (reached with the arm clear of the table it is
+    mounted on)."""
     files = sorted(Path(folder).glob("chunk_*.npz"))
     if not files:
         raise FileNotFoundError(f"no reach samples (chunk_*.npz) in {folder}")
     parts = [np.load(f) for f in files]
+    missing = [f.name for f, p in zip(files, parts, strict=True) if label not in p]
+    if missing:
+        raise ValueError(f"reach samples in {folder} have no {label!r} labels "
+                         f"({missing[0]}, ...); relabel them with igsf-harness reach-samples")
     return (np.concatenate([p["poses"] for p in parts]),
-            np.concatenate([p["reachable"] for p in parts]))
+            np.concatenate([p[label] for p in parts]))
 
 
 def train(data: Path, out: Path, *, width: int = 128, depth: int = 3, epochs: int = 60,
-          holdout: float = 0.1, seed: int = 0, threads: int = 2, card: Optional[dict] = None
-          ) -> dict:
-    """Fit the MLP on ``igsf-harness reach-samples`` chunks; write weights and a card
-    with the held-out accuracy. Returns the card."""
+          holdout: float = 0.1, seed: int = 0, threads: int = 2, label: str = "reachable",
+          card: Optional[dict] = None) -> dict:
+    """Fit the MLP on ``igsf-harness reach-samples`` chunks' ``label``
+    (:func:`load_samples`); write weights and a card with the held-out accuracy. Returns
+    the card."""
     import torch
     from safetensors.numpy import save_file
     from tqdm import tqdm
@@ -147,7 +156,7 @@ def train(data: Path, out: Path, *, width: int = 128, depth: int = 3, epochs: in
 
     torch.manual_seed(seed)
     torch.set_num_threads(threads)
-    poses, reach = load_samples(data)
+    poses, reach = load_samples(data, label)
     feats = torch.from_numpy(reach_features(poses))
     labels = torch.from_numpy(reach.astype(np.float32))
     order = np.random.default_rng(seed).permutation(len(poses))
@@ -178,7 +187,7 @@ def train(data: Path, out: Path, *, width: int = 128, depth: int = 3, epochs: in
     save_file({f"{i}.{k}": v.numpy() for i, (w, b) in enumerate(model.layers)
                for k, v in (("weight", w), ("bias", b))}, str(out))
     return write_card(out, {"name": out.stem, "version": "1", "width": width, "depth": depth,
-                            "samples": int(len(poses)), "reachable_share":
+                            "label": label, "samples": int(len(poses)), "positive_share":
                             round(float(reach.mean()), 4), "epochs": epochs,
                             "losses": losses, "seconds": round(time.perf_counter() - t0, 1),
                             "holdout": metrics, **(card or {})})
@@ -204,10 +213,16 @@ def main(argv: Optional[list[str]] = None) -> int:
     t.add_argument("--depth", type=int, default=3)
     t.add_argument("--epochs", type=int, default=60)
     t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--label", choices=("reachable", "ok"), default="reachable",
+                   help="reachable: the kinematics alone (default, the shipped model's); "
+                   "ok: reached with the arm clear of the table it is mounted on")
     args = ap.parse_args(argv)
-    card = train(args.data, args.out, width=args.width, depth=args.depth, epochs=args.epochs,
-                 threads=args.threads)
-    print({k: card[k] for k in ("samples", "reachable_share", "holdout", "seconds")})
+    try:
+        card = train(args.data, args.out, width=args.width, depth=args.depth,
+                     epochs=args.epochs, threads=args.threads, label=args.label)
+    except (FileNotFoundError, ValueError) as exc:
+        raise SystemExit(f"python -m model.reach: {exc}") from None
+    print({k: card[k] for k in ("samples", "label", "positive_share", "holdout", "seconds")})
     return 0
 
 

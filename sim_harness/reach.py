@@ -4,9 +4,11 @@
 A sample is a grasp-centre pose in the arm's base frame and whether the harness's arm
 (:class:`~sim_harness.panda.PandaArm`, its ``ControlConfig``) reaches the whole motion:
 the pre-grasp, the straight approach and the straight lift, inside the joint limits and
-within the IK tolerances, the grasp or its 180° twin about the approach. Collisions are
-not part of it (the service checks the hand against the cloud; an arm link against the
-table is the scene's business).
+within the IK tolerances, the grasp or its 180° twin about the approach (``reachable``,
+what the shipped model learns); and whether it does so with the arm and the open hand
+clear of the table it is mounted on, at the pre-grasp and along the approach (``ok``;
+the harness's table, its top level with the base, from 0.15 m in front of it). No
+object is in the scene: the service checks the hand against the cloud.
 
 Positions are drawn uniformly in a box in front of the base (:data:`BOX`); approaches
 uniformly over the directions the planner can return (at most ``MAX_UPWARD`` upward,
@@ -56,7 +58,7 @@ def sample_poses(n: int, rng: np.random.Generator, box=BOX) -> np.ndarray:
 
 
 def label_chunk(args: tuple) -> dict:
-    """One chunk ``(seed, chunk, n)``: poses (base frame) and reachability."""
+    """One chunk ``(seed, chunk, n)``: poses (base frame), ``reachable`` and ``ok``."""
     seed, chunk, n = args
     from .panda import PandaArm
     from .scene import Scene, SceneConfig
@@ -69,10 +71,12 @@ def label_chunk(args: tuple) -> dict:
     try:
         sc.reset()
         arm = PandaArm(sc)
-        reach = np.array([bool(arm.check(base @ T, full=True).reachable) for T in poses])
+        checks = [arm.check(base @ T, full=True) for T in poses]
     finally:
         sc.close()
-    return {"poses": poses.astype(np.float32), "reachable": reach}
+    return {"poses": poses.astype(np.float32),
+            "reachable": np.array([bool(c.reachable) for c in checks]),
+            "ok": np.array([bool(c.ok) for c in checks])}
 
 
 def generate(out: Path, samples: int, seed: int = 0, workers: int = 1,

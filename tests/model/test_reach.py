@@ -41,7 +41,7 @@ def _write_samples(folder, n, rng):
     for k in range(2):
         sl = slice(k * n // 2, (k + 1) * n // 2)
         np.savez(folder / f"chunk_{k:05d}.npz", poses=T[sl].astype(np.float32),
-                 reachable=reach[sl])
+                 reachable=reach[sl], ok=reach[sl])
     return T, reach
 
 
@@ -57,6 +57,8 @@ def test_training_learns_a_reach_rule_and_saves_a_checked_model(tmp_path):
     assert (model.reachable(T) == reach).mean() >= 0.9
     p = model.probability(T[:5])
     assert p.shape == (5,) and ((p >= 0) & (p <= 1)).all()
+    with pytest.raises(ValueError, match="'table' labels"):
+        train(tmp_path / "samples", out, label="table")
     out.write_bytes(out.read_bytes()[:-4] + b"\0\0\0\0")
     with pytest.raises(ValueError, match="sha256"):
         load_reach_model(out)

@@ -40,4 +40,11 @@ def test_labels_are_the_arms_and_the_run_resumes(tmp_path, monkeypatch):
     far[0, 3] = 1.5
     monkeypatch.setattr(reach, "sample_poses", lambda n, rng: np.stack([near, far]))
     got = reach.label_chunk((0, 0, 2))
-    assert got["reachable"].tolist() == [True, False]
+    assert got["reachable"].tolist() == [True, False] and got["ok"].tolist() == [True, False]
+    # straight down onto the table top 5 cm in front of the base: the hand meets the table
+    # (the pose itself is one the arm reaches)
+    low = near.copy()
+    low[:3, 3] = [0.3, 0.0, 0.0]
+    monkeypatch.setattr(reach, "sample_poses", lambda n, rng: low[None])
+    got = reach.label_chunk((0, 0, 1))
+    assert got["reachable"].tolist() == [True] and got["ok"].tolist() == [False]
