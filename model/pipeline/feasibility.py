@@ -43,8 +43,9 @@ def select_feasible(checked: Checked, num_grasps: int) -> Selection:
     reason = checked.reason
     if len(keep) < num_grasps and reason is None:
         reason = (f"{len(keep)} feasible distinct grasps of {len(c)} candidates "
-                  "(the rest collide with the cloud, lie outside it or approach from "
-                  "below the support plane)")
+                  "(the rest collide with the cloud, lie outside it, approach from "
+                  "below the support plane or lie outside the request's approach cone "
+                  "or reach)")
     return Selection(checked, np.asarray(keep, dtype=int), reason)
 
 

@@ -17,7 +17,7 @@ the stages need:
   (RANSAC), turned toward the target
 - the approach cone in the gravity frame, and the robot's base pose for ``reach``
 
-With none of ``up``, ``target`` and ``approach`` the cloud is taken as z-up: it goes on
+With none of ``up``, ``target``, ``approach`` and ``reach`` the cloud is taken as z-up: it goes on
 as it came (no rotation, not even the identity), or with ``face_origin`` only turned
 about ``+z``, unless it is centred near its frame's origin.
 """

@@ -115,7 +115,8 @@ def test_only_grasps_the_arm_reaches_are_returned(planner, placed_mug):
     assert m.reachable(pose_to_matrix(out.poses)).all()
     far = np.eye(4)
     far[:3, 3] = [-2.0, 0.0, 0.0]  # 2.5 m from the mug: nothing is reached
-    assert len(planner.plan(placed_mug, "handover", reach=("panda", far))) == 0
+    nothing = planner.plan(placed_mug, "handover", reach=("panda", far))
+    assert len(nothing) == 0 and "reach" in nothing.reason
 
 
 def test_the_same_reach_in_any_frame_gets_the_same_grasps(planner, placed_mug):
