@@ -74,7 +74,8 @@ COPY examples/ examples/
 # The weights are served from /app/model/weights/igsf_compact.safetensors (the default of
 # IGSF_WEIGHTS); a build without them would give an image that stops at start.
 RUN python -m compileall -q model service client contract \
-    && for f in igsf_compact.safetensors igsf_compact.json igsf_crop_judge.safetensors igsf_crop_judge.json; do \
+    && for f in igsf_compact.safetensors igsf_compact.json igsf_crop_judge.safetensors igsf_crop_judge.json \
+                reach_panda.safetensors reach_panda.json; do \
          test -f "model/weights/$f" || { echo "model/weights/$f is missing" >&2; exit 1; }; \
        done
 # 0.0.0.0: reachable through the published ports. The planner runs in IGSF_WORKERS

@@ -440,6 +440,9 @@ def test_shipped_weights_are_there_for_the_image():
 
     card = json.loads((ROOT / "model" / "weights" / "igsf_compact.json").read_text())
     named = [card["planner"]["crop_judge"]] if card.get("planner", {}).get("crop_judge") else []
+    from model.reach import ROBOTS
+
+    named += list(ROBOTS.values())  # the request's `reach` loads these
     for name in named:
         for f in (name, name.replace(".safetensors", ".json")):
             assert (ROOT / "model" / "weights" / f).is_file(), f

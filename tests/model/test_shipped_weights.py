@@ -130,9 +130,9 @@ def test_feasible_grasps_further_down_the_ranking_are_still_found(planner, mug):
                                                                           num_grasps=10))
 
 
-#: The shipped networks (the crop judgement beside them is not one: tested below).
-NETWORK_FILES = sorted(p for p in DEFAULT_WEIGHTS.parent.glob("*.safetensors")
-                       if p.stem != "igsf_crop_judge")
+#: The shipped networks (the crop judgement beside them is not one: tested below; nor are
+#: the robots' reach models, tests/model/test_reach.py).
+NETWORK_FILES = sorted(p for p in DEFAULT_WEIGHTS.parent.glob("igsf_compact*.safetensors"))
 
 
 def test_the_default_card_names_a_crop_judgement_that_loads(planner):
