@@ -27,6 +27,7 @@ from contract.limits import MAX_GRASPS, MIN_GRASPS
 from contract.scene import SceneError, select_target, unit_vector
 
 from .baselines import BASELINES
+from .geometry import HAND_DEPTH
 from .gripper import Gripper, PandaHand, build_gripper
 from .pipeline import NetworkOutput, Prepared, Recipe
 from .pipeline.candidates import judge_best, make_scene, network_candidates, within_opening
@@ -325,9 +326,15 @@ class Planner:
             return ValueError(f"num_grasps must lie in {MIN_GRASPS}..{MAX_GRASPS}, got "
                               f"{item.num_grasps}")
         try:
-            self.gripper_for(item.gripper)
+            hand = self.gripper_for(item.gripper)
         except ValueError as exc:
             return exc
+        if item.reach is not None and abs(float(getattr(hand, "depth", HAND_DEPTH))
+                                          - HAND_DEPTH) > 1e-3:
+            return ValueError(f"reach: the {item.reach[0]} model knows the Panda hand's grasp "
+                              f"centre ({HAND_DEPTH} m from the flange); gripper "
+                              f"{getattr(hand, 'name', item.gripper)!r} puts it "
+                              f"{float(hand.depth):.4f} m away; send `approach` instead")
         try:
             if item.up is not None:
                 unit_vector(item.up, "up")

@@ -143,3 +143,5 @@ def test_direct_callers_get_readable_refusals(planner, placed_mug):
     bad[0, 0] = 2.0
     with pytest.raises(ValueError, match="reach.base"):
         planner.plan(placed_mug, "handover", reach=("panda", bad))
+    with pytest.raises(ValueError, match="reach: the panda model knows the Panda hand"):
+        planner.plan(placed_mug, "handover", gripper="robotiq_2f85", reach=("panda", np.eye(4)))
