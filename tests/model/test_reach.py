@@ -83,6 +83,10 @@ def test_the_shipped_panda_model_knows_near_from_far():
     assert m.card.get("holdout", {}).get("accuracy", 0) >= 0.9
     with pytest.raises(KeyError):
         robot_model("ur5")
+    from contract.schemas import REACH_ROBOTS
+    from model.reach import ROBOTS
+
+    assert set(REACH_ROBOTS) == set(ROBOTS)  # the contract's names are the models shipped
 
 
 @pytest.fixture(scope="module")
