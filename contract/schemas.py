@@ -100,6 +100,22 @@ def _finite(v: list[float], field: str) -> list[float]:
     return v
 
 
+def _unit(v: list[float], field: str, n: int = 3) -> list[float]:
+    """``v`` normalised (``contract.scene.unit_vector``); its refusal as a validator's
+    ValueError, which pydantic prefixes with the field's location itself."""
+    try:
+        return unit_vector(v, field, n)
+    except SceneError as exc:
+        raise ValueError(str(exc).removeprefix(f"{field}: ")) from None
+
+
+def _unit_quat(v: Optional[list[float]]) -> Optional[list[float]]:
+    """An optional ``quat`` field: finite, then normalised."""
+    if v is None:
+        return v
+    return _unit(_finite(v, "quat"), "quat", 4)
+
+
 class TargetBox(BaseModel):
     """An oriented box in the cloud's frame: the points inside it are the target."""
 
@@ -128,13 +144,7 @@ class TargetBox(BaseModel):
     @field_validator("quat")
     @classmethod
     def _quat(cls, v: Optional[list[float]]) -> Optional[list[float]]:
-        if v is None:
-            return v
-        _finite(v, "quat")
-        try:
-            return unit_vector(v, "quat", 4)
-        except SceneError as exc:
-            raise ValueError(str(exc).removeprefix("quat: ")) from None
+        return _unit_quat(v)
 
 
 class Target(BaseModel):
@@ -221,10 +231,7 @@ class Approach(BaseModel):
     @field_validator("direction")
     @classmethod
     def _direction(cls, v: list[float]) -> list[float]:
-        try:
-            return unit_vector(v, "direction")
-        except SceneError as exc:
-            raise ValueError(str(exc).removeprefix("direction: ")) from None
+        return _unit(v, "direction")
 
     @field_validator("max_angle_deg", mode="before")
     @classmethod
@@ -258,13 +265,7 @@ class RobotBase(BaseModel):
     @field_validator("quat")
     @classmethod
     def _quat(cls, v: Optional[list[float]]) -> Optional[list[float]]:
-        if v is None:
-            return v
-        _finite(v, "quat")
-        try:
-            return unit_vector(v, "quat", 4)
-        except SceneError as exc:
-            raise ValueError(str(exc).removeprefix("quat: ")) from None
+        return _unit_quat(v)
 
     def matrix(self) -> np.ndarray:
         """``(4, 4)`` base-to-cloud transform."""
@@ -351,12 +352,7 @@ class GraspOptions(BaseModel):
     @field_validator("up")
     @classmethod
     def _up(cls, v: Optional[list[float]]) -> Optional[list[float]]:
-        if v is None:
-            return v
-        try:
-            return unit_vector(v, "up")
-        except SceneError as exc:
-            raise ValueError(str(exc).removeprefix("up: ")) from None
+        return None if v is None else _unit(v, "up")
 
     def target_indices(self, cloud: np.ndarray) -> Optional[np.ndarray]:
         """The target's indices into ``cloud`` (None without a target); raises
