@@ -155,14 +155,9 @@ def load_crop_judge(path: str | Path) -> CropJudge:
     """A judgement saved by :func:`save_crop_judge`, checked against its card's sha256."""
     from safetensors.torch import load_file
 
-    from .weights import read_card, sha256_of
+    from .weights import checked_card
 
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"crop judge weights {path} not found")
-    card = read_card(path)
-    if card.get("sha256") != sha256_of(path):
-        raise ValueError(f"crop judge weights {path}: sha256 differs from its card's")
+    card = checked_card(path, "crop judge weights")
     net = CropJudge(width=int(card.get("width", 256)),
                     task_aware=bool(card.get("task_aware", False)),
                     points=int(card.get("points", CROP_POINTS)))

@@ -104,14 +104,9 @@ def load_reach_model(path: str | Path) -> ReachModel:
     """A model saved by :func:`train`, checked against its card's sha256."""
     from safetensors.numpy import load_file
 
-    from .weights import read_card, sha256_of
+    from .weights import checked_card
 
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"reach weights {path} not found")
-    card = read_card(path)
-    if card.get("sha256") != sha256_of(path):
-        raise ValueError(f"reach weights {path}: sha256 differs from its card's")
+    card = checked_card(path, "reach weights")
     t = load_file(str(path))
     n = len([k for k in t if k.endswith(".weight")])
     return ReachModel([(t[f"{i}.weight"], t[f"{i}.bias"]) for i in range(n)], card)

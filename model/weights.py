@@ -84,6 +84,15 @@ def check_weights(weights: str | Path) -> dict:
     return card
 
 
+def checked_card(weights: str | Path, what: str) -> dict:
+    """:func:`check_weights` for a file its caller loads itself (the crop judgement, a
+    reach model): the same checks, a failure as a ``ValueError`` naming ``what``."""
+    try:
+        return check_weights(weights)
+    except WeightsError as exc:
+        raise ValueError(f"{what}: {exc}") from None
+
+
 def load_checked(weights: str | Path, map_location: str = "cpu"):
     """Load an ``IGSF`` network from a safetensors file after checking its sha256
     against the card. Returns ``(net, card)``."""
