@@ -24,6 +24,7 @@ import sys
 import time
 from pathlib import Path
 
+from contract.schemas import REACH_ROBOTS
 from model.data.ray_backend import add_ray_argument, need_ray
 
 from .clutter import CLOUD_FRAMES, PREGRASP_MODES
@@ -183,7 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument(
         "--reach",
-        choices=("panda",),
+        choices=REACH_ROBOTS,
         default=None,
         help="send reach = {robot, base: the arm's base pose in the cloud's frame}: only "
         "grasps the service's model of that arm reaches (default: not sent)",
