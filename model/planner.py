@@ -84,6 +84,26 @@ def _clearance(what: str, value) -> float:
     return float(value)
 
 
+def _reach_models(models: Optional[dict]) -> dict:
+    """``reach_models`` (robot -> weights file or ``ReachModel``) loaded, each robot one
+    of ``model.reach.ROBOTS``; ValueError naming the setting otherwise. Robots it leaves
+    out use their shipped model."""
+    from .reach import ROBOTS, ReachModel, load_reach_model
+
+    if models is None:
+        return {}
+    if not isinstance(models, dict):
+        raise ValueError(f"reach_models (robot -> reach model weights) must be a mapping, "
+                         f"got {models!r}")
+    out = {}
+    for robot, m in models.items():
+        if robot not in ROBOTS:
+            raise ValueError(f"reach_models: unknown robot {robot!r}; known: "
+                             f"{', '.join(ROBOTS)}")
+        out[robot] = m if isinstance(m, ReachModel) else load_reach_model(m)
+    return out
+
+
 class Planner:
     """Wraps a trained ``IGSF`` network, the ontology and the grippers it plans for.
 
@@ -108,6 +128,7 @@ class Planner:
                  crop_weight: float = 0.0,
                  crop_head: str = "task",
                  crop_pool: int = CROP_POOL,
+                 reach_models: Optional[dict] = None,
                  grippers: Optional[dict] = None):
         from .ontology import Ontology
 
@@ -198,6 +219,7 @@ class Planner:
                              f"re-orders, at least num_grasps) must be an integer in "
                              f"1..{MAX_GRASPS * 4}, got {crop_pool!r}")
         self.crop_pool = int(crop_pool)
+        self.reach_models = _reach_models(reach_models)
         self.candidates_per_request = candidates_per_request
         self.hand = hand or PandaHand()
         if grippers is None:
@@ -232,6 +254,10 @@ class Planner:
         judge = kw.get("crop_judge")
         if isinstance(judge, str) and not Path(judge).is_absolute():
             kw["crop_judge"] = Path(path).parent / judge
+        if isinstance(kw.get("reach_models"), dict):  # so do its reach models
+            kw["reach_models"] = {
+                robot: (Path(path).parent / f if isinstance(f, str) and not Path(f).is_absolute()
+                        else f) for robot, f in kw["reach_models"].items()}
         return cls(net, ontology=ontology, device=device, info=info, **kw)
 
     @classmethod
@@ -372,7 +398,8 @@ class Planner:
             if err is not None:
                 results[i] = err
                 continue
-            frame = scene_frame(item, face_origin=self.face_origin)
+            frame = scene_frame(item, face_origin=self.face_origin,
+                                reach_models=self.reach_models)
             pts = frame.points
             reason = degenerate_reason(pts)
             if reason is not None:

@@ -24,7 +24,7 @@ import argparse
 import time
 from functools import lru_cache
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -137,12 +137,12 @@ def load_samples(folder: Path, label: str = "reachable") -> tuple[np.ndarray, np
             np.concatenate([p[label] for p in parts]))
 
 
-def train(data: Path, out: Path, *, width: int = 128, depth: int = 3, epochs: int = 60,
+def train(data: Path | Sequence[Path], out: Path, *, width: int = 128, depth: int = 3, epochs: int = 60,
           holdout: float = 0.1, seed: int = 0, threads: int = 2, label: str = "reachable",
           card: Optional[dict] = None) -> dict:
     """Fit the MLP on ``igsf-harness reach-samples`` chunks' ``label``
-    (:func:`load_samples`); write weights and a card with the held-out accuracy. Returns
-    the card."""
+    (:func:`load_samples`) of one folder or several; write weights and a card with the
+    held-out accuracy. Returns the card."""
     import torch
     from safetensors.numpy import save_file
     from tqdm import tqdm
@@ -151,7 +151,10 @@ def train(data: Path, out: Path, *, width: int = 128, depth: int = 3, epochs: in
 
     torch.manual_seed(seed)
     torch.set_num_threads(threads)
-    poses, reach = load_samples(data, label)
+    folders = [Path(data)] if isinstance(data, (str, Path)) else [Path(d) for d in data]
+    loaded = [load_samples(d, label) for d in folders]
+    poses = np.concatenate([p for p, _ in loaded])
+    reach = np.concatenate([r for _, r in loaded])
     feats = torch.from_numpy(reach_features(poses))
     labels = torch.from_numpy(reach.astype(np.float32))
     order = np.random.default_rng(seed).permutation(len(poses))
@@ -182,7 +185,7 @@ def train(data: Path, out: Path, *, width: int = 128, depth: int = 3, epochs: in
     save_file({f"{i}.{k}": v.numpy() for i, (w, b) in enumerate(model.layers)
                for k, v in (("weight", w), ("bias", b))}, str(out))
     return write_card(out, {"name": out.stem, "version": "1", "width": width, "depth": depth,
-                            "label": label, "samples": int(len(poses)), "positive_share":
+                            "label": label, "data": [str(d) for d in folders], "samples": int(len(poses)), "positive_share":
                             round(float(reach.mean()), 4), "epochs": epochs,
                             "losses": losses, "seconds": round(time.perf_counter() - t0, 1),
                             "holdout": metrics, **(card or {})})
@@ -202,7 +205,8 @@ def main(argv: Optional[list[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m model.reach", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     t = sub.add_parser("train", help="fit a robot's reachability MLP on reach samples")
-    t.add_argument("--data", type=Path, required=True, help="folder of reach-samples chunks")
+    t.add_argument("--data", type=Path, nargs="+", required=True,
+                   help="folders of reach-samples chunks")
     t.add_argument("--out", type=Path, required=True, help="weights file (.safetensors)")
     t.add_argument("--width", type=int, default=128)
     t.add_argument("--depth", type=int, default=3)

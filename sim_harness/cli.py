@@ -216,6 +216,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, required=True, help="folder of chunk_*.npz (resumable)")
     s.add_argument("--samples", type=int, default=60000)
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--region", choices=("full", "workspace"), default="full",
+                   help="where grasp centres are drawn: the full box in front of the base, or "
+                   "the workspace the harness's objects put grasps in (denser samples where "
+                   "the model's boundary matters)")
     s.add_argument("--workers", type=int, default=1)
     s.add_argument("--no-progress", action="store_true")
 
@@ -386,8 +390,11 @@ def cmd_reach_samples(args) -> int:
 
     if args.samples < 1 or args.workers < 1:
         raise SystemExit("igsf-harness: --samples and --workers must be >= 1")
-    out = generate(args.out, args.samples, seed=args.seed, workers=args.workers,
-                   progress=not args.no_progress)
+    try:
+        out = generate(args.out, args.samples, seed=args.seed, workers=args.workers,
+                       progress=not args.no_progress, region=args.region)
+    except ValueError as e:
+        raise SystemExit(f"igsf-harness reach-samples: {e}") from None
     print(f"wrote {out}")
     return 0
 

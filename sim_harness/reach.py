@@ -10,20 +10,25 @@ clear of the table it is mounted on, at the pre-grasp and along the approach (``
 the harness's table, its top level with the base, from 0.15 m in front of it). No
 object is in the scene: the service checks the hand against the cloud.
 
-Positions are drawn uniformly in a box in front of the base (:data:`BOX`); approaches
+Positions are drawn uniformly in a box in front of the base (:data:`BOX`, or a region of
+:data:`REGIONS`: ``workspace`` is where the harness's objects put the planner's grasps,
+for samples dense where the model's boundary matters); approaches
 uniformly over the directions the planner can return (at most ``MAX_UPWARD`` upward,
 the refinement's ``max_upward``), with a uniform turn about the approach. Samples come
 in chunks of :data:`CHUNK`, each a pure function of ``(seed, chunk)``, one ``.npz`` file
 per chunk: a run that stops resumes where it left off.
 
     igsf-harness reach-samples --out data/reach --samples 60000 --workers 2
-    python -m model.reach train --data data/reach --out model/weights/reach_panda.safetensors
+    igsf-harness reach-samples --out data/reach_ws --samples 30000 --region workspace --seed 1 --workers 2
+    python -m model.reach train --data data/reach data/reach_ws --out model/weights/reach_panda.safetensors
 
 pybullet is imported where a scene is made (STYLE §6).
 """
 from __future__ import annotations
 
 from pathlib import Path
+
+import json
 
 import numpy as np
 
@@ -34,6 +39,13 @@ BOX = ((0.2, 0.9), (-0.45, 0.45), (-0.05, 0.45))
 #: Largest upward component of a sampled approach (the refinement's ``max_upward``).
 MAX_UPWARD = 0.2
 CHUNK = 500
+#: Where the harness's objects put grasp centres, base frame (m): its placements' returned
+#: grasps lie in x 0.40-0.67, y -0.19-0.19, z 0.03-0.27 (1st-99th percentile, 24,754
+#: grasps of a test-protocol run), widened by a few centimetres.
+WORKSPACE = ((0.35, 0.72), (-0.25, 0.25), (0.0, 0.32))
+REGIONS = {"full": BOX, "workspace": WORKSPACE}
+#: The folder's record of what its chunks were drawn from (a resume must match it).
+META = "samples.json"
 
 
 def sample_poses(n: int, rng: np.random.Generator, box=BOX) -> np.ndarray:
@@ -58,13 +70,14 @@ def sample_poses(n: int, rng: np.random.Generator, box=BOX) -> np.ndarray:
 
 
 def label_chunk(args: tuple) -> dict:
-    """One chunk ``(seed, chunk, n)``: poses (base frame), ``reachable`` and ``ok``."""
-    seed, chunk, n = args
+    """One chunk ``(seed, chunk, n[, box])``: poses (base frame), ``reachable`` and ``ok``."""
+    seed, chunk, n = args[:3]
+    box = args[3] if len(args) > 3 else BOX
     from .panda import PandaArm
     from .scene import Scene, SceneConfig
 
     rng = np.random.default_rng([seed, chunk])
-    poses = sample_poses(n, rng)
+    poses = sample_poses(n, rng, box)
     base = np.eye(4)
     base[:3, 3] = ROBOT_BASE
     sc = Scene(SceneConfig())
@@ -80,12 +93,26 @@ def label_chunk(args: tuple) -> dict:
 
 
 def generate(out: Path, samples: int, seed: int = 0, workers: int = 1,
-             progress: bool = True) -> Path:
-    """Label ``samples`` poses into ``out/chunk_XXXXX.npz`` (missing chunks only)."""
+             progress: bool = True, region: str = "full") -> Path:
+    """Label ``samples`` poses of ``region`` (:data:`REGIONS`) into
+    ``out/chunk_XXXXX.npz`` (missing chunks only). A folder begun with another seed or
+    region raises ``ValueError``: its chunks would not be one sample."""
+    if region not in REGIONS:
+        raise ValueError(f"region must be one of {', '.join(REGIONS)}, got {region!r}")
+    box = REGIONS[region]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    meta = {"seed": int(seed), "region": region, "box": [list(b) for b in box]}
+    if (out / META).is_file():
+        had = json.loads((out / META).read_text())
+        if had != meta:
+            raise ValueError(f"{out} holds reach samples of {had}; this run asks for {meta}: "
+                             "use another folder")
+    elif any(out.glob("chunk_*.npz")) and region != "full":
+        raise ValueError(f"{out} holds reach samples of the full box; use another folder")
+    (out / META).write_text(json.dumps(meta) + "\n")
     n_chunks = -(-samples // CHUNK)
-    todo = [(seed, k, CHUNK) for k in range(n_chunks)
+    todo = [(seed, k, CHUNK, box) for k in range(n_chunks)
             if not (out / f"chunk_{k:05d}.npz").exists()]
     bar = None
     if progress:

@@ -191,13 +191,15 @@ def thin(points: np.ndarray, voxel: float = OBSTACLE_VOXEL) -> np.ndarray:
     return points[np.sort(first)]
 
 
-def scene_frame(item, face_origin: bool = False) -> SceneFrame:
+def scene_frame(item, face_origin: bool = False,
+                reach_models: Optional[dict] = None) -> SceneFrame:
     """The :class:`SceneFrame` of ``item`` (a valid :class:`~model.plan_types.PlanItem`);
     ``face_origin`` turns the gravity frame about ``+z`` so that the horizontal part of
     the item's ``approach`` direction is ``+x`` (:func:`facing_approach`) or, without
     one (or with one about vertical), so that the cloud lies along ``+x`` from the
     ``reach`` base's origin, or without one from the sent frame's origin
-    (:func:`facing`)."""
+    (:func:`facing`). ``reach_models`` (robot -> ``ReachModel``) replace the shipped
+    reach models of the robots they name."""
     if item.up is None and item.target is None and item.approach is None and item.reach is None:
         pts = finite_rows(item.points)
         if not face_origin or not len(pts):
@@ -254,5 +256,6 @@ def scene_frame(item, face_origin: bool = False) -> SceneFrame:
         base_g = np.eye(4)  # the base in the gravity frame
         base_g[:3, :3] = rot @ np.asarray(base, np.float64)[:3, :3]
         base_g[:3, 3] = rot @ np.asarray(base, np.float64)[:3, 3]
-        frame.reach = (robot_model(robot), np.linalg.inv(base_g))
+        model = (reach_models or {}).get(robot) or robot_model(robot)
+        frame.reach = (model, np.linalg.inv(base_g))
     return frame

@@ -1,5 +1,7 @@
 """``reach`` (issue 21): the reachability model's inputs and training, and the planner
 returning only grasps the arm reaches, in any frame."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -49,8 +51,11 @@ def test_training_learns_a_reach_rule_and_saves_a_checked_model(tmp_path):
     rng = np.random.default_rng(1)
     _write_samples(tmp_path / "samples", 6000, rng)
     out = tmp_path / "reach_toy.safetensors"
-    card = train(tmp_path / "samples", out, width=64, depth=2, epochs=25, threads=1)
-    assert card["samples"] == 6000 and card["losses"][-1] < card["losses"][0]
+    _write_samples(tmp_path / "more", 1000, np.random.default_rng(3))
+    card = train([tmp_path / "samples", tmp_path / "more"], out, width=64, depth=2,
+                 epochs=25, threads=1)
+    assert card["samples"] == 7000 and card["losses"][-1] < card["losses"][0]
+    assert card["data"] == [str(tmp_path / "samples"), str(tmp_path / "more")]
     assert card["holdout"]["accuracy"] >= 0.9
     model = load_reach_model(out)
     T, reach = _write_samples(tmp_path / "fresh", 2000, np.random.default_rng(2))
@@ -91,8 +96,6 @@ def test_the_shipped_panda_model_knows_near_from_far():
 
 @pytest.fixture(scope="module")
 def planner():
-    from pathlib import Path
-
     return Planner.from_weights(Path(__file__).resolve().parents[2] / WEIGHTS)
 
 
@@ -149,3 +152,36 @@ def test_direct_callers_get_readable_refusals(planner, placed_mug):
         planner.plan(placed_mug, "handover", reach=("panda", bad))
     with pytest.raises(ValueError, match="reach: the panda model knows the Panda hand"):
         planner.plan(placed_mug, "handover", gripper="robotiq_2f85", reach=("panda", np.eye(4)))
+
+
+def test_a_card_may_name_its_own_reach_model(placed_mug, tmp_path):
+    """``reach_models`` replaces a robot's shipped model: one that refuses every pose
+    leaves nothing to return; a card names its file relative to the weights."""
+    import json
+    import shutil
+
+    from safetensors.numpy import save_file
+
+    from model.weights import write_card
+
+    refuse = tmp_path / "reach_refuse.safetensors"
+    save_file({"0.weight": np.zeros((1, 12), np.float32),
+               "0.bias": np.array([-5.0], np.float32)}, str(refuse))
+    write_card(refuse, {"name": "reach_refuse"})
+    root = tmp_path / "weights"
+    root.mkdir()
+    src = Path(__file__).resolve().parents[2] / WEIGHTS
+    for suffix in (".safetensors", ".json"):
+        shutil.copy(src.with_suffix(suffix), root / f"igsf_compact{suffix}")
+    for f in src.parent.glob("igsf_crop_judge.*"):
+        shutil.copy(f, root / f.name)
+    shutil.copy(refuse, root / refuse.name)
+    shutil.copy(refuse.with_suffix(".json"), root / "reach_refuse.json")
+    card = json.loads((root / "igsf_compact.json").read_text())
+    card["planner"]["reach_models"] = {"panda": "reach_refuse.safetensors"}
+    (root / "igsf_compact.json").write_text(json.dumps(card))
+    pl = Planner.from_weights(root / "igsf_compact.safetensors")
+    assert len(pl.plan(placed_mug, "handover", reach=("panda", np.eye(4)))) == 0
+    assert len(pl.plan(placed_mug, "handover")) > 0  # without reach, as before
+    with pytest.raises(ValueError, match="reach_models: unknown robot 'ur5'"):
+        Planner.from_weights(root / "igsf_compact.safetensors", reach_models={"ur5": refuse})
