@@ -137,9 +137,9 @@ def load_samples(folder: Path, label: str = "reachable") -> tuple[np.ndarray, np
             np.concatenate([p[label] for p in parts]))
 
 
-def train(data: Path | Sequence[Path], out: Path, *, width: int = 128, depth: int = 3, epochs: int = 60,
-          holdout: float = 0.1, seed: int = 0, threads: int = 2, label: str = "reachable",
-          card: Optional[dict] = None) -> dict:
+def train(data: Path | Sequence[Path], out: Path, *, width: int = 128, depth: int = 3,
+          epochs: int = 60, holdout: float = 0.1, seed: int = 0, threads: int = 2,
+          label: str = "reachable", card: Optional[dict] = None) -> dict:
     """Fit the MLP on ``igsf-harness reach-samples`` chunks' ``label``
     (:func:`load_samples`) of one folder or several; write weights and a card with the
     held-out accuracy. Returns the card."""
@@ -185,8 +185,9 @@ def train(data: Path | Sequence[Path], out: Path, *, width: int = 128, depth: in
     save_file({f"{i}.{k}": v.numpy() for i, (w, b) in enumerate(model.layers)
                for k, v in (("weight", w), ("bias", b))}, str(out))
     return write_card(out, {"name": out.stem, "version": "1", "width": width, "depth": depth,
-                            "label": label, "data": [str(d) for d in folders], "samples": int(len(poses)), "positive_share":
-                            round(float(reach.mean()), 4), "epochs": epochs,
+                            "label": label, "data": [str(d) for d in folders],
+                            "samples": int(len(poses)),
+                            "positive_share": round(float(reach.mean()), 4), "epochs": epochs,
                             "losses": losses, "seconds": round(time.perf_counter() - t0, 1),
                             "holdout": metrics, **(card or {})})
 

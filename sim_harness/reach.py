@@ -19,8 +19,10 @@ in chunks of :data:`CHUNK`, each a pure function of ``(seed, chunk)``, one ``.np
 per chunk: a run that stops resumes where it left off.
 
     igsf-harness reach-samples --out data/reach --samples 60000 --workers 2
-    igsf-harness reach-samples --out data/reach_ws --samples 30000 --region workspace --seed 1 --workers 2
-    python -m model.reach train --data data/reach data/reach_ws --out model/weights/reach_panda.safetensors
+    igsf-harness reach-samples --out data/reach_ws --samples 30000 --region workspace \
+        --seed 1 --workers 2
+    python -m model.reach train --data data/reach data/reach_ws \
+        --out model/weights/reach_panda.safetensors
 
 pybullet is imported where a scene is made (STYLE §6).
 """
