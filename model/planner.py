@@ -250,14 +250,14 @@ class Planner:
         # The card's planner settings (its "planner" section), unless the caller sets them.
         for key, value in (card.get("planner") or {}).items():
             kw.setdefault(key, value)
-        # A card names the crop judgement's file by a path relative to the weights' folder.
-        judge = kw.get("crop_judge")
-        if isinstance(judge, str) and not Path(judge).is_absolute():
-            kw["crop_judge"] = Path(path).parent / judge
-        if isinstance(kw.get("reach_models"), dict):  # so do its reach models
-            kw["reach_models"] = {
-                robot: (Path(path).parent / f if isinstance(f, str) and not Path(f).is_absolute()
-                        else f) for robot, f in kw["reach_models"].items()}
+        # A card names the crop judgement's file and its reach models' by paths relative to
+        # the weights' folder.
+        def beside(f):
+            return Path(path).parent / f if isinstance(f, str) and not Path(f).is_absolute() else f
+
+        kw["crop_judge"] = beside(kw.get("crop_judge"))
+        if isinstance(kw.get("reach_models"), dict):
+            kw["reach_models"] = {robot: beside(f) for robot, f in kw["reach_models"].items()}
         return cls(net, ontology=ontology, device=device, info=info, **kw)
 
     @classmethod

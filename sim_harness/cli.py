@@ -29,6 +29,7 @@ from model.data.ray_backend import add_ray_argument, need_ray
 
 from .clutter import CLOUD_FRAMES, PREGRASP_MODES
 from .methods import METHODS
+from .reach import REGIONS
 
 
 def _csv(s: str) -> list[str]:
@@ -216,7 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, required=True, help="folder of chunk_*.npz (resumable)")
     s.add_argument("--samples", type=int, default=60000)
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--region", choices=("full", "workspace"), default="full",
+    s.add_argument("--region", choices=tuple(REGIONS), default="full",
                    help="where grasp centres are drawn: the full box in front of the base, or "
                    "the workspace the harness's objects put grasps in (denser samples where "
                    "the model's boundary matters)")

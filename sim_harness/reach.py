@@ -28,9 +28,8 @@ pybullet is imported where a scene is made (STYLE §6).
 """
 from __future__ import annotations
 
-from pathlib import Path
-
 import json
+from pathlib import Path
 
 import numpy as np
 
