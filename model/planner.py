@@ -123,6 +123,7 @@ class Planner:
                  collision_margin: float = COLLISION_MARGIN,
                  finger_clearance: float = 0.0,
                  mirror_hidden: bool = False,
+                 centre_refused: float = 0.0,
                  face_origin: bool = False,
                  crop_judge=None,
                  crop_weight: float = 0.0,
@@ -191,6 +192,10 @@ class Planner:
         self.mirror_hidden = _flag("mirror_hidden (the collision test also counts the view "
                                    "turned half a turn about the object's axis)",
                                    mirror_hidden)
+        self.centre_refused = _clearance(
+            "centre_refused (how far a grasp refused as infeasible may move along its "
+            "closing axis to centre an upright round object between its fingers, m)",
+            centre_refused)
         self.face_origin = _flag("face_origin (the network sees each cloud along +x from its "
                                  "frame's origin)", face_origin)
         if not (isinstance(crop_weight, (int, float, np.floating))
@@ -445,7 +450,8 @@ class Planner:
                            rank_contact_stream=full and self.contact_head_weight > 0,
                            held_weight=self.held_weight if full else 0.0, frame=frame,
                            margin=self.collision_margin, mirror_hidden=self.mirror_hidden,
-                           finger_clearance=self.finger_clearance)
+                           finger_clearance=self.finger_clearance,
+                           centre_refused=self.centre_refused)
         # 3. candidates
         # With judge_top_k the contact stream judges only the best candidates by the
         # other terms (judge_best), not all of them.

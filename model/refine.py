@@ -149,12 +149,17 @@ COLLISION_MARGIN = 0.002
 
 
 def upright_axis(points: np.ndarray, *, tol: float = 0.003, tries: int = 64,
-                 seed: int = 0) -> Optional[np.ndarray]:
+                 seed: int = 0, band: float = 0.01) -> Optional[np.ndarray]:
     """Where a roughly round object's vertical axis crosses the ``xy`` plane, ``(2,)``,
-    from a partial view ``points (N, 3)`` in a z-up frame: the circle (RANSAC over
-    triples of the points' ``xy``, then a least-squares fit to the inliers within ``tol``)
-    that most points lie on. A handle or a spout is an outlier of the body's circle.
-    None when no circle holds a quarter of the points (a flat or scattered cloud)."""
+    from a partial view ``points (N, 3)`` in a z-up frame.
+
+    First the circle (RANSAC over triples of the points' ``xy``, then a least-squares fit
+    to the inliers within ``tol``) that most points lie on; a handle or a spout is an
+    outlier of the body's circle. None when no circle holds a quarter of the points (a
+    flat or scattered cloud). Then :func:`_body_of_revolution` refits the centre to every
+    height at once, each ``band`` (m) of height with its own radius: a tapered cup, a
+    bottle's shoulder and neck all constrain the axis, where one circle keeps only the
+    heights of one radius."""
     xy = np.asarray(points, dtype=np.float64)[:, :2]
     if len(xy) < 10:
         return None
@@ -178,19 +183,84 @@ def upright_axis(points: np.ndarray, *, tol: float = 0.003, tries: int = 64,
     p = xy[inl]
     m = np.c_[p, np.ones(len(p))]
     d, e, _ = np.linalg.lstsq(m, -(p ** 2).sum(1), rcond=None)[0]
-    return np.array([-d / 2.0, -e / 2.0])
+    centre = np.array([-d / 2.0, -e / 2.0])
+    return _body_of_revolution(np.asarray(points, dtype=np.float64), centre, tol=tol,
+                               band=band)
 
 
-def mirrored_back(points: np.ndarray) -> np.ndarray:
+def _body_of_revolution(points: np.ndarray, centre: np.ndarray, *, tol: float, band: float,
+                        rounds: int = 3, steps: int = 5, min_band: int = 6) -> np.ndarray:
+    """The axis ``centre (2,)`` refitted to ``points (N, 3)`` as a body of revolution: one
+    centre for all heights and one radius per ``band`` of height, by Gauss-Newton on the
+    points' radial residuals. Each round keeps the points within ``tol`` of their band's
+    median radius about the current centre (the outliers: handles, spouts, a band seen
+    too thinly to have a radius). The first centre comes back when too few points fit."""
+    xy = points[:, :2]
+    bands = np.floor((points[:, 2] - points[:, 2].min()) / band).astype(np.int64)
+    c = np.array(centre, dtype=np.float64)
+    size = np.bincount(bands)
+    start = np.concatenate([[0], np.cumsum(size)[:-1]])
+    lo, hi = start + (size - 1) // 2, start + size // 2  # each band's middle, sorted
+    thick = size >= min_band
+    for _ in range(rounds):
+        dist = np.linalg.norm(xy - c, axis=1)
+        ordered = dist[np.lexsort((dist, bands))]  # by band, then by distance
+        radius = np.where(thick, 0.5 * (ordered[np.minimum(lo, len(dist) - 1)]
+                                        + ordered[np.minimum(hi, len(dist) - 1)]), np.nan)
+        keep = np.abs(dist - radius[bands]) < tol  # NaN (a thin band) compares False
+        if keep.sum() < 10:
+            return c
+        ids, which = np.unique(bands[keep], return_inverse=True)
+        q, r = xy[keep], radius[ids]
+        count = np.bincount(which, minlength=len(ids)).astype(np.float64)
+        for _ in range(steps):
+            # Gauss-Newton on e_i = |q_i - c| - r_k(i): the normal equations' radius block
+            # is diagonal (one band per point), so the centre's 2 x 2 Schur complement
+            # gives the step, and each band's radius step follows from it.
+            v = q - c
+            n = np.maximum(np.linalg.norm(v, axis=1), 1e-12)
+            u = v / n[:, None]
+            e = n - r[which]
+            b = np.stack([np.bincount(which, u[:, j], len(ids)) for j in (0, 1)])  # (2, K)
+            h_r = np.bincount(which, e, len(ids))
+            schur = u.T @ u - (b / count) @ b.T
+            rhs = u.T @ e - b @ (h_r / count)
+            try:
+                dc = np.linalg.solve(schur, rhs)
+            except np.linalg.LinAlgError:  # a view that cannot place the centre
+                return c
+            c, r = c + dc, r + (h_r - b.T @ dc) / count
+    return c
+
+
+def mirrored_back(points: np.ndarray, axis: Optional[np.ndarray] = None) -> np.ndarray:
     """An estimate of the side of an upright object the camera did not see: the view
     ``points (N, 3)`` (every other one) turned half a turn about the object's vertical
-    axis (:func:`upright_axis`). Empty when no axis is found."""
-    c = upright_axis(points)
+    axis (``axis (2,)``, else :func:`upright_axis`). Empty when no axis is found."""
+    c = upright_axis(points) if axis is None else np.asarray(axis, dtype=np.float64)
     if c is None:
         return np.zeros((0, 3))
     out = np.array(points[::2], dtype=np.float64, copy=True)  # every other point will do
     out[:, :2] = 2.0 * c - out[:, :2]
     return out
+
+
+def centre_on_axis(poses: np.ndarray, axis: np.ndarray, max_shift: float):
+    """Grasps ``poses (K, 4, 4)`` of an upright round object moved along their closing
+    axis (``x``) until the object's vertical axis (through ``axis (2,)`` in ``xy``, at
+    the grasp's height) lies midway between the fingers, so that a hand closing on the
+    body has the same room on both sides. Returns the moved poses and ``(K,)`` which
+    moved: a grasp whose shift would exceed ``max_shift`` (m), or whose closing axis is
+    steeper than 45° (its fingers are not beside the body), stays where it is."""
+    out = np.array(poses, dtype=np.float64, copy=True)
+    x = out[:, :3, 0]
+    level = np.abs(x[:, 2]) < np.sqrt(0.5)
+    across = np.maximum((x[:, :2] ** 2).sum(1), 0.5)  # |x_xy|^2 of a level enough axis
+    shift = np.einsum("kj,kj->k", np.asarray(axis, dtype=np.float64) - out[:, :2, 3],
+                      x[:, :2]) / across
+    moved = level & (np.abs(shift) <= max_shift) & (np.abs(shift) > 1e-6)
+    out[moved, :3, 3] += shift[moved, None] * x[moved]
+    return out, moved
 
 
 class Constraints:
@@ -296,6 +366,15 @@ class Constraints:
                                                          margin=self.margin)
             free[free] = ok
         return free
+
+    def clear_of_hidden(self, poses: np.ndarray) -> np.ndarray:
+        """``(K,)`` whether the fully open hand misses the hidden estimate by the collision
+        margin (as it must miss the cloud; :meth:`collision_free` asks it of the estimate
+        without a margin). True for every pose when there is no estimate."""
+        if self.hidden is None:
+            return np.ones(len(poses), dtype=bool)
+        return ~self.hand.collides_with_points(poses, self.hidden, width=self.width,
+                                               margin=self.margin)
 
     def openings(self, poses: np.ndarray) -> np.ndarray:
         """``(K,)`` pre-grasp openings (m, :meth:`model.gripper.Gripper.pregrasp_openings`)

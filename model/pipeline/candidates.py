@@ -31,7 +31,7 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
                rank_contacts: bool = False, rank_contact_stream: bool = False,
                held_weight: float = 0.0, frame: Optional[SceneFrame] = None,
                margin: float = COLLISION_MARGIN, mirror_hidden: bool = False,
-               finger_clearance: float = 0.0) -> Scene:
+               finger_clearance: float = 0.0, centre_refused: float = 0.0) -> Scene:
     """The scene of one cloud; ``with_normals`` estimates its surface normals (for a
     ranking that weighs the contact angle), ``rank_contacts`` gives every candidate its
     contact affordance and ``rank_contact_stream`` its ``P_c`` (the contact stream's
@@ -45,9 +45,11 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
     ``mirror_hidden`` adds the view turned half a turn about the object's vertical axis
     to that test (:func:`model.refine.mirrored_back`: the side the camera missed);
     ``finger_clearance`` is the constraints' clearance for grasps the hand approaches
-    fully open (:class:`model.refine.Constraints`)."""
+    fully open (:class:`model.refine.Constraints`); ``centre_refused`` (m, 0: off) lets
+    the refinement move a refused grasp that far along its closing axis to centre the
+    object's vertical axis between the fingers (:func:`model.refine.centre_on_axis`)."""
     from ..contacts import estimate_normals
-    from ..refine import Constraints, mirrored_back
+    from ..refine import Constraints, mirrored_back, upright_axis
 
     pts = prepared.points
     rotated = frame is not None and frame.rotation is not None
@@ -55,7 +57,8 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
     # said otherwise), and only a z-up one is mirrored
     upright = rotated or up is None or np.allclose(np.asarray(up) / np.linalg.norm(up),
                                                    (0.0, 0.0, 1.0))
-    hidden = mirrored_back(pts) if mirror_hidden and upright else None
+    axis = upright_axis(pts) if upright and (mirror_hidden or centre_refused > 0) else None
+    hidden = mirrored_back(pts, axis) if mirror_hidden and axis is not None else None
     tmap = task_map(ontology, net.region_probs, task)
     if rotated:  # centred like the points
         c = prepared.centroid.astype(np.float64)
@@ -80,6 +83,8 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
                  held_weight=float(held_weight) if judge is not None else 0.0,
                  region_probs=net.region_probs, refine_params=ontology.refine_params(task),
                  constraints=constraints, frame=frame,
+                 axis=axis if centre_refused > 0 else None,
+                 centre_refused=float(centre_refused),
                  normals=estimate_normals(pts) if with_normals else None,
                  rank_contacts=rank_contacts)
 

@@ -17,7 +17,8 @@ from typing import Optional
 
 import numpy as np
 
-from ..refine import NO_REGION_REASON, Region, RefineParams, refine, task_region
+from ..refine import (NO_REGION_REASON, Region, RefineParams, RefineResult, centre_on_axis,
+                      refine, task_region)
 from .feasibility import distinct
 from .ranking import Scorer, best_first
 from .types import Candidates, Checked, Scene
@@ -68,6 +69,8 @@ def _refine_chunk(cands: Candidates, scene: Scene, params: RefineParams, region:
     r = refine(cands.poses, cands.stability, scene.points, scene.task_map, scene.constraints,
                params, affordance=affordance_of, current_affordance=cands.affordance,
                region=region)
+    if scene.axis is not None and scene.centre_refused > 0:
+        w = _centre_refused(r, w, scene)
     moved = r.refined
     aff, theta, ac = cands.affordance, cands.contact_angles, cands.contact_affordance
     pc = cands.contact_probability
@@ -92,10 +95,55 @@ def _refine_chunk(cands: Candidates, scene: Scene, params: RefineParams, region:
             if scene.judge_of is not None:  # a moved grasp is judged again where it is now
                 stab = stab.copy()
                 stab[moved] = new_s
-    out = replace(cands, poses=r.poses, affordance=aff, contact_angles=theta,
+    out = replace(cands, poses=r.poses, widths=w, affordance=aff, contact_angles=theta,
                   contact_affordance=ac, contact_probability=pc, stability=stab)
     out = replace(out, scores=score(out))
     return Checked(out, moved, r.collision_free, r.inside, r.above_support)
+
+
+#: How far (m) a centred grasp may back off along its approach to clear the object.
+CENTRING_BACK_OFF = (0.0, 0.005, 0.01)
+
+
+def _centre_refused(r: RefineResult, widths: np.ndarray, scene: Scene) -> np.ndarray:
+    """Give each refused grasp of ``r`` a second chance, in place: moved along its closing
+    axis to centre the object's vertical axis between its fingers
+    (:func:`model.refine.centre_on_axis`), it is kept (as refined) at the first pose of
+    :data:`CENTRING_BACK_OFF` that is feasible and clears the hidden estimate by the
+    collision margin too (a centred grasp holds the body deep, its palm near the side
+    the camera missed). A grasp the network put off-centre on a round body often has
+    one finger in the body's far side; centred, both have the same room. Returns the
+    widths: a
+    centred grasp's spans what it spanned before, about its new centre (at most the
+    hand's opening)."""
+    refused = np.flatnonzero(~(r.collision_free & r.inside & r.above_support))
+    if not len(refused):
+        return widths
+    poses, moved = centre_on_axis(r.poses[refused], scene.axis, scene.centre_refused)
+    if not moved.any():
+        return widths
+    idx, centred = refused[moved], poses[moved]
+    shift = np.einsum("kj,kj->k", centred[:, :3, 3] - r.poses[idx, :3, 3], centred[:, :3, 0])
+    todo = np.ones(len(idx), dtype=bool)
+    for back in CENTRING_BACK_OFF:  # as centred, then shallower along the approach
+        if not todo.any():
+            break
+        tried = np.array(centred[todo], copy=True)
+        tried[:, :3, 3] -= back * tried[:, :3, 2]
+        ok = scene.constraints.check(tried, lazy=True)["collision_free"]  # all three hold
+        if ok.any():
+            ok[ok] = scene.constraints.clear_of_hidden(tried[ok])
+        which = np.flatnonzero(todo)[ok]
+        take = idx[which]
+        r.poses[take] = tried[ok]
+        for flags in (r.refined, r.collision_free, r.inside, r.above_support):
+            flags[take] = True
+        if len(take):
+            widths = np.array(widths, dtype=np.float64, copy=True)
+            widths[take] = np.minimum(widths[take] + 2.0 * np.abs(shift[which]),
+                                      scene.hand.max_opening)
+        todo[which] = False
+    return widths
 
 
 def _enough_distinct(parts: list[Checked], num_grasps: int) -> bool:

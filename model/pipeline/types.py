@@ -82,6 +82,10 @@ class Scene:
     #: The request's frame and scene (:mod:`model.pipeline.frame`); with a rotation,
     #: ``points`` are in its gravity frame and the response maps the answer back.
     frame: Optional[Any] = None  # a model.pipeline.frame.SceneFrame
+    #: Where the object's vertical axis crosses the frame's ``xy`` plane ``(2,)``, when
+    #: the refinement centres refused grasps on it (up to ``centre_refused`` m).
+    axis: Optional[np.ndarray] = None
+    centre_refused: float = 0.0
 
     @property
     def hand(self) -> "PandaHand":

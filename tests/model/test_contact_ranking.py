@@ -65,9 +65,10 @@ def test_the_paper_ranking_is_a_mode_and_the_contact_weight_changes_the_ranking(
 
     assert "igsf_paper" in MODES
     # The shipped weights (a random-init network finds no feasible grasp on the mug).
-    plain = Planner.from_weights(DEFAULT_WEIGHTS, contact_weight=0.0, contact_head_weight=0.0,
-                                 held_weight=0.0, crop_weight=0.0)
-    weighted = Planner(plain.net, contact_weight=1.0)
+    # Both with the card's feasibility settings; they differ in the contact weight only.
+    off = dict(contact_head_weight=0.0, held_weight=0.0, crop_weight=0.0)
+    plain = Planner.from_weights(DEFAULT_WEIGHTS, contact_weight=0.0, **off)
+    weighted = Planner.from_weights(DEFAULT_WEIGHTS, contact_weight=1.0, **off)
     item = dict(points=cloud, task="handover", num_grasps=5)
     paper = weighted.plan_batch([PlanItem(mode="igsf_paper", **item)])[0]
     base = plain.plan_batch([PlanItem(**item)])[0]

@@ -258,6 +258,21 @@ def test_the_upright_axis_of_a_half_seen_cylinder_and_its_mirrored_back():
     assert upright_axis(scattered) is None and len(mirrored_back(scattered)) == 0
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_the_upright_axis_of_a_tapered_cup_seen_from_one_side(seed):
+    """A cup widening from 3 to 4.5 cm radius, a third of its circumference in view, with
+    1 mm of depth noise: no one circle holds it, and the axis comes from every height at
+    once (each with its radius), within 1 mm; one circle's fit misses it by 4 to 20 mm."""
+    from model.refine import upright_axis
+
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(-np.pi / 3, np.pi / 3, 2000)
+    z = rng.uniform(0.0, 0.1, 2000)
+    r = 0.03 + 0.15 * z
+    pts = np.c_[0.2 + r * np.cos(a), 0.05 + r * np.sin(a), z] + rng.normal(0, 0.001, (2000, 3))
+    assert np.linalg.norm(upright_axis(pts) - [0.2, 0.05]) < 0.001
+
+
 def test_hidden_points_count_for_the_collision_test_only(hand):
     """``hidden``: a grasp whose hand holds only hidden points collides; the hull (and so
     ``inside``) is the observed cloud's."""
@@ -305,3 +320,72 @@ def test_finger_clearance_refuses_only_grasps_the_hand_must_approach_fully_open(
         from model.planner import Planner
 
         Planner.random_init("compact", finger_clearance=0.05)
+
+
+def _half_bottle(r=0.031, h=0.15, n=3000, seed=0):
+    """The half of a bottle's body a camera on +x sees."""
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(-np.pi / 2, np.pi / 2, n)
+    return (np.c_[r * np.cos(a), r * np.sin(a), rng.uniform(0, h, n)]
+            + rng.normal(0, 0.0005, (n, 3)))
+
+
+@pytest.mark.parametrize("offset, kept", [(0.009, True), (0.02, False)])
+def test_a_refused_grasp_off_a_bottles_axis_comes_back_centred(offset, kept):
+    """A side grasp of a 6.2 cm bottle, ``offset`` along its closing axis from the body's
+    axis: one finger is in the far side the camera missed (the mirrored view), so it is
+    refused. With ``centre_refused`` 15 mm the refinement moves it onto the axis, widens
+    it by what it moved on both sides and returns it as refined; 20 mm away it stays
+    refused."""
+    from model.data.regions import REGION_INDEX, REGIONS
+    from model.geometry import matrix_to_quat
+    from model.pipeline.preprocess import prepare
+    from model.pipeline.types import NetworkOutput
+    from model.planner import PlanItem, Planner
+
+    pts = _half_bottle()
+    quat = matrix_to_quat(grasp_frame(np.array([-1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))[None])
+    for centre_refused in (0.0, 0.015):
+        pl = Planner.random_init("compact", seed=0, mirror_hidden=True,
+                                 centre_refused=centre_refused)
+        prep = prepare(pts, pl.num_points)
+        probs = np.zeros((len(prep.points), len(REGIONS)), np.float32)
+        probs[:, REGION_INDEX["body"]] = 1.0
+        net = NetworkOutput(centres=np.array([[0.012, offset, 0.07]]) - prep.centroid,
+                            quats=quat, stability=np.array([0.9]), widths=np.array([0.05]),
+                            region_probs=probs)
+        out = pl.plan_stages(PlanItem(points=pts, task="lift", num_grasps=1), prep, net)
+        if centre_refused == 0 or not kept:
+            assert len(out) == 0 and "collide" in out.reason
+            continue
+        assert len(out) == 1 and out.refined[0] and out.collision_free[0]
+        np.testing.assert_allclose(out.poses[0, :3], [0.012, 0.0, 0.07], atol=2e-4)
+        assert out.widths[0] == pytest.approx(0.05 + 2 * offset, abs=5e-4)
+
+
+def test_centre_on_axis_moves_level_grasps_along_their_closing_axis_only():
+    """The shift puts the axis midway between the fingers and moves the grasp along its
+    closing axis only; a shift beyond the bound, or a closing axis steeper than 45°, leaves
+    the grasp where it is."""
+    from model.refine import centre_on_axis
+
+    axis = np.array([0.1, -0.2])
+    level = _frame([0.1 + 0.004, -0.2 + 0.006, 0.05], approach=(1.0, 0.0, 0.0),
+                   closing=(0.0, 1.0, 0.0))
+    tilted = _frame([0.1 + 0.004, -0.2 + 0.006, 0.05], approach=(1.0, 0.0, 0.0),
+                    closing=(0.0, 0.8, 0.6))
+    far = _frame([0.1, -0.2 + 0.03, 0.05], approach=(1.0, 0.0, 0.0), closing=(0.0, 1.0, 0.0))
+    steep = _frame([0.1, -0.2 + 0.006, 0.05], approach=(1.0, 0.0, 0.0),
+                   closing=(0.0, 0.6, 0.8))
+    out, moved = centre_on_axis(np.stack([level, tilted, far, steep]), axis, 0.015)
+    assert moved.tolist() == [True, True, False, False]
+    for k in (0, 1):
+        step = out[k, :3, 3] - [level, tilted][k][:3, 3]
+        np.testing.assert_allclose(np.cross(step, out[k, :3, 0]), 0.0, atol=1e-12)
+        np.testing.assert_allclose((axis - out[k, :2, 3]) @ out[k, :2, 0], 0.0, atol=1e-12)
+    np.testing.assert_array_equal(out[2:], np.stack([far, steep]))
+    np.testing.assert_array_equal(out[:, :3, :3], np.stack([level, tilted, far, steep])[:, :3, :3])
+    from model.planner import Planner
+
+    with pytest.raises(ValueError, match="centre_refused"):
+        Planner.random_init("compact", centre_refused=0.05)
