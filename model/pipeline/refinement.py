@@ -113,9 +113,8 @@ def _centre_refused(r: RefineResult, widths: np.ndarray, scene: Scene) -> np.nda
     collision margin too (a centred grasp holds the body deep, its palm near the side
     the camera missed). A grasp the network put off-centre on a round body often has
     one finger in the body's far side; centred, both have the same room. Returns the
-    widths: a
-    centred grasp's spans what it spanned before, about its new centre (at most the
-    hand's opening)."""
+    widths: a centred grasp's spans what it spanned before, about its new centre (at
+    most the hand's opening)."""
     refused = np.flatnonzero(~(r.collision_free & r.inside & r.above_support))
     if not len(refused):
         return widths
