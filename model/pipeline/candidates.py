@@ -83,7 +83,7 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
                  held_weight=float(held_weight) if judge is not None else 0.0,
                  region_probs=net.region_probs, refine_params=ontology.refine_params(task),
                  constraints=constraints, frame=frame,
-                 axis=axis if centre_refused > 0 else None,
+                 axis=axis,
                  centre_refused=float(centre_refused),
                  normals=estimate_normals(pts) if with_normals else None,
                  rank_contacts=rank_contacts)

@@ -123,6 +123,7 @@ def _centre_refused(r: RefineResult, widths: np.ndarray, scene: Scene) -> np.nda
         return widths
     idx, centred = refused[moved], poses[moved]
     shift = np.einsum("kj,kj->k", centred[:, :3, 3] - r.poses[idx, :3, 3], centred[:, :3, 0])
+    widths = np.array(widths, dtype=np.float64, copy=True)
     todo = np.ones(len(idx), dtype=bool)
     for back in CENTRING_BACK_OFF:  # as centred, then shallower along the approach
         if not todo.any():
@@ -137,10 +138,8 @@ def _centre_refused(r: RefineResult, widths: np.ndarray, scene: Scene) -> np.nda
         r.poses[take] = tried[ok]
         for flags in (r.refined, r.collision_free, r.inside, r.above_support):
             flags[take] = True
-        if len(take):
-            widths = np.array(widths, dtype=np.float64, copy=True)
-            widths[take] = np.minimum(widths[take] + 2.0 * np.abs(shift[which]),
-                                      scene.hand.max_opening)
+        widths[take] = np.minimum(widths[take] + 2.0 * np.abs(shift[which]),
+                                  scene.hand.max_opening)
         todo[which] = False
     return widths
 

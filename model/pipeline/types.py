@@ -83,7 +83,9 @@ class Scene:
     #: ``points`` are in its gravity frame and the response maps the answer back.
     frame: Optional[Any] = None  # a model.pipeline.frame.SceneFrame
     #: Where the object's vertical axis crosses the frame's ``xy`` plane ``(2,)``, when
-    #: the refinement centres refused grasps on it (up to ``centre_refused`` m).
+    #: one was found (:func:`model.refine.upright_axis`; looked for only with
+    #: ``mirror_hidden`` or ``centre_refused``); the refinement centres refused grasps on
+    #: it, moving them up to ``centre_refused`` m (0: off).
     axis: Optional[np.ndarray] = None
     centre_refused: float = 0.0
 
