@@ -18,11 +18,17 @@ nearest neighbours, unsigned) against the closing axis give the side's angle, an
 grasp's angle is the mean over the sides that have points. A partial view often shows
 one side only; a grasp with nothing between its fingers gets 90°.
 
-:func:`contact_affordance` reads the task affordance map at the same first-touch bands:
-the mean ``A_T`` of each pad's band, and the smaller of the two sides that have points.
-``A(G)`` averages every point between the pads, so a grasp whose one pad lands on the
-handle and the other on the body still scores half; the contact affordance scores it
-as its worse finger, which is what the harness's task alignment asks of both.
+:func:`contact_affordance` reads the task affordance map where each finger touches
+first, and takes the smaller of the two sides that have points. ``A(G)`` averages every
+point between the pads, so a grasp whose one pad lands on the handle and the other on
+the body still scores half; the contact affordance scores it as its worse finger, which
+is what the harness's task alignment asks of both. By default (``span="pads"``) the
+first touch is the first-touch band of the pads above. A finger is more than its pad,
+though: its inner face runs from the palm to the tip (``hand.finger_z_range``), and
+closing, the first point it meets may lie above the pad, e.g. the lip of a cup whose
+wall a grasp pinches from above. ``span="finger"`` seeks the first touch over the whole
+face, each point's distance along the closing axis less the face's recess at its height
+(``hand.finger_recess``), weighted by its gap behind the first touch.
 
 NumPy and SciPy only; no randomness.
 """
@@ -30,7 +36,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["NO_CONTACT_DEG", "contact_affordance", "contact_angles", "estimate_normals"]
+__all__ = ["CONTACT_SPANS", "NO_CONTACT_DEG", "contact_affordance", "contact_angles",
+           "estimate_normals"]
 
 #: The contact angle of a grasp with no cloud point between its fingers.
 NO_CONTACT_DEG = 90.0
@@ -106,26 +113,88 @@ def _first_touch_bands(poses: np.ndarray, pts: np.ndarray, inside: np.ndarray, b
     return out
 
 
+#: How fast a point's share of a finger's first touch falls with its gap behind the first
+#: point the closing face meets (m): weight ``exp(-gap / τ)``, nothing past ``5 τ``.
+TOUCH_SOFTNESS = 0.001
+
+
+def _finger_first_touch(hand, poses: np.ndarray, pts: np.ndarray, softness: float):
+    """Per side of each grasp (``-x`` then ``+x``): ``(has (M,), rows, cols, weight)``
+    over the whole inner face of that side's finger at full opening: whether any cloud
+    point lies in front of the face (``|y| <= pad_half_depth``, ``z`` within the face's
+    span, on that side of the centre), and, sparse, each such point's share of the first
+    touch (grasp ``rows``, point ``cols``): ``exp(-gap / softness)`` for its gap behind
+    the first point the closing face meets (the largest ``|x|`` less the face's recess at
+    the point's height), 0 past five ``softness``."""
+    rot = poses[:, :3, :3].astype(np.float32)
+    shift = np.einsum("mik,mi->km", rot, poses[:, :3, 3].astype(np.float32))  # (3, M)
+    p32 = pts.astype(np.float32)
+    x, y, z = ((p32 @ rot[:, :, k].T - shift[k]).T for k in range(3))  # (M, P) each
+    lo, hi = hand.finger_z_range
+    half = hand.max_opening / 2.0
+    deepest = float(hand.finger_recess(np.array([lo, hi])).max())
+    # the recess is read only where a point can lie in front of a face (few of M x P)
+    rows, cols = np.nonzero((z >= lo) & (z <= hi) & (np.abs(y) <= hand.pad_half_depth)
+                            & (np.abs(x) <= half + deepest))
+    xs = x[rows, cols].astype(np.float64)
+    recess = hand.finger_recess(z[rows, cols])
+    keep = np.abs(xs) <= half + recess
+    rows, cols, xs, recess = rows[keep], cols[keep], xs[keep], recess[keep]
+    out = []
+    for sign in (-1.0, 1.0):
+        on = sign * xs > 0
+        r, c, d = rows[on], cols[on], sign * xs[on] - recess[on]
+        far = np.full(len(poses), -np.inf)
+        np.maximum.at(far, r, d)
+        gap = far[r] - d
+        near = gap <= 5.0 * softness
+        out.append((np.isfinite(far), r[near], c[near], np.exp(-gap[near] / softness)))
+    return out
+
+
+#: Where :func:`contact_affordance` seeks each finger's first touch: ``pads``, the band
+#: within 5 mm of the outermost point between the pads; ``finger``, the finger's whole
+#: inner face, palm to tip, each point weighted by its gap behind the first touch.
+CONTACT_SPANS = ("pads", "finger")
+
+
 def contact_affordance(hand, poses: np.ndarray, points: np.ndarray, task_map: np.ndarray,
-                       band: float = 0.005, inside: np.ndarray | None = None) -> np.ndarray:
+                       band: float = 0.005, inside: np.ndarray | None = None, *,
+                       span: str = "pads", softness: float = TOUCH_SOFTNESS) -> np.ndarray:
     """``A_c(G)`` in [0, 1] ``(M,)`` of grasps ``poses (M, 4, 4)`` on the cloud ``points
     (P, 3)`` with per-point task affordance ``task_map (P,)``: per finger the mean
-    ``A_T`` of the points its pad touches first, then the smaller over the sides that
-    have points (one side when the view shows only one); 0 with nothing between the
-    fingers. ``inside (M, P)``: the points between the fully open fingers, when the
-    caller has them (``hand.points_between_fingers(poses, points)``)."""
+    ``A_T`` where it touches first, then the smaller over the sides that have points (one
+    side when the view shows only one); 0 with nothing between the fingers.
+
+    ``span="pads"``: the points within ``band`` of the outermost one on each side,
+    between the fully open pads (``inside (M, P)``, when the caller has it:
+    ``hand.points_between_fingers(poses, points)``). ``span="finger"``: over the
+    finger's whole inner face, palm to tip, at full opening, each point weighted by
+    ``exp(-gap / softness)`` for its gap behind the first touch (``band`` and ``inside``
+    unused)."""
+    if span not in CONTACT_SPANS:
+        raise ValueError(f"span must be one of {', '.join(CONTACT_SPANS)}, got {span!r}")
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
     if len(poses) == 0:
         return np.zeros(0)
+    if span == "finger" and not softness > 0:
+        raise ValueError(f"softness must be > 0 m, got {softness}")
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     tm = np.asarray(task_map, dtype=np.float64).reshape(-1)
     if tm.shape != (len(pts),):
         raise ValueError(f"task_map {tm.shape} does not match points {pts.shape}")
-    if inside is None:
-        inside = hand.points_between_fingers(poses, pts, width=hand.max_opening)
-    inside = np.atleast_2d(inside)
     worst = np.full(len(poses), np.inf)
-    for has, touch in _first_touch_bands(poses, pts, inside, band):
-        mean = (touch @ tm) / np.maximum(touch.sum(axis=1), 1)
+    if span == "pads":
+        if inside is None:
+            inside = hand.points_between_fingers(poses, pts, width=hand.max_opening)
+        inside = np.atleast_2d(inside)
+        for has, touch in _first_touch_bands(poses, pts, inside, band):
+            mean = (touch @ tm) / np.maximum(touch.sum(axis=1), 1)
+            worst = np.where(has, np.minimum(worst, mean), worst)
+        return np.where(np.isfinite(worst), worst, 0.0)
+    m = len(poses)
+    for has, rows, cols, weight in _finger_first_touch(hand, poses, pts, softness):
+        total = np.bincount(rows, weights=weight, minlength=m)
+        mean = np.bincount(rows, weights=weight * tm[cols], minlength=m) / np.maximum(total, 1e-12)
         worst = np.where(has, np.minimum(worst, mean), worst)
     return np.where(np.isfinite(worst), worst, 0.0)

@@ -499,6 +499,33 @@ class Gripper:
         out[has] = rungs[first[has]]
         return out[:1] if single else out
 
+    # ------------------------------------------------------------------ fingers
+    @property
+    def finger_z_range(self) -> tuple[float, float]:
+        """Where a finger's inner face runs along ``z`` (m, grasp frame): from the palm
+        side of the finger to its tip. The pads are only its last ``2 · pad_half_length``;
+        closing, any part of the face can meet the object first."""
+        hull = self._hulls[1]
+        return float(hull.lo[2]), float(hull.hi[2])
+
+    def finger_recess(self, z: np.ndarray) -> np.ndarray:
+        """How far the ``+x`` finger's inner face at height ``z`` (grasp frame, at ``y =
+        0``) lies behind the face's innermost point (m, >= 0), ``z``'s shape; outside
+        :attr:`finger_z_range` it is the value at the nearer end. The ``-x`` finger is
+        its mirror, so one profile serves both. A finger that is one flat face has 0
+        everywhere; the Panda's collision finger recedes about 2.4 mm toward the palm."""
+        if getattr(self, "_recess", None) is None:
+            hull = self._hulls[1]
+            zs = np.linspace(hull.lo[2], hull.hi[2], 65)
+            # the inner face is where x is smallest inside A p + b <= 0 at y = 0: the
+            # largest lower bound -(a_z z + b) / a_x over the planes with a_x < 0
+            back = hull.A[:, 0] < -1e-9
+            lower = -(hull.A[back, 2][None, :] * zs[:, None] + hull.b[back][None, :])
+            x_in = (lower / hull.A[back, 0][None, :]).max(axis=1)
+            self._recess = (zs, x_in - x_in.min())
+        zs, f = self._recess
+        return np.interp(np.asarray(z, dtype=np.float64), zs, f)
+
     # ------------------------------------------------------------------- queries
     def points_between_fingers(
         self, pose: np.ndarray, points: np.ndarray, width=None

@@ -124,6 +124,7 @@ class Planner:
                  finger_clearance: float = 0.0,
                  mirror_hidden: bool = False,
                  centre_refused: float = 0.0,
+                 contact_span: str = "pads",
                  face_origin: bool = False,
                  crop_judge=None,
                  crop_weight: float = 0.0,
@@ -196,6 +197,12 @@ class Planner:
             "centre_refused (how far a grasp refused as infeasible may move along its "
             "closing axis to centre an upright round object between its fingers, m)",
             centre_refused)
+        from .contacts import CONTACT_SPANS
+
+        if contact_span not in CONTACT_SPANS:
+            raise ValueError(f"contact_span (where A_c seeks each finger's first touch) must "
+                             f"be one of {', '.join(CONTACT_SPANS)}, got {contact_span!r}")
+        self.contact_span = contact_span
         self.face_origin = _flag("face_origin (the network sees each cloud along +x from its "
                                  "frame's origin)", face_origin)
         if not (isinstance(crop_weight, (int, float, np.floating))
@@ -451,7 +458,8 @@ class Planner:
                            held_weight=self.held_weight if full else 0.0, frame=frame,
                            margin=self.collision_margin, mirror_hidden=self.mirror_hidden,
                            finger_clearance=self.finger_clearance,
-                           centre_refused=self.centre_refused)
+                           centre_refused=self.centre_refused,
+                           contact_span=self.contact_span)
         # 3. candidates
         # With judge_top_k the contact stream judges only the best candidates by the
         # other terms (judge_best), not all of them.

@@ -31,7 +31,8 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
                rank_contacts: bool = False, rank_contact_stream: bool = False,
                held_weight: float = 0.0, frame: Optional[SceneFrame] = None,
                margin: float = COLLISION_MARGIN, mirror_hidden: bool = False,
-               finger_clearance: float = 0.0, centre_refused: float = 0.0) -> Scene:
+               finger_clearance: float = 0.0, centre_refused: float = 0.0,
+               contact_span: str = "pads") -> Scene:
     """The scene of one cloud; ``with_normals`` estimates its surface normals (for a
     ranking that weighs the contact angle), ``rank_contacts`` gives every candidate its
     contact affordance and ``rank_contact_stream`` its ``P_c`` (the contact stream's
@@ -47,7 +48,9 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
     ``finger_clearance`` is the constraints' clearance for grasps the hand approaches
     fully open (:class:`model.refine.Constraints`); ``centre_refused`` (m, 0: off) lets
     the refinement move a refused grasp that far along its closing axis to centre the
-    object's vertical axis between the fingers (:func:`model.refine.centre_on_axis`)."""
+    object's vertical axis between the fingers (:func:`model.refine.centre_on_axis`);
+    ``contact_span`` is where the contact affordance seeks each finger's first touch
+    (:data:`model.contacts.CONTACT_SPANS`)."""
     from ..contacts import estimate_normals
     from ..refine import Constraints, mirrored_back, upright_axis
 
@@ -86,7 +89,7 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
                  axis=axis,
                  centre_refused=float(centre_refused),
                  normals=estimate_normals(pts) if with_normals else None,
-                 rank_contacts=rank_contacts)
+                 rank_contacts=rank_contacts, contact_span=contact_span)
 
 
 #: Why a request has no grasps when every candidate is wider than its gripper opens.

@@ -71,6 +71,8 @@ class Scene:
     #: Whether the ranking weighs the contact affordance ``A_c`` (then every candidate
     #: gets one, and a refined one gets it again).
     rank_contacts: bool = False
+    #: Where ``A_c`` seeks each finger's first touch (:data:`model.contacts.CONTACT_SPANS`).
+    contact_span: str = "pads"
     #: ``P_c``, the contact stream's probability that both fingers touch the task's
     #: target regions: ``(poses (K, 4, 4), widths (K,)) -> (K,)``, when it is ranked.
     contact_probability_of: Optional[Callable[[np.ndarray, np.ndarray], np.ndarray]] = None
@@ -122,15 +124,20 @@ class Scene:
     def affordances(self, poses: np.ndarray, widths: np.ndarray
                     ) -> tuple[np.ndarray, Optional[np.ndarray]]:
         """``(A(G), A_c(G))``, ``A_c`` None unless the scene ranks contacts: :meth:`affordance`
-        and the task affordance where each pad touches first, the worse finger
-        (:func:`model.contacts.contact_affordance`), from one pass over the points in each
-        grasp's frame; both 0 without a task map."""
+        and the task affordance where each finger touches first, the worse finger
+        (:func:`model.contacts.contact_affordance`, over the scene's ``contact_span``;
+        with ``pads``, one pass over the points in each grasp's frame gives both); both 0
+        without a task map."""
         if not self.rank_contacts:
             return self.affordance(poses, widths), None
         if self.task_map is None or len(poses) == 0:
             return np.zeros(len(poses)), np.zeros(len(poses))
         from ..contacts import contact_affordance
 
+        if self.contact_span != "pads":
+            return (self.affordance(poses, widths),
+                    contact_affordance(self.hand, poses, self.points, self.task_map,
+                                       span=self.contact_span))
         mask, full = self.hand.points_between_fingers_at(
             poses, self.points, [np.maximum(widths, 0.01), None])
         return (self._mean_affordance(mask),

@@ -47,6 +47,53 @@ def test_a_straddling_grasp_scores_its_worse_finger(hand):
     assert far.tolist() == pytest.approx([0.0, 0.0])
 
 
+def _wall(half_thickness, z0, z1, n=10):
+    """Both faces of a wall across the closing axis, ``|x| = half_thickness``, from ``z0``
+    to ``z1`` (up: :func:`_grasp` approaches along ``-z``), ``|y| <= 8 mm``."""
+    g = np.linspace(-0.008, 0.008, 5)
+    zs = np.linspace(z0, z1, n)
+    return np.array([[s * half_thickness, y, z] for s in (-1, 1) for y in g for z in zs])
+
+
+def test_the_first_touch_is_sought_along_the_whole_finger(hand):
+    """A wall pinched from above whose lip (toward the palm) lies above the pads. The
+    Panda's finger face recedes toward the palm, so on a straight wall the pads' end
+    touches first; the more the lip flares out, the more of the first touch is the
+    finger above the pads meeting the lip, which the pads' own box (A(G)'s) never sees."""
+    lo, hi = hand.finger_z_range
+    assert lo < -hand.pad_half_length and hi > 0.0
+    recess = hand.finger_recess(np.array([lo, -0.02, 0.0, hi - 0.002]))
+    assert recess[0] > 0.002 and 0.0 <= recess[2] < 2e-4 and recess[1] > recess[2]
+    body = _wall(0.002, -0.008, 0.025)
+    tmap = np.r_[np.ones(len(body)), np.zeros(len(_wall(0.002, 0.027, 0.032, n=3)))]
+    ac = [contact_affordance(hand, _grasp(), np.concatenate([body, _wall(h, 0.027, 0.032, n=3)]),
+                             tmap, span="finger")[0]
+          for h in (0.002, 0.003, 0.005, 0.006)]
+    assert ac[0] > 0.9 and ac[2] < 0.5 and ac[3] < 0.2
+    assert np.all(np.diff(ac) < 0)
+    # The pads' band, like A(G), sees only the points between the pads: not the lip
+    flared = np.concatenate([body, _wall(0.006, 0.027, 0.032, n=3)])
+    inside = hand.points_between_fingers(_grasp(), flared)
+    assert inside.any() and (tmap[inside] == 1.0).all()
+    assert contact_affordance(hand, _grasp(), flared, tmap)[0] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="softness"):
+        contact_affordance(hand, _grasp(), flared, tmap, span="finger", softness=0.0)
+    with pytest.raises(ValueError, match="span"):
+        contact_affordance(hand, _grasp(), flared, tmap, span="palm")
+
+
+def test_a_flat_box_finger_has_no_recess():
+    from contract.gripper import GripperDescription
+    from model.gripper import build_gripper
+
+    box = build_gripper(GripperDescription(name="box", max_opening=0.1, finger_length=0.05,
+                                           finger_width=0.02, finger_thickness=0.01,
+                                           palm=[0.1, 0.03, 0.05], base_to_centre=0.08))
+    lo, hi = box.finger_z_range
+    assert hi - lo == pytest.approx(0.05)
+    np.testing.assert_allclose(box.finger_recess(np.linspace(lo, hi, 9)), 0.0, atol=1e-12)
+
+
 def test_contact_affordance_refuses_a_map_of_the_wrong_length(hand):
     with pytest.raises(ValueError, match="task_map"):
         contact_affordance(hand, _grasp(), _slab(0.0, 0.01), np.ones(3))
@@ -82,6 +129,25 @@ def test_the_paper_ranking_is_a_mode_and_the_contact_weight_changes_the_ranking(
     assert np.any(ours.scores > ours.stability + ours.affordance + 1e-3)  # A_c > 0 counted
     again = weighted.plan_batch([PlanItem(**item)])[0]
     np.testing.assert_array_equal(ours.poses, again.poses)
+
+
+def test_the_contact_span_is_a_planner_setting(cloud):
+    """``contact_span="finger"`` measures A_c over the fingers' whole faces: the ranked
+    answer changes and stays deterministic; anything else is refused, naming the key."""
+    from service.settings import DEFAULT_WEIGHTS
+
+    off = dict(contact_head_weight=0.0, held_weight=0.0, crop_weight=0.0, contact_weight=1.0)
+    item = dict(points=cloud, task="handover", num_grasps=5)
+    pads = Planner.from_weights(DEFAULT_WEIGHTS, **off).plan_batch([PlanItem(**item)])[0]
+    finger = Planner.from_weights(DEFAULT_WEIGHTS, contact_span="finger", **off)
+    a = finger.plan_batch([PlanItem(**item)])[0]
+    b = finger.plan_batch([PlanItem(**item)])[0]
+    np.testing.assert_array_equal(a.scores, b.scores)
+    assert len(a.poses) and not np.array_equal(a.scores, pads.scores)
+    net = Planner.random_init("compact", seed=0).net
+    assert Planner(net).contact_span == "pads"
+    with pytest.raises(ValueError, match="contact_span"):
+        Planner(net, contact_span="palm")
 
 
 def test_the_contact_weight_must_be_finite_and_not_negative():
