@@ -132,7 +132,7 @@ def _finger_first_touch(hand, poses: np.ndarray, pts: np.ndarray, softness: floa
     x, y, z = ((p32 @ rot[:, :, k].T - shift[k]).T for k in range(3))  # (M, P) each
     lo, hi = hand.finger_z_range
     half = hand.max_opening / 2.0
-    deepest = float(hand.finger_recess(np.array([lo, hi])).max())
+    deepest = float(hand.finger_recess(np.linspace(lo, hi, 65)).max())
     # the recess is read only where a point can lie in front of a face (few of M x P)
     rows, cols = np.nonzero((z >= lo) & (z <= hi) & (np.abs(y) <= hand.pad_half_depth)
                             & (np.abs(x) <= half + deepest))

@@ -513,7 +513,8 @@ class Gripper:
         0``) lies behind the face's innermost point (m, >= 0), ``z``'s shape; outside
         :attr:`finger_z_range` it is the value at the nearer end. The ``-x`` finger is
         its mirror, so one profile serves both. A finger that is one flat face has 0
-        everywhere; the Panda's collision finger recedes about 2.4 mm toward the palm."""
+        everywhere; the Panda's collision finger recedes 2.7 mm toward the palm, and more
+        where its tip is bevelled."""
         if getattr(self, "_recess", None) is None:
             hull = self._hulls[1]
             zs = np.linspace(hull.lo[2], hull.hi[2], 65)
