@@ -165,6 +165,37 @@ def affordance_candidates(scene: Scene, item: PlanItem) -> Candidates:
     return Candidates(poses, w, np.zeros(len(poses)), scene.affordance(poses, w), tier=tier)
 
 
+def pool_affordance_candidates(cands: Candidates, scene: Scene, item: PlanItem) -> Candidates:
+    """``cands`` (the grasp field's) followed by :func:`affordance_candidates` (grasps on
+    the observed surface of the task region), the latter measured as the ranking reads
+    the former: ``A(G)`` and ``A_c(G)`` from the scene, and for stability the contact
+    stream's held judgement ``H`` (they have no grasp-field query, so no field ``S``; 0
+    without the judgement). ``P_c`` and ``θ``, where ``cands`` carry them, are left to
+    the stages that measure them (``judge_best``) or 0 and 90° when measured up front.
+    The planner's card key ``pool_affordance``."""
+    extra = affordance_candidates(scene, item)
+    if len(extra) == 0:
+        return cands
+    w = np.asarray(extra.widths, dtype=np.float64)
+    held = (np.asarray(scene.judge_of(extra.poses, w)[1], dtype=np.float64)
+            if scene.judge_of is not None else np.zeros(len(extra)))
+    aff, a_c = scene.affordances(extra.poses, w)
+
+    def cat(mine, theirs, fill: float = 0.0):
+        if mine is None:
+            return None
+        return np.concatenate([mine, theirs if theirs is not None else np.full(len(extra), fill)])
+
+    return replace(cands, poses=np.concatenate([cands.poses, extra.poses]),
+                   widths=np.concatenate([cands.widths, w]),
+                   stability=np.concatenate([cands.stability, held]),
+                   affordance=np.concatenate([cands.affordance, aff]),
+                   contact_angles=cat(cands.contact_angles, None, 90.0),
+                   contact_affordance=cat(cands.contact_affordance, a_c),
+                   contact_probability=cat(cands.contact_probability, None),
+                   field_stability=cat(cands.field_stability, held), tier=None)
+
+
 def _spread(pts: np.ndarray, aff: np.ndarray, k: int) -> np.ndarray:
     """Indices of up to ``k`` of ``pts`` by farthest-point sampling, starting from the
     point of highest affordance ``aff`` (the first one of ties)."""

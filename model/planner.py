@@ -125,6 +125,7 @@ class Planner:
                  mirror_hidden: bool = False,
                  centre_refused: float = 0.0,
                  contact_span: str = "pads",
+                 pool_affordance: bool = False,
                  face_origin: bool = False,
                  crop_judge=None,
                  crop_weight: float = 0.0,
@@ -203,6 +204,9 @@ class Planner:
             raise ValueError(f"contact_span (where A_c seeks each finger's first touch) must "
                              f"be one of {', '.join(CONTACT_SPANS)}, got {contact_span!r}")
         self.contact_span = contact_span
+        self.pool_affordance = _flag("pool_affordance (the full model's candidates also "
+                                     "include grasps on the observed task region)",
+                                     pool_affordance)
         self.face_origin = _flag("face_origin (the network sees each cloud along +x from its "
                                  "frame's origin)", face_origin)
         if not (isinstance(crop_weight, (int, float, np.floating))
@@ -466,6 +470,10 @@ class Planner:
         lazy = recipe.propose is None and self.judge_top_k is not None
         cands = (recipe.propose(scene, item) if recipe.propose is not None
                  else network_candidates(scene, net, judge=not lazy))
+        if full and self.pool_affordance:
+            from .baselines import pool_affordance_candidates
+
+            cands = pool_affordance_candidates(cands, scene, item)
         # a grasp wider than the gripper opens is never returned
         cands = within_opening(cands, hand.max_opening)
         # 4. ranking

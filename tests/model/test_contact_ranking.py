@@ -218,3 +218,38 @@ def test_the_contact_stream_term_is_measured_for_every_candidate_and_ranks(cloud
         with pytest.raises(ValueError, match="contact_head_weight"):
             Planner(IGSF(get_config("compact-contact")), contact_head_weight=bad)
     torch.manual_seed(0)
+
+
+def test_pooling_the_affordance_candidates_adds_them_measured_like_the_fields(cloud):
+    """``pool_affordance``: the full model's candidates are the grasp field's followed by
+    the affordance-only baseline's, each with ``A``, ``A_c`` and, as stability, the held
+    judgement ``H``; the planner answers from the pool, deterministically."""
+    from model.baselines import affordance_candidates, pool_affordance_candidates
+    from model.pipeline.candidates import make_scene, network_candidates
+    from model.pipeline.network import run_network
+    from model.pipeline.preprocess import prepare
+    from service.settings import DEFAULT_WEIGHTS
+
+    pl = Planner.from_weights(DEFAULT_WEIGHTS)
+    item = PlanItem(points=cloud, task="handover", num_grasps=10)
+    prep = prepare(np.asarray(cloud, np.float32), pl.num_points, 0.0)
+    net = run_network(pl.net, [prep], device=pl.device, num_queries=pl.num_queries,
+                      with_contacts=True)[0]
+    scene = make_scene(prep, net, "handover", ontology=pl.ontology, hand=pl.hand,
+                       rank_contacts=True, held_weight=pl.held_weight)
+    field = network_candidates(scene, net, judge=False)
+    extra = affordance_candidates(scene, item)
+    pool = pool_affordance_candidates(field, scene, item)
+    assert len(extra) > 0 and len(pool) == len(field) + len(extra)
+    tail = slice(len(field), None)
+    np.testing.assert_array_equal(pool.poses[tail], extra.poses)
+    held = scene.judge_of(extra.poses, extra.widths)[1]
+    np.testing.assert_allclose(pool.stability[tail], held)
+    np.testing.assert_allclose(pool.affordance[tail], extra.affordance)
+    assert np.all((pool.contact_affordance >= 0) & (pool.contact_affordance <= 1))
+    pooled = Planner.from_weights(DEFAULT_WEIGHTS, pool_affordance=True)
+    a, b = pooled.plan_batch([item])[0], pooled.plan_batch([item])[0]
+    np.testing.assert_array_equal(a.poses, b.poses)
+    assert len(a.poses) == 10
+    with pytest.raises(ValueError, match="pool_affordance"):
+        Planner(pl.net, pool_affordance="yes")
