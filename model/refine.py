@@ -57,6 +57,10 @@ class RefineParams:
 
 #: Scene obstacle points at most this far above the support plane (m) are the plane.
 SUPPORT_BAND = 0.01
+#: How far back along the approach from the grasp centre (m) the arm clearance is read:
+#: the pre-grasp's 0.1 m stand-off, the hand's 0.1 m and about as much of the wrist
+#: (``Constraints(arm_clearance=...)``, the planner's ``arm_clearance``).
+ARM_BACK = 0.3
 #: Why a request's grasps were left unrefined when no region clears the threshold.
 NO_REGION_REASON = "no task-affordance region above the threshold; grasps left unrefined"
 
@@ -74,13 +78,54 @@ def _clusters(points: np.ndarray, task_map: np.ndarray,
               params: RefineParams) -> list[np.ndarray]:
     """Eq. 14 + DBSCAN: the point indices of each cluster of the points whose task map
     clears the threshold, in DBSCAN's label order (noise left out)."""
-    from sklearn.cluster import DBSCAN
-
     idx = np.nonzero(task_map >= params.threshold)[0]
     if len(idx) < params.min_samples:
         return []
-    labels = DBSCAN(eps=params.eps, min_samples=params.min_samples).fit_predict(points[idx])
-    return [idx[labels == lab] for lab in np.unique(labels) if lab >= 0]
+    labels = dbscan_labels(points[idx], params.eps, params.min_samples)
+    return [idx[labels == lab] for lab in range(int(labels.max()) + 1)]
+
+
+def dbscan_labels(points: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
+    """DBSCAN's cluster label of each of ``points (n, 3)`` (-1: noise), as scikit-learn's
+    ``DBSCAN(eps, min_samples).fit_predict`` numbers them: a point with at least
+    ``min_samples`` points (itself included) within ``eps`` is a core point; core points
+    within ``eps`` of each other share a cluster; clusters are numbered in the order of
+    their first core point; a non-core point within ``eps`` of core points joins the
+    lowest-numbered of their clusters. The neighbourhoods come from a k-d tree and the
+    clusters from connected components: a few milliseconds less per request than
+    scikit-learn's estimator, whose checks and tree dominate at a few hundred points."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, dtype=np.float64)
+    n = len(pts)
+    labels = np.full(n, -1, dtype=np.int64)
+    if n == 0:
+        return labels
+    pairs = cKDTree(pts).query_pairs(eps, output_type="ndarray")  # i < j, |pi - pj| <= eps
+    core = 1 + np.bincount(pairs.ravel(), minlength=n) >= min_samples
+    if not core.any():
+        return labels
+    both = pairs[core[pairs[:, 0]] & core[pairs[:, 1]]]
+    graph = coo_matrix((np.ones(len(both)), (both[:, 0], both[:, 1])), shape=(n, n))
+    _, comp = connected_components(graph, directed=False)
+    # number the components of core points by their first core point
+    cores = np.flatnonzero(core)
+    comps, first = np.unique(comp[cores], return_index=True)
+    number = np.empty(comp.max() + 1, dtype=np.int64)
+    number[comps[np.argsort(first)]] = np.arange(len(comps))
+    labels[cores] = number[comp[cores]]
+    # a border point takes the lowest label among its core neighbours
+    edge = pairs[core[pairs[:, 0]] ^ core[pairs[:, 1]]]
+    if len(edge):
+        border = np.where(core[edge[:, 0]], edge[:, 1], edge[:, 0])
+        owner = labels[np.where(core[edge[:, 0]], edge[:, 0], edge[:, 1])]
+        best = np.full(n, np.iinfo(np.int64).max)
+        np.minimum.at(best, border, owner)
+        hit = best < np.iinfo(np.int64).max
+        labels[hit] = best[hit]
+    return labels
 
 
 def _region(points: np.ndarray, task_map: np.ndarray, members: np.ndarray) -> Region:
@@ -281,7 +326,12 @@ class Constraints:
     into ``above_support``: both are about where the hand comes from), and ``reach``
     ``(model, to_base (4, 4))`` only poses a robot's arm reaches
     (:class:`model.reach.ReachModel` of the poses mapped by ``to_base`` into its base
-    frame; folded in there too).
+    frame; folded in there too). ``arm_clearance`` (m, None: off) keeps the arm behind
+    the hand clear of the support: the point :data:`ARM_BACK` back along the approach
+    from the grasp centre (the pre-grasp's stand-off, the hand and the wrist) must lie
+    that far above the support plane. A hand that comes in level and low, or from below
+    the level, brings the forearm and elbow down to the table top an arm is mounted on;
+    the reach model, which knows no table, passes such poses.
     ``hidden (H, 3)`` are points the collision test at the grasp counts beside ``points``
     (an estimate of the side the camera did not see, :func:`mirrored_back`), without the
     margin: the estimate is only as good as its fit; the hull and the support plane stay
@@ -298,6 +348,7 @@ class Constraints:
                  approach: tuple[np.ndarray, float] | None = None,
                  approach_steps: tuple[float, ...] = (0.025, 0.05, 0.075, 0.1),
                  hidden: np.ndarray | None = None, finger_clearance: float = 0.0,
+                 arm_clearance: float | None = None,
                  reach: tuple | None = None):
         from scipy.spatial import ConvexHull, QhullError
 
@@ -322,6 +373,7 @@ class Constraints:
             self.obstacles = self.obstacles[above]
         self.approach = approach
         self.reach = reach
+        self.arm_clearance = None if arm_clearance is None else float(arm_clearance)
         self.approach_steps = tuple(approach_steps)
         # What the fingers' clearance tests read: the cloud and the hidden estimate, and
         # for the pre-grasp opening the obstacles too.
@@ -395,6 +447,8 @@ class Constraints:
         not_from_below = z @ self.up <= self.max_upward
         base_above = base @ self.up >= self.floor
         ok = not_from_below & base_above
+        if self.arm_clearance is not None:
+            ok &= (centre - ARM_BACK * z) @ self.up >= self.floor + self.arm_clearance
         if self.approach is not None:
             direction, cos_limit = self.approach
             ok &= z @ direction >= cos_limit - 1e-12

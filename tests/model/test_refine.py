@@ -142,6 +142,41 @@ def test_support_plane_rejects_approach_from_below(hand):
     assert Constraints(pts, hand).above_support(down[None])[0]
 
 
+def _tilted_side_grasp(z, tilt_deg):
+    """A grasp across the cylinder at height ``z``, its approach ``tilt_deg`` below the
+    level (negative: from below the level)."""
+    t = side_grasp(z)
+    a = np.radians(tilt_deg)
+    t[:3, :3] = grasp_frame(np.array([-np.cos(a), 0.0, -np.sin(a)]), np.array([0.0, 1.0, 0.0]))
+    return t
+
+
+def test_arm_clearance_refuses_low_level_approaches_and_keeps_the_rest(hand):
+    """``arm_clearance``: the point ``ARM_BACK`` back along the approach must lie that far
+    above the support; a level grasp low on the object fails, the same grasp higher up,
+    tilted down, or from above passes, and without the setting all of them pass."""
+    from model.refine import ARM_BACK
+
+    pts = cylinder_cloud(h=0.2)  # the support is the cloud's lowest point, z = 0
+    low, high = _tilted_side_grasp(0.03, 0.0), _tilted_side_grasp(0.08, 0.0)
+    tilted = _tilted_side_grasp(0.03, 20.0)  # 0.03 + 0.3 sin 20° = 0.133 m at the wrist
+    rising = _tilted_side_grasp(0.10, -10.0)  # 0.10 - 0.3 sin 10° = 0.048 m
+    down = np.eye(4)
+    down[:3, :3] = grasp_frame(np.array([0, 0, -1.0]), np.array([1.0, 0, 0]))
+    down[:3, 3] = [0, 0, 0.02]
+    poses = np.stack([low, high, tilted, rising, down])
+    on = Constraints(pts, hand, arm_clearance=0.05).above_support(poses)
+    assert on.tolist() == [False, True, True, False, True]
+    assert Constraints(pts, hand).above_support(poses).all()
+    # at the clearance over a support at z = 0: 0.5 mm over it passes, 0.5 mm under not
+    at = _tilted_side_grasp(0.0505, 0.0)
+    below = _tilted_side_grasp(0.0495, 0.0)
+    got = Constraints(pts, hand, arm_clearance=0.05, floor=0.0).above_support(
+        np.stack([at, below]))
+    assert got.tolist() == [True, False]
+    assert ARM_BACK == pytest.approx(0.3)
+
+
 def test_a_step_toward_a_ring_centroid_is_kept_only_if_it_stays_on_the_ring(hand):
     """The centroid of a rim lies in the air at the middle of the opening: without the
     affordance check the bounded step carries a rim grasp off the rim; with it the grasp
@@ -389,3 +424,24 @@ def test_centre_on_axis_moves_level_grasps_along_their_closing_axis_only():
 
     with pytest.raises(ValueError, match="centre_refused"):
         Planner.random_init("compact", centre_refused=0.05)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_dbscan_labels_number_the_clusters_as_scikit_learn_does(seed):
+    """The refinement's own DBSCAN gives scikit-learn's labels exactly: the same core
+    points, clusters numbered by their first core point, border points with the lowest
+    neighbouring cluster, noise -1."""
+    from sklearn.cluster import DBSCAN
+
+    from model.refine import dbscan_labels
+
+    rng = np.random.default_rng(seed)
+    for _ in range(20):
+        n, k = int(rng.integers(1, 500)), int(rng.integers(1, 6))
+        centres = rng.uniform(-0.1, 0.1, (k, 3))
+        pts = centres[rng.integers(0, k, n)] + rng.normal(scale=rng.uniform(0.003, 0.03),
+                                                           size=(n, 3))
+        eps, min_samples = float(rng.uniform(0.005, 0.03)), int(rng.integers(1, 12))
+        want = DBSCAN(eps=eps, min_samples=min_samples).fit_predict(pts)
+        np.testing.assert_array_equal(dbscan_labels(pts, eps, min_samples), want)
+    assert dbscan_labels(np.zeros((0, 3)), 0.02, 8).shape == (0,)
