@@ -24,7 +24,8 @@ from .gripper import PAD_HALF_DEPTH, PAD_HALF_LENGTH
 from .pipeline.types import Candidates, Recipe, Scene
 from .plan_types import PlanItem
 
-__all__ = ["BASELINES", "affordance_candidates", "random_candidates"]
+__all__ = ["BASELINES", "affordance_candidates", "from_origin_side", "pool_affordance_candidates",
+           "random_candidates"]
 
 
 def _cloud_seed(points: np.ndarray, task: str) -> int:
@@ -165,15 +166,47 @@ def affordance_candidates(scene: Scene, item: PlanItem) -> Candidates:
     return Candidates(poses, w, np.zeros(len(poses)), scene.affordance(poses, w), tier=tier)
 
 
+#: A pooled grasp (:func:`pool_affordance_candidates`) whose approach lies farther than
+#: this from straight down (degrees) comes from the side.
+POOL_SIDE_DEG = 45.0
+
+
+def from_origin_side(poses: np.ndarray, scene: Scene) -> np.ndarray:
+    """``(K,)`` whether each grasp's approach suits an arm at the cloud frame's origin
+    when the request says nothing of the arm (no ``reach``): a grasp from above (within
+    :data:`POOL_SIDE_DEG` of straight down) always does; one from the side must travel
+    away from the origin (a robot's base, or its camera), not back toward it, which
+    takes the arm round the object. With a ``reach`` model, or a cloud about its
+    frame's origin, every grasp does (the reach model judges the arm)."""
+    from .pipeline.frame import FACING_MIN
+
+    keep = np.ones(len(poses), dtype=bool)
+    cons = scene.constraints
+    if cons.reach is not None or len(poses) == 0:
+        return keep
+    up = cons.up
+    heading = np.asarray(scene.centroid, dtype=np.float64)  # origin -> cloud (centred frame)
+    heading = heading - (heading @ up) * up
+    if np.linalg.norm(heading) < FACING_MIN:
+        return keep
+    z = poses[:, :3, 2]
+    side = z @ up > -np.cos(np.radians(POOL_SIDE_DEG))
+    return ~side | ((z - np.outer(z @ up, up)) @ heading >= 0.0)
+
+
 def pool_affordance_candidates(cands: Candidates, scene: Scene, item: PlanItem) -> Candidates:
     """``cands`` (the grasp field's) followed by :func:`affordance_candidates` (grasps on
-    the observed surface of the task region), the latter measured as the ranking reads
+    the observed surface of the task region) that suit the arm
+    (:func:`from_origin_side`: the grasp field learned that from the clouds it saw, the
+    baseline's grasps face every way), the latter measured as the ranking reads
     the former: ``A(G)`` and ``A_c(G)`` from the scene, and for stability the contact
     stream's held judgement ``H`` (they have no grasp-field query, so no field ``S``; 0
     without the judgement). ``P_c`` and ``θ``, where ``cands`` carry them, are left to
     the stages that measure them (``judge_best``) or 0 and 90° when measured up front.
     The planner's card key ``pool_affordance``."""
     extra = affordance_candidates(scene, item)
+    if len(extra):
+        extra = extra.take(np.flatnonzero(from_origin_side(extra.poses, scene)))
     if len(extra) == 0:
         return cands
     w = np.asarray(extra.widths, dtype=np.float64)

@@ -126,6 +126,7 @@ class Planner:
                  centre_refused: float = 0.0,
                  contact_span: str = "pads",
                  pool_affordance: bool = False,
+                 arm_clearance: Optional[float] = None,
                  face_origin: bool = False,
                  crop_judge=None,
                  crop_weight: float = 0.0,
@@ -207,6 +208,13 @@ class Planner:
         self.pool_affordance = _flag("pool_affordance (the full model's candidates also "
                                      "include grasps on the observed task region)",
                                      pool_affordance)
+        if arm_clearance is not None and not (
+                isinstance(arm_clearance, (int, float, np.floating))
+                and not isinstance(arm_clearance, bool) and 0 <= arm_clearance <= 0.5):
+            raise ValueError(f"arm_clearance (how far above the support the arm behind the "
+                             f"hand stays, m; null: off) must lie in [0, 0.5] or be null, "
+                             f"got {arm_clearance!r}")
+        self.arm_clearance = None if arm_clearance is None else float(arm_clearance)
         self.face_origin = _flag("face_origin (the network sees each cloud along +x from its "
                                  "frame's origin)", face_origin)
         if not (isinstance(crop_weight, (int, float, np.floating))
@@ -463,7 +471,8 @@ class Planner:
                            margin=self.collision_margin, mirror_hidden=self.mirror_hidden,
                            finger_clearance=self.finger_clearance,
                            centre_refused=self.centre_refused,
-                           contact_span=self.contact_span)
+                           contact_span=self.contact_span,
+                           arm_clearance=self.arm_clearance)
         # 3. candidates
         # With judge_top_k the contact stream judges only the best candidates by the
         # other terms (judge_best), not all of them.

@@ -32,7 +32,7 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
                held_weight: float = 0.0, frame: Optional[SceneFrame] = None,
                margin: float = COLLISION_MARGIN, mirror_hidden: bool = False,
                finger_clearance: float = 0.0, centre_refused: float = 0.0,
-               contact_span: str = "pads") -> Scene:
+               contact_span: str = "pads", arm_clearance: Optional[float] = None) -> Scene:
     """The scene of one cloud; ``with_normals`` estimates its surface normals (for a
     ranking that weighs the contact angle), ``rank_contacts`` gives every candidate its
     contact affordance and ``rank_contact_stream`` its ``P_c`` (the contact stream's
@@ -46,7 +46,8 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
     ``mirror_hidden`` adds the view turned half a turn about the object's vertical axis
     to that test (:func:`model.refine.mirrored_back`: the side the camera missed);
     ``finger_clearance`` is the constraints' clearance for grasps the hand approaches
-    fully open (:class:`model.refine.Constraints`); ``centre_refused`` (m, 0: off) lets
+    fully open and ``arm_clearance`` the height the arm behind the hand keeps above the
+    support (both :class:`model.refine.Constraints`); ``centre_refused`` (m, 0: off) lets
     the refinement move a refused grasp that far along its closing axis to centre the
     object's vertical axis between the fingers (:func:`model.refine.centre_on_axis`);
     ``contact_span`` is where the contact affordance seeks each finger's first touch
@@ -69,10 +70,12 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
             pts, hand, obstacles=None if frame.obstacles is None else frame.obstacles - c,
             floor=None if frame.floor is None else frame.floor - c[2],
             approach=frame.approach, margin=margin, hidden=hidden,
-            finger_clearance=finger_clearance, reach=_centred_reach(frame.reach, c))
+            finger_clearance=finger_clearance, reach=_centred_reach(frame.reach, c),
+            arm_clearance=arm_clearance)
     else:
         constraints = Constraints(pts, hand, up=up, margin=margin, hidden=hidden,
-                                  finger_clearance=finger_clearance)
+                                  finger_clearance=finger_clearance,
+                                  arm_clearance=arm_clearance)
     p_c = judge = None  # unmeasured without the stream's output (e.g. a caller's own)
     targets = ()
     if rank_contact_stream and net.contact_logits is not None:

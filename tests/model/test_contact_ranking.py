@@ -253,3 +253,56 @@ def test_pooling_the_affordance_candidates_adds_them_measured_like_the_fields(cl
     assert len(a.poses) == 10
     with pytest.raises(ValueError, match="pool_affordance"):
         Planner(pl.net, pool_affordance="yes")
+    for bad in (-0.01, 0.6, float("nan"), True, "0.05"):
+        with pytest.raises(ValueError, match="arm_clearance"):
+            Planner(pl.net, arm_clearance=bad)
+
+
+def test_pooled_side_grasps_travel_away_from_the_frames_origin(cloud):
+    """Without ``reach`` a pooled grasp from the side must approach away from the cloud
+    frame's origin (where the arm stands), one from above may come from anywhere; with a
+    reach model every grasp stays (the model judges the arm), and so does every grasp of
+    a cloud about the origin."""
+    from dataclasses import replace
+
+    from model.baselines import POOL_SIDE_DEG, from_origin_side
+    from model.pipeline.candidates import make_scene
+    from model.pipeline.network import run_network
+    from model.pipeline.preprocess import prepare
+    from service.settings import DEFAULT_WEIGHTS
+
+    pl = Planner.from_weights(DEFAULT_WEIGHTS)
+    far = np.asarray(cloud, np.float32) + np.array([0.6, 0.0, 0.0], np.float32)  # along +x
+    prep = prepare(far, pl.num_points, 0.0)
+    net = run_network(pl.net, [prep], device=pl.device, num_queries=pl.num_queries,
+                      with_contacts=True)[0]
+    scene = make_scene(prep, net, "handover", ontology=pl.ontology, hand=pl.hand)
+
+    def pose(approach):
+        t = np.eye(4)
+        a = np.asarray(approach, float) / np.linalg.norm(approach)
+        helper = np.array([0.0, 1.0, 0.0]) if abs(a[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        t[:3, :3] = grasp_frame(a, np.cross(a, helper))
+        return t
+
+    steep = np.radians(POOL_SIDE_DEG - 5)  # from above, 5° inside the cone
+    poses = np.stack([pose([1, 0, 0]), pose([-1, 0, 0]), pose([0, 1, 0]),
+                      pose([-np.sin(steep), 0, -np.cos(steep)]), pose([0, 0, -1]),
+                      pose([-1, 0, -0.5])])
+    keep = from_origin_side(poses, scene)
+    # away, toward, across (neither: kept), toward but steep, straight down, toward and low
+    assert keep.tolist() == [True, False, True, True, True, False]
+    reached = replace(scene, constraints=_with_reach(scene.constraints))
+    assert from_origin_side(poses, reached).all()
+    prep0 = prepare(np.asarray(cloud, np.float32) - np.asarray(cloud, np.float32).mean(0),
+                    pl.num_points, 0.0)
+    scene0 = make_scene(prep0, net, "handover", ontology=pl.ontology, hand=pl.hand)
+    assert from_origin_side(poses, scene0).all()
+
+
+def _with_reach(cons):
+    import copy
+
+    out = copy.copy(cons)
+    out.reach = (object(), np.eye(4))
+    return out
