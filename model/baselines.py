@@ -194,19 +194,25 @@ def from_origin_side(poses: np.ndarray, scene: Scene) -> np.ndarray:
     return ~side | ((z - np.outer(z @ up, up)) @ heading >= 0.0)
 
 
-def pool_affordance_candidates(cands: Candidates, scene: Scene, item: PlanItem) -> Candidates:
+def pool_affordance_candidates(cands: Candidates, scene: Scene, item: PlanItem,
+                               broad: bool = False) -> Candidates:
     """``cands`` (the grasp field's) followed by :func:`affordance_candidates` (grasps on
     the observed surface of the task region) that suit the arm
     (:func:`from_origin_side`: the grasp field learned that from the clouds it saw, the
-    baseline's grasps face every way), the latter measured as the ranking reads
+    baseline's grasps face every way) and, unless ``broad``, that the baseline is sure of
+    (its first tier: not through a broad part nor at a slant on one, where the grasp
+    field's own grasps on a body hold more often), the latter measured as the ranking reads
     the former: ``A(G)`` and ``A_c(G)`` from the scene, and for stability the contact
     stream's held judgement ``H`` (they have no grasp-field query, so no field ``S``; 0
     without the judgement). ``P_c`` and ``θ``, where ``cands`` carry them, are left to
     the stages that measure them (``judge_best``) or 0 and 90° when measured up front.
-    The planner's card key ``pool_affordance``."""
+    The planner's card keys ``pool_affordance`` and ``pool_broad``."""
     extra = affordance_candidates(scene, item)
     if len(extra):
-        extra = extra.take(np.flatnonzero(from_origin_side(extra.poses, scene)))
+        keep = from_origin_side(extra.poses, scene)
+        if not broad and extra.tier is not None:
+            keep &= np.asarray(extra.tier) == 0
+        extra = extra.take(np.flatnonzero(keep))
     if len(extra) == 0:
         return cands
     w = np.asarray(extra.widths, dtype=np.float64)

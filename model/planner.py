@@ -126,6 +126,7 @@ class Planner:
                  centre_refused: float = 0.0,
                  contact_span: str = "pads",
                  pool_affordance: bool = False,
+                 pool_broad: bool = False,
                  arm_clearance: Optional[float] = None,
                  face_origin: bool = False,
                  crop_judge=None,
@@ -208,6 +209,8 @@ class Planner:
         self.pool_affordance = _flag("pool_affordance (the full model's candidates also "
                                      "include grasps on the observed task region)",
                                      pool_affordance)
+        self.pool_broad = _flag("pool_broad (pool_affordance also pools the baseline's unsure "
+                                "grasps on a broad part)", pool_broad)
         if arm_clearance is not None and not (
                 isinstance(arm_clearance, (int, float, np.floating))
                 and not isinstance(arm_clearance, bool) and 0 <= arm_clearance <= 0.5):
@@ -482,7 +485,7 @@ class Planner:
         if full and self.pool_affordance:
             from .baselines import pool_affordance_candidates
 
-            cands = pool_affordance_candidates(cands, scene, item)
+            cands = pool_affordance_candidates(cands, scene, item, broad=self.pool_broad)
         # a grasp wider than the gripper opens is never returned
         cands = within_opening(cands, hand.max_opening)
         # 4. ranking

@@ -223,7 +223,10 @@ def test_the_contact_stream_term_is_measured_for_every_candidate_and_ranks(cloud
 def test_pooling_the_affordance_candidates_adds_them_measured_like_the_fields(cloud):
     """``pool_affordance``: the full model's candidates are the grasp field's followed by
     the affordance-only baseline's, each with ``A``, ``A_c`` and, as stability, the held
-    judgement ``H``; the planner answers from the pool, deterministically."""
+    judgement ``H`` (the baseline's unsure grasps on a broad part only with ``broad``);
+    the planner answers from the pool, deterministically."""
+    from dataclasses import replace
+
     from model.baselines import affordance_candidates, pool_affordance_candidates
     from model.pipeline.candidates import make_scene, network_candidates
     from model.pipeline.network import run_network
@@ -239,8 +242,11 @@ def test_pooling_the_affordance_candidates_adds_them_measured_like_the_fields(cl
                        rank_contacts=True, held_weight=pl.held_weight)
     field = network_candidates(scene, net, judge=False)
     extra = affordance_candidates(scene, item)
+    # the example mug lies about its frame's origin, so every grasp suits the arm; on
+    # the handle the baseline is sure of every grasp
+    assert len(extra) > 0 and (extra.tier == 0).all()
     pool = pool_affordance_candidates(field, scene, item)
-    assert len(extra) > 0 and len(pool) == len(field) + len(extra)
+    assert len(pool) == len(field) + len(extra)
     tail = slice(len(field), None)
     np.testing.assert_array_equal(pool.poses[tail], extra.poses)
     held = scene.judge_of(extra.poses, extra.widths)[1]
@@ -251,8 +257,20 @@ def test_pooling_the_affordance_candidates_adds_them_measured_like_the_fields(cl
     a, b = pooled.plan_batch([item])[0], pooled.plan_batch([item])[0]
     np.testing.assert_array_equal(a.poses, b.poses)
     assert len(a.poses) == 10
+    # on the body (lift) it is unsure of them: they are pooled only with ``broad``
+    lift = make_scene(prep, net, "lift", ontology=pl.ontology, hand=pl.hand,
+                      rank_contacts=True, held_weight=pl.held_weight)
+    body = affordance_candidates(lift, replace(item, task="lift"))
+    assert len(body) > 0 and (body.tier == 1).any()
+    sure = pool_affordance_candidates(field, lift, item)
+    assert len(sure) == len(field) + int((body.tier == 0).sum())
+    np.testing.assert_array_equal(sure.poses[len(field):], body.poses[body.tier == 0])
+    broad = pool_affordance_candidates(field, lift, item, broad=True)
+    np.testing.assert_array_equal(broad.poses[len(field):], body.poses)
     with pytest.raises(ValueError, match="pool_affordance"):
         Planner(pl.net, pool_affordance="yes")
+    with pytest.raises(ValueError, match="pool_broad"):
+        Planner(pl.net, pool_broad=1)
     for bad in (-0.01, 0.6, float("nan"), True, "0.05"):
         with pytest.raises(ValueError, match="arm_clearance"):
             Planner(pl.net, arm_clearance=bad)
