@@ -17,6 +17,8 @@ from __future__ import annotations
 import hashlib
 from dataclasses import replace
 
+from typing import Optional
+
 import numpy as np
 
 from .geometry import MAX_OPENING, grasp_frame, normalize, random_rotations
@@ -118,20 +120,36 @@ def affordance_candidates(scene: Scene, item: PlanItem) -> Candidates:
     feasibility filter then keeps the collision-free grasps inside the cloud's hull and
     above the support, so the answer is executable. Deterministic: no randomness.
     """
+    placed = _placed_grasps(scene)
+    if placed is None:
+        return replace(Candidates.empty(), reason=NO_AFFORDANCE_REASON)
+    poses, w, broad, through = placed
+    # On a broad part (a body) a grasp is unsure when it closes through the part (its
+    # far side is not observed and may lie beyond the fingers), or when its pads meet the
+    # observed surface at a slant (partway round the body, not at its silhouette): such
+    # grasps come after the rest.
+    slanted = scene.contact_angles(poses) > AFFORDANCE_MAX_CONTACT_DEG
+    tier = (broad & (through | slanted)).astype(int)
+    return Candidates(poses, w, np.zeros(len(poses)), scene.affordance(poses, w), tier=tier)
+
+
+def _placed_grasps(scene: Scene) -> Optional[tuple[np.ndarray, ...]]:
+    """Steps 1-5 of :func:`affordance_candidates`: the grasps' ``(K, 4, 4)`` poses,
+    ``(K,)`` widths, whether each lies on a broad part and whether it closes through the
+    part; None when the scene has no task map or no region."""
     from .contacts import estimate_normals
     from .refine import task_regions
 
     pts = np.asarray(scene.points, dtype=np.float64)
-    none = replace(Candidates.empty(), reason=NO_AFFORDANCE_REASON)
     if scene.task_map is None:
-        return none
+        return None
     regions = task_regions(scene.points, scene.task_map, scene.refine_params)
     if not regions:  # the object lacks the task's targets: its most-affording points
         low = float(np.quantile(scene.task_map, FALLBACK_QUANTILE))
         params = replace(scene.refine_params, threshold=min(max(low, 1e-6), 0.999))
         regions = task_regions(scene.points, scene.task_map, params)
     if not regions:
-        return none
+        return None
     centroid = pts.mean(0)
     up = scene.constraints.up
     tmap = np.asarray(scene.task_map, dtype=np.float64)
@@ -147,23 +165,16 @@ def affordance_candidates(scene: Scene, item: PlanItem) -> Candidates:
         for p, n in zip(pts[at], normals, strict=True):
             across, extent = _across(mpts, p, n)
             is_thin = extent <= THIN_PART
-            for rot, pinch in _frames(n, across, up, scene.constraints.max_upward):
-                placed = _place(rot, p, mpts, centroid)
-                if placed is not None:
-                    poses.append(placed[0])
-                    widths.append(placed[1])
-                    broad.append(not is_thin)
-                    through.append(pinch)
+            rots, pinch = _frames(n, across, up, scene.constraints.max_upward)
+            placed, width, ok = _place(rots, p, mpts, centroid)
+            poses.extend(placed[ok])
+            widths.extend(width[ok])
+            broad.extend([not is_thin] * int(ok.sum()))
+            through.extend(pinch[ok])
     if not poses:
-        return none
-    poses, w, broad = np.asarray(poses), np.asarray(widths), np.asarray(broad)
-    # On a broad part (a body) a grasp is unsure when it closes through the part (its
-    # far side is not observed and may lie beyond the fingers), or when its pads meet the
-    # observed surface at a slant (partway round the body, not at its silhouette): such
-    # grasps come after the rest.
-    slanted = scene.contact_angles(poses) > AFFORDANCE_MAX_CONTACT_DEG
-    tier = (broad & (np.asarray(through) | slanted)).astype(int)
-    return Candidates(poses, w, np.zeros(len(poses)), scene.affordance(poses, w), tier=tier)
+        return None
+    return (np.asarray(poses), np.asarray(widths), np.asarray(broad, dtype=bool),
+            np.asarray(through, dtype=bool))
 
 
 #: A pooled grasp (:func:`pool_affordance_candidates`) whose approach lies farther than
@@ -207,25 +218,31 @@ def pool_affordance_candidates(cands: Candidates, scene: Scene, item: PlanItem,
     without the judgement). ``P_c`` and ``θ``, where ``cands`` carry them, are left to
     the stages that measure them (``judge_best``) or 0 and 90° when measured up front.
     The planner's card keys ``pool_affordance`` and ``pool_broad``."""
-    extra = affordance_candidates(scene, item)
-    if len(extra):
-        keep = from_origin_side(extra.poses, scene)
-        if not broad and extra.tier is not None:
-            keep &= np.asarray(extra.tier) == 0
-        extra = extra.take(np.flatnonzero(keep))
-    if len(extra) == 0:
+    placed = _placed_grasps(scene)
+    if placed is None:
         return cands
-    w = np.asarray(extra.widths, dtype=np.float64)
-    held = (np.asarray(scene.judge_of(extra.poses, w)[1], dtype=np.float64)
-            if scene.judge_of is not None else np.zeros(len(extra)))
-    aff, a_c = scene.affordances(extra.poses, w)
+    poses, w, on_broad, through = placed
+    keep = from_origin_side(poses, scene)
+    if not broad:  # the first tier only (affordance_candidates): the contact angle where it decides
+        keep &= ~(on_broad & through)
+        ask = np.flatnonzero(keep & on_broad)
+        if len(ask):
+            keep[ask] = ~(scene.contact_angles(poses[ask]) > AFFORDANCE_MAX_CONTACT_DEG)
+    idx = np.flatnonzero(keep)
+    if len(idx) == 0:
+        return cands
+    poses, w = poses[idx], np.asarray(w[idx], dtype=np.float64)
+    n = len(idx)
+    held = (np.asarray(scene.judge_of(poses, w)[1], dtype=np.float64)
+            if scene.judge_of is not None else np.zeros(n))
+    aff, a_c = scene.affordances(poses, w)
 
     def cat(mine, theirs, fill: float = 0.0):
         if mine is None:
             return None
-        return np.concatenate([mine, theirs if theirs is not None else np.full(len(extra), fill)])
+        return np.concatenate([mine, theirs if theirs is not None else np.full(n, fill)])
 
-    return replace(cands, poses=np.concatenate([cands.poses, extra.poses]),
+    return replace(cands, poses=np.concatenate([cands.poses, poses]),
                    widths=np.concatenate([cands.widths, w]),
                    stability=np.concatenate([cands.stability, held]),
                    affordance=np.concatenate([cands.affordance, aff]),
@@ -275,42 +292,49 @@ def _across(region_pts: np.ndarray, p: np.ndarray,
 
 
 def _frames(n: np.ndarray, across: np.ndarray, up: np.ndarray,
-            max_upward: float) -> list[tuple[np.ndarray, bool]]:
-    """The candidate grasp rotations at a surface point (see step 4 above), each with
-    whether it closes through the part (along ``n``)."""
+            max_upward: float) -> tuple[np.ndarray, np.ndarray]:
+    """The candidate grasp rotations ``(F, 3, 3)`` at a surface point (see step 4 above),
+    and ``(F,)`` whether each closes through the part (along ``n``)."""
     along = np.cross(n, across)
-    out = [(grasp_frame(-n, across), False), (grasp_frame(-n, along), False)]
+    approach, closing, through = [-n, -n], [across, along], [False, False]
     down = -(up - (up @ n) * n)
     if np.linalg.norm(down) > 0.3:
-        out.append((grasp_frame(down, n), True))
+        approach.append(down)
+        closing.append(n)
+        through.append(True)
     for t in (across, along, -across, -along):
         if t @ up <= max_upward:  # the support check refuses grasps from below anyway
-            out.append((grasp_frame(t, n), True))
-    return out
+            approach.append(t)
+            closing.append(n)
+            through.append(True)
+    return grasp_frame(np.asarray(approach), np.asarray(closing)), np.asarray(through)
 
 
-def _place(rot: np.ndarray, p: np.ndarray, region_pts: np.ndarray,
-           centroid: np.ndarray) -> tuple[np.ndarray, float] | None:
-    """The grasp of rotation ``rot`` on the region near ``p`` (step 5 above): a ``(4, 4)``
-    pose and a width; None when the part is too wide along the closing axis."""
-    local = (region_pts - p) @ rot  # x closing, y, z approach
-    slab = ((np.abs(local[:, 1]) <= PAD_HALF_DEPTH) & (np.abs(local[:, 0]) <= MAX_OPENING / 2)
-            & (local[:, 2] >= -2 * PAD_HALF_LENGTH) & (local[:, 2] <= 3 * PAD_HALF_LENGTH))
-    hit = local[slab]
-    if len(hit) == 0:
-        return None
-    lo, hi = hit[:, 0].min(), hit[:, 0].max()
+def _place(rots: np.ndarray, p: np.ndarray, region_pts: np.ndarray,
+           centroid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The grasps of rotations ``rots (F, 3, 3)`` on the region near ``p`` (step 5 above):
+    ``(F, 4, 4)`` poses, ``(F,)`` widths and ``(F,)`` whether each was placed (False: no
+    region point in its closing slab, or the part too wide along its closing axis)."""
+    local = np.matmul(region_pts - p, rots)  # (F, P, 3): x closing, y, z approach
+    slab = ((np.abs(local[..., 1]) <= PAD_HALF_DEPTH) & (np.abs(local[..., 0]) <= MAX_OPENING / 2)
+            & (local[..., 2] >= -2 * PAD_HALF_LENGTH) & (local[..., 2] <= 3 * PAD_HALF_LENGTH))
+    lo = np.where(slab, local[..., 0], np.inf).min(1)
+    hi = np.where(slab, local[..., 0], -np.inf).max(1)
+    first = np.where(slab, local[..., 2], np.inf).min(1)  # the first point met
     span = hi - lo
-    if span > AFFORDANCE_MAX_SPAN:
-        return None
-    x = (lo + hi) / 2
-    if span < ONE_SIDE_SPAN:  # one observed side: go into the part, toward the cloud
-        x += ONE_SIDE_DEPTH if rot[:, 0] @ (centroid - p) >= 0 else -ONE_SIDE_DEPTH
-    z = hit[:, 2].min() + min(PAD_HALF_LENGTH, span / 2 + 0.002)
-    t = np.eye(4)
-    t[:3, :3] = rot
-    t[:3, 3] = p + rot @ np.array([x, 0.0, z])
-    return t, float(np.clip(span + 0.01, 0.01, MAX_OPENING))
+    ok = slab.any(1) & (span <= AFFORDANCE_MAX_SPAN)
+    poses = np.tile(np.eye(4), (len(rots), 1, 1))
+    widths = np.zeros(len(rots))
+    for f in np.flatnonzero(ok):
+        rot = rots[f]
+        x = (lo[f] + hi[f]) / 2
+        if span[f] < ONE_SIDE_SPAN:  # one observed side: go into the part, toward the cloud
+            x += ONE_SIDE_DEPTH if rot[:, 0] @ (centroid - p) >= 0 else -ONE_SIDE_DEPTH
+        z = first[f] + min(PAD_HALF_LENGTH, span[f] / 2 + 0.002)
+        poses[f, :3, :3] = rot
+        poses[f, :3, 3] = p + rot @ np.array([x, 0.0, z])
+        widths[f] = float(np.clip(span[f] + 0.01, 0.01, MAX_OPENING))
+    return poses, widths, ok
 
 
 def _by_stability(c: Candidates) -> np.ndarray:

@@ -5,6 +5,7 @@ and moves base_transform by the gripper's own offset."""
 from __future__ import annotations
 
 import json
+from copy import copy
 
 import numpy as np
 import pytest
@@ -202,7 +203,13 @@ def test_no_grasp_wider_than_the_gripper_opens(planner, cloud):
     wide = planner.plan_stages(PlanItem(points=cloud, task="lift", num_grasps=20), prep, net)
     assert (wide.widths > 0.03).any()  # the Panda takes them
     net.widths = np.full(len(net.widths), 0.05)
-    none = planner.plan_stages(item, prep, net)
+    # the shipped card pools the affordance baseline's grasps, sized to the part: those
+    # that fit are the answer; without them there is none
+    pooled = planner.plan_stages(item, prep, net)
+    assert (pooled.widths <= 0.03).all()
+    field_only = copy(planner)
+    field_only.pool_affordance = False
+    none = field_only.plan_stages(item, prep, net)
     assert len(none) == 0 and "max_opening" in none.reason
     rnd = planner.plan(cloud, "lift", num_grasps=5, mode="random", gripper=narrow)
     assert len(rnd) == 5 and (rnd.widths <= 0.03).all()
