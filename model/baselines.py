@@ -143,11 +143,13 @@ def _placed_grasps(scene: Scene) -> Optional[tuple[np.ndarray, ...]]:
     pts = np.asarray(scene.points, dtype=np.float64)
     if scene.task_map is None:
         return None
-    regions = task_regions(scene.points, scene.task_map, scene.refine_params)
+    regions = task_regions(scene.points, scene.task_map, scene.refine_params,
+                           clusters=scene.clusters(scene.refine_params))
     if not regions:  # the object lacks the task's targets: its most-affording points
         low = float(np.quantile(scene.task_map, FALLBACK_QUANTILE))
         params = replace(scene.refine_params, threshold=min(max(low, 1e-6), 0.999))
-        regions = task_regions(scene.points, scene.task_map, params)
+        regions = task_regions(scene.points, scene.task_map, params,
+                               clusters=scene.clusters(params))
     if not regions:
         return None
     centroid = pts.mean(0)
@@ -162,15 +164,22 @@ def _placed_grasps(scene: Scene) -> Optional[tuple[np.ndarray, ...]]:
         normals *= np.where(np.einsum("ij,ij->i", normals, pts[at] - centroid) < 0,
                             -1.0, 1.0)[:, None]
         mpts = pts[members]
+        approach, closing, pinch, at_p, thin = [], [], [], [], []
         for p, n in zip(pts[at], normals, strict=True):
             across, extent = _across(mpts, p, n)
-            is_thin = extent <= THIN_PART
-            rots, pinch = _frames(n, across, up, scene.constraints.max_upward)
-            placed, width, ok = _place(rots, p, mpts, centroid)
-            poses.extend(placed[ok])
-            widths.extend(width[ok])
-            broad.extend([not is_thin] * int(ok.sum()))
-            through.extend(pinch[ok])
+            a, c, t = _frames(n, across, up, scene.constraints.max_upward)
+            approach += a
+            closing += c
+            pinch += t
+            at_p += [p] * len(a)
+            thin += [extent <= THIN_PART] * len(a)
+        # every frame of the region's surface points in one pass
+        rots = grasp_frame(np.asarray(approach), np.asarray(closing))
+        placed, width, ok = _place(rots, np.asarray(at_p), mpts, centroid)
+        poses.extend(placed[ok])
+        widths.extend(width[ok])
+        broad.extend(~np.asarray(thin)[ok])
+        through.extend(np.asarray(pinch)[ok])
     if not poses:
         return None
     return (np.asarray(poses), np.asarray(widths), np.asarray(broad, dtype=bool),
@@ -292,9 +301,9 @@ def _across(region_pts: np.ndarray, p: np.ndarray,
 
 
 def _frames(n: np.ndarray, across: np.ndarray, up: np.ndarray,
-            max_upward: float) -> tuple[np.ndarray, np.ndarray]:
-    """The candidate grasp rotations ``(F, 3, 3)`` at a surface point (see step 4 above),
-    and ``(F,)`` whether each closes through the part (along ``n``)."""
+            max_upward: float) -> tuple[list, list, list]:
+    """The candidate grasps' approach and closing directions at a surface point (see
+    step 4 above), and whether each closes through the part (along ``n``)."""
     along = np.cross(n, across)
     approach, closing, through = [-n, -n], [across, along], [False, False]
     down = -(up - (up @ n) * n)
@@ -307,15 +316,16 @@ def _frames(n: np.ndarray, across: np.ndarray, up: np.ndarray,
             approach.append(t)
             closing.append(n)
             through.append(True)
-    return grasp_frame(np.asarray(approach), np.asarray(closing)), np.asarray(through)
+    return approach, closing, through
 
 
-def _place(rots: np.ndarray, p: np.ndarray, region_pts: np.ndarray,
+def _place(rots: np.ndarray, at: np.ndarray, region_pts: np.ndarray,
            centroid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The grasps of rotations ``rots (F, 3, 3)`` on the region near ``p`` (step 5 above):
-    ``(F, 4, 4)`` poses, ``(F,)`` widths and ``(F,)`` whether each was placed (False: no
-    region point in its closing slab, or the part too wide along its closing axis)."""
-    local = np.matmul(region_pts - p, rots)  # (F, P, 3): x closing, y, z approach
+    """The grasps of rotations ``rots (F, 3, 3)`` at surface points ``at (F, 3)`` on the
+    region (step 5 above): ``(F, 4, 4)`` poses, ``(F,)`` widths and ``(F,)`` whether each
+    was placed (False: no region point in its closing slab, or the part too wide along
+    its closing axis)."""
+    local = np.matmul(region_pts[None] - at[:, None], rots)  # (F, P, 3): x closing, y, z approach
     slab = ((np.abs(local[..., 1]) <= PAD_HALF_DEPTH) & (np.abs(local[..., 0]) <= MAX_OPENING / 2)
             & (local[..., 2] >= -2 * PAD_HALF_LENGTH) & (local[..., 2] <= 3 * PAD_HALF_LENGTH))
     lo = np.where(slab, local[..., 0], np.inf).min(1)
@@ -326,7 +336,7 @@ def _place(rots: np.ndarray, p: np.ndarray, region_pts: np.ndarray,
     poses = np.tile(np.eye(4), (len(rots), 1, 1))
     widths = np.zeros(len(rots))
     for f in np.flatnonzero(ok):
-        rot = rots[f]
+        rot, p = rots[f], at[f]
         x = (lo[f] + hi[f]) / 2
         if span[f] < ONE_SIDE_SPAN:  # one observed side: go into the part, toward the cloud
             x += ONE_SIDE_DEPTH if rot[:, 0] @ (centroid - p) >= 0 else -ONE_SIDE_DEPTH

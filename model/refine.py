@@ -74,8 +74,8 @@ class Region:
     mass: float
 
 
-def _clusters(points: np.ndarray, task_map: np.ndarray,
-              params: RefineParams) -> list[np.ndarray]:
+def region_clusters(points: np.ndarray, task_map: np.ndarray,
+                    params: RefineParams) -> list[np.ndarray]:
     """Eq. 14 + DBSCAN: the point indices of each cluster of the points whose task map
     clears the threshold, in DBSCAN's label order (noise left out)."""
     idx = np.nonzero(task_map >= params.threshold)[0]
@@ -134,11 +134,13 @@ def _region(points: np.ndarray, task_map: np.ndarray, members: np.ndarray) -> Re
     return Region(centroid=centroid, members=members, mass=float(task_map[members].sum()))
 
 
-def task_region(points: np.ndarray, task_map: np.ndarray, params: RefineParams) -> Region | None:
+def task_region(points: np.ndarray, task_map: np.ndarray, params: RefineParams,
+                clusters: list[np.ndarray] | None = None) -> Region | None:
     """The densest-in-affordance cluster of ``points (N, 3)`` whose ``task_map (N,)``
-    clears the threshold (:func:`task_regions`), or ``None`` when nothing does."""
+    clears the threshold (:func:`task_regions`), or ``None`` when nothing does;
+    ``clusters`` are :func:`region_clusters` of the same, when already found."""
     best, best_mass = None, -1.0
-    for members in _clusters(points, task_map, params):
+    for members in clusters if clusters is not None else region_clusters(points, task_map, params):
         mass = float(task_map[members].sum())
         if mass > best_mass + 1e-9:  # ties keep the lower label: deterministic
             best, best_mass = members, mass
@@ -147,12 +149,15 @@ def task_region(points: np.ndarray, task_map: np.ndarray, params: RefineParams) 
     return _region(points, task_map, best)
 
 
-def task_regions(points: np.ndarray, task_map: np.ndarray,
-                 params: RefineParams) -> list[Region]:
+def task_regions(points: np.ndarray, task_map: np.ndarray, params: RefineParams,
+                 clusters: list[np.ndarray] | None = None) -> list[Region]:
     """Every cluster of ``points (N, 3)`` whose ``task_map (N,)`` clears the threshold
     (eq. 14, clustered with DBSCAN), the most affordance mass first (ties: DBSCAN's
-    order); empty when nothing clears it."""
-    regions = [_region(points, task_map, m) for m in _clusters(points, task_map, params)]
+    order); empty when nothing clears it. ``clusters`` are :func:`region_clusters` of the same,
+    when already found."""
+    if clusters is None:
+        clusters = region_clusters(points, task_map, params)
+    regions = [_region(points, task_map, m) for m in clusters]
     return sorted(regions, key=lambda r: -r.mass)  # stable: ties keep their order
 
 

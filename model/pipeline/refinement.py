@@ -32,7 +32,8 @@ def refine_and_check(ranked: Candidates, scene: Scene, *, params: Optional[Refin
     reason = ranked.reason
     region = None
     if params is not None:  # one clustering for every chunk; no region, nothing to refine
-        region = task_region(scene.points, scene.task_map, params)
+        region = task_region(scene.points, scene.task_map, params,
+                             clusters=scene.clusters(params))
         if region is None:
             params = None
             reason = reason or NO_REGION_REASON

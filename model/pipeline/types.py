@@ -8,7 +8,7 @@ Poses are ``(K, 4, 4)`` grasp-centre transforms (docs/design.md §2: ``+z`` appr
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, Callable, Optional
 
 import numpy as np
@@ -90,6 +90,16 @@ class Scene:
     #: it, moving them up to ``centre_refused`` m (0: off).
     axis: Optional[np.ndarray] = None
     centre_refused: float = 0.0
+    _clusters: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def clusters(self, params: "RefineParams") -> list:
+        """:func:`model.refine.region_clusters` of the task map under ``params``, found
+        once per scene (the refinement and the pooled proposals read the same regions)."""
+        if params not in self._clusters:
+            from ..refine import region_clusters
+
+            self._clusters[params] = region_clusters(self.points, self.task_map, params)
+        return self._clusters[params]
 
     @property
     def hand(self) -> "PandaHand":
