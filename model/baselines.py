@@ -214,29 +214,71 @@ def from_origin_side(poses: np.ndarray, scene: Scene) -> np.ndarray:
     return ~side | ((z - np.outer(z @ up, up)) @ heading >= 0.0)
 
 
+def wall_tilt(scene: Scene, poses: np.ndarray) -> np.ndarray:
+    """``(K,)`` degrees from vertical of the observed surface where each grasp's fingers
+    close: the median, over the points between the open fingers that lie in the outer
+    fifth on either side along the closing axis, of the angle whose sine is their
+    normal's component along ``up``. 90 where fewer than 3 points lie between the
+    fingers. A straight wall (a bottle's, a cup's) is near 0; a bowl's curve or a vase's
+    bulge away from its widest point is not."""
+    from .contacts import estimate_normals
+
+    out = np.full(len(poses), 90.0)
+    if len(poses) == 0:
+        return out
+    pts = np.asarray(scene.points, dtype=np.float64)
+    up = scene.constraints.up
+    inside = scene.hand.points_between_fingers_at(poses, scene.points, [None])[0]
+    ends, owner = [], []
+    for k in range(len(poses)):
+        idx = np.flatnonzero(inside[k])
+        if len(idx) < 3:
+            continue
+        x = (pts[idx] - poses[k, :3, 3]) @ poses[k, :3, 0]
+        e = np.r_[idx[x <= np.quantile(x, 0.2)], idx[x >= np.quantile(x, 0.8)]]
+        ends.append(e)
+        owner.append(np.full(len(e), k))
+    if not ends:
+        return out
+    e, o = np.concatenate(ends), np.concatenate(owner)
+    sin = np.abs(estimate_normals(pts, at=e) @ up)
+    for k in np.unique(o):
+        out[k] = float(np.degrees(np.arcsin(min(1.0, np.median(sin[o == k])))))
+    return out
+
+
 def pool_affordance_candidates(cands: Candidates, scene: Scene, item: PlanItem,
-                               broad: bool = False) -> Candidates:
+                               broad: bool = False,
+                               broad_tilt: Optional[float] = None) -> Candidates:
     """``cands`` (the grasp field's) followed by :func:`affordance_candidates` (grasps on
     the observed surface of the task region) that suit the arm
     (:func:`from_origin_side`: the grasp field learned that from the clouds it saw, the
     baseline's grasps face every way) and, unless ``broad``, that the baseline is sure of
     (its first tier: not through a broad part nor at a slant on one, where the grasp
-    field's own grasps on a body hold more often), the latter measured as the ranking reads
+    field's own grasps on a body hold more often; with ``broad_tilt`` its second tier
+    too where the wall between the fingers is within that many degrees of vertical,
+    :func:`wall_tilt`), the latter measured as the ranking reads
     the former: ``A(G)`` and ``A_c(G)`` from the scene, and for stability the contact
     stream's held judgement ``H`` (they have no grasp-field query, so no field ``S``; 0
     without the judgement). ``P_c`` and ``θ``, where ``cands`` carry them, are left to
     the stages that measure them (``judge_best``) or 0 and 90° when measured up front.
-    The planner's card keys ``pool_affordance`` and ``pool_broad``."""
+    The planner's card keys ``pool_affordance``, ``pool_broad`` and ``pool_broad_tilt``."""
     placed = _placed_grasps(scene)
     if placed is None:
         return cands
     poses, w, on_broad, through = placed
     keep = from_origin_side(poses, scene)
-    if not broad:  # the first tier only (affordance_candidates): the contact angle where it decides
-        keep &= ~(on_broad & through)
-        ask = np.flatnonzero(keep & on_broad)
+    if not broad or broad_tilt is not None:  # the first tier (affordance_candidates)
+        second = on_broad & through
+        ask = np.flatnonzero(keep & on_broad & ~through)  # the contact angle decides
         if len(ask):
-            keep[ask] = ~(scene.contact_angles(poses[ask]) > AFFORDANCE_MAX_CONTACT_DEG)
+            second[ask] = scene.contact_angles(poses[ask]) > AFFORDANCE_MAX_CONTACT_DEG
+        if not broad:
+            keep &= ~second
+        else:  # the second tier only on a wall within broad_tilt of vertical
+            ask = np.flatnonzero(keep & second)
+            if len(ask):
+                keep[ask] = wall_tilt(scene, poses[ask]) < broad_tilt
     idx = np.flatnonzero(keep)
     if len(idx) == 0:
         return cands

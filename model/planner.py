@@ -127,6 +127,7 @@ class Planner:
                  contact_span: str = "pads",
                  pool_affordance: bool = False,
                  pool_broad: bool = False,
+                 pool_broad_tilt: Optional[float] = None,
                  arm_clearance: Optional[float] = None,
                  face_origin: bool = False,
                  crop_judge=None,
@@ -211,6 +212,14 @@ class Planner:
                                      pool_affordance)
         self.pool_broad = _flag("pool_broad (pool_affordance also pools the baseline's unsure "
                                 "grasps on a broad part)", pool_broad)
+        if pool_broad_tilt is not None and not (
+                isinstance(pool_broad_tilt, (int, float, np.floating))
+                and not isinstance(pool_broad_tilt, bool) and 0 < pool_broad_tilt <= 90):
+            raise ValueError(f"pool_broad_tilt (with pool_broad, the largest tilt from "
+                             f"vertical of the wall a broad-part grasp closes on, degrees; "
+                             f"null: any) must lie in (0, 90] or be null, got "
+                             f"{pool_broad_tilt!r}")
+        self.pool_broad_tilt = None if pool_broad_tilt is None else float(pool_broad_tilt)
         if arm_clearance is not None and not (
                 isinstance(arm_clearance, (int, float, np.floating))
                 and not isinstance(arm_clearance, bool) and 0 <= arm_clearance <= 0.5):
@@ -485,7 +494,8 @@ class Planner:
         if full and self.pool_affordance:
             from .baselines import pool_affordance_candidates
 
-            cands = pool_affordance_candidates(cands, scene, item, broad=self.pool_broad)
+            cands = pool_affordance_candidates(cands, scene, item, broad=self.pool_broad,
+                                               broad_tilt=self.pool_broad_tilt)
         # a grasp wider than the gripper opens is never returned
         cands = within_opening(cands, hand.max_opening)
         # 4. ranking

@@ -24,9 +24,9 @@ from .settings import Settings
 PLANNER_SETTINGS = ("lam", "antipodal_weight", "contact_weight", "contact_head_weight",
                     "held_weight", "joint_ranking", "judge_top_k", "collision_margin",
                     "finger_clearance", "mirror_hidden", "centre_refused", "contact_span",
-                    "pool_affordance", "pool_broad", "arm_clearance", "face_origin",
-                    "num_queries", "crop_judge", "crop_weight", "crop_head", "crop_pool",
-                    "reach_models")
+                    "pool_affordance", "pool_broad", "pool_broad_tilt", "arm_clearance",
+                    "face_origin", "num_queries", "crop_judge", "crop_weight", "crop_head",
+                    "crop_pool", "reach_models")
 
 
 def planner_settings(card: dict) -> dict[str, Any]:

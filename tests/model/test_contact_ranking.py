@@ -267,6 +267,12 @@ def test_pooling_the_affordance_candidates_adds_them_measured_like_the_fields(cl
     np.testing.assert_array_equal(sure.poses[len(field):], body.poses[body.tier == 0])
     broad = pool_affordance_candidates(field, lift, item, broad=True)
     np.testing.assert_array_equal(broad.poses[len(field):], body.poses)
+    # with broad_tilt, the unsure ones only where the wall between the fingers is steep
+    from model.baselines import wall_tilt
+
+    steep = pool_affordance_candidates(field, lift, item, broad=True, broad_tilt=12.0)
+    want = (body.tier == 0) | (wall_tilt(lift, body.poses) < 12.0)
+    np.testing.assert_array_equal(steep.poses[len(field):], body.poses[want])
     with pytest.raises(ValueError, match="pool_affordance"):
         Planner(pl.net, pool_affordance="yes")
     with pytest.raises(ValueError, match="pool_broad"):
@@ -324,3 +330,42 @@ def _with_reach(cons):
     out = copy.copy(cons)
     out.reach = (object(), np.eye(4))
     return out
+
+
+def test_wall_tilt_reads_the_surface_between_the_fingers():
+    """``wall_tilt``: a grasp closing across a vertical cylinder's wall reads about 0°, the
+    same across a cone whose wall leans 30° reads about 30°, and a grasp with nothing
+    between its fingers reads 90°; ``pool_broad_tilt`` is checked like the other keys."""
+    from types import SimpleNamespace
+
+    from model.baselines import wall_tilt
+    from service.settings import DEFAULT_WEIGHTS
+
+    hand = PandaHand()
+    a = np.linspace(0, 2 * np.pi, 120, endpoint=False)
+    h = np.linspace(0.0, 0.1, 40)
+    aa, hh = np.meshgrid(a, h)
+
+    def scene_of(radius):
+        r = radius(hh.ravel())
+        pts = np.c_[r * np.cos(aa.ravel()), r * np.sin(aa.ravel()), hh.ravel()]
+        cons = SimpleNamespace(up=np.array([0.0, 0.0, 1.0]))
+        return SimpleNamespace(points=pts.astype(np.float32), constraints=cons, hand=hand)
+
+    def across(z):  # from the side (+y toward the axis), closing along x, at height z
+        t = np.eye(4)
+        t[:3, :3] = grasp_frame(np.array([0.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0]))
+        t[:3, 3] = [0.0, 0.0, z]
+        return t
+
+    cylinder = scene_of(lambda z: np.full_like(z, 0.03))
+    cone = scene_of(lambda z: 0.04 - np.tan(np.radians(30.0)) * z)
+    away = across(0.05)
+    away[:3, 3] = [0.0, 0.0, 0.5]
+    got = wall_tilt(cylinder, np.stack([across(0.05), away]))
+    assert got[0] < 5.0 and got[1] == 90.0
+    assert abs(wall_tilt(cone, across(0.03)[None])[0] - 30.0) < 6.0
+    net = Planner.from_weights(DEFAULT_WEIGHTS).net
+    for bad in (0, -5, 95, True, "12"):
+        with pytest.raises(ValueError, match="pool_broad_tilt"):
+            Planner(net, pool_broad_tilt=bad)
