@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import replace
-
 from typing import Optional
 
 import numpy as np
@@ -228,7 +227,7 @@ def wall_tilt(scene: Scene, poses: np.ndarray) -> np.ndarray:
         return out
     pts = np.asarray(scene.points, dtype=np.float64)
     up = scene.constraints.up
-    inside = scene.hand.points_between_fingers_at(poses, scene.points, [None])[0]
+    inside = scene.hand.points_between_fingers(poses, scene.points)
     ends, owner = [], []
     for k in range(len(poses)):
         idx = np.flatnonzero(inside[k])
@@ -247,8 +246,7 @@ def wall_tilt(scene: Scene, poses: np.ndarray) -> np.ndarray:
     return out
 
 
-def pool_affordance_candidates(cands: Candidates, scene: Scene, item: PlanItem,
-                               broad: bool = False,
+def pool_affordance_candidates(cands: Candidates, scene: Scene, broad: bool = False,
                                broad_tilt: Optional[float] = None) -> Candidates:
     """``cands`` (the grasp field's) followed by :func:`affordance_candidates` (grasps on
     the observed surface of the task region) that suit the arm

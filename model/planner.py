@@ -75,6 +75,21 @@ def _flag(what: str, value) -> bool:
     return bool(value)
 
 
+def _optional_in(what: str, value, low: float, high: float,
+                 low_open: bool = False) -> Optional[float]:
+    """A planner setting that is null or a number in ``[low, high]`` (``(low, high]``
+    with ``low_open``; a JSON number in a card), as None or a float; ValueError naming
+    ``what`` for anything else."""
+    if value is None:
+        return None
+    ok = (isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
+          and (low < value if low_open else low <= value) and value <= high)
+    if not ok:
+        raise ValueError(f"{what} must lie in {'(' if low_open else '['}{low:g}, {high:g}] "
+                         f"or be null, got {value!r}")
+    return float(value)
+
+
 def _clearance(what: str, value) -> float:
     """A planner setting in metres within [0, 0.02] (a JSON number in a card), as a
     float; ValueError naming ``what`` for anything else."""
@@ -212,21 +227,13 @@ class Planner:
                                      pool_affordance)
         self.pool_broad = _flag("pool_broad (pool_affordance also pools the baseline's unsure "
                                 "grasps on a broad part)", pool_broad)
-        if pool_broad_tilt is not None and not (
-                isinstance(pool_broad_tilt, (int, float, np.floating))
-                and not isinstance(pool_broad_tilt, bool) and 0 < pool_broad_tilt <= 90):
-            raise ValueError(f"pool_broad_tilt (with pool_broad, the largest tilt from "
-                             f"vertical of the wall a broad-part grasp closes on, degrees; "
-                             f"null: any) must lie in (0, 90] or be null, got "
-                             f"{pool_broad_tilt!r}")
-        self.pool_broad_tilt = None if pool_broad_tilt is None else float(pool_broad_tilt)
-        if arm_clearance is not None and not (
-                isinstance(arm_clearance, (int, float, np.floating))
-                and not isinstance(arm_clearance, bool) and 0 <= arm_clearance <= 0.5):
-            raise ValueError(f"arm_clearance (how far above the support the arm behind the "
-                             f"hand stays, m; null: off) must lie in [0, 0.5] or be null, "
-                             f"got {arm_clearance!r}")
-        self.arm_clearance = None if arm_clearance is None else float(arm_clearance)
+        self.pool_broad_tilt = _optional_in(
+            "pool_broad_tilt (with pool_broad, the largest tilt from vertical of the wall a "
+            "broad-part grasp closes on, degrees; null: any)", pool_broad_tilt, 0, 90,
+            low_open=True)
+        self.arm_clearance = _optional_in(
+            "arm_clearance (how far above the support the arm behind the hand stays, m; "
+            "null: off)", arm_clearance, 0, 0.5)
         self.face_origin = _flag("face_origin (the network sees each cloud along +x from its "
                                  "frame's origin)", face_origin)
         if not (isinstance(crop_weight, (int, float, np.floating))
@@ -494,7 +501,7 @@ class Planner:
         if full and self.pool_affordance:
             from .baselines import pool_affordance_candidates
 
-            cands = pool_affordance_candidates(cands, scene, item, broad=self.pool_broad,
+            cands = pool_affordance_candidates(cands, scene, broad=self.pool_broad,
                                                broad_tilt=self.pool_broad_tilt)
         # a grasp wider than the gripper opens is never returned
         cands = within_opening(cands, hand.max_opening)

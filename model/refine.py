@@ -139,8 +139,10 @@ def task_region(points: np.ndarray, task_map: np.ndarray, params: RefineParams,
     """The densest-in-affordance cluster of ``points (N, 3)`` whose ``task_map (N,)``
     clears the threshold (:func:`task_regions`), or ``None`` when nothing does;
     ``clusters`` are :func:`region_clusters` of the same, when already found."""
+    if clusters is None:
+        clusters = region_clusters(points, task_map, params)
     best, best_mass = None, -1.0
-    for members in clusters if clusters is not None else region_clusters(points, task_map, params):
+    for members in clusters:
         mass = float(task_map[members].sum())
         if mass > best_mass + 1e-9:  # ties keep the lower label: deterministic
             best, best_mass = members, mass
@@ -153,8 +155,8 @@ def task_regions(points: np.ndarray, task_map: np.ndarray, params: RefineParams,
                  clusters: list[np.ndarray] | None = None) -> list[Region]:
     """Every cluster of ``points (N, 3)`` whose ``task_map (N,)`` clears the threshold
     (eq. 14, clustered with DBSCAN), the most affordance mass first (ties: DBSCAN's
-    order); empty when nothing clears it. ``clusters`` are :func:`region_clusters` of the same,
-    when already found."""
+    order); empty when nothing clears it. ``clusters`` are :func:`region_clusters` of
+    the same, when already found."""
     if clusters is None:
         clusters = region_clusters(points, task_map, params)
     regions = [_region(points, task_map, m) for m in clusters]

@@ -245,7 +245,7 @@ def test_pooling_the_affordance_candidates_adds_them_measured_like_the_fields(cl
     # the example mug lies about its frame's origin, so every grasp suits the arm; on
     # the handle the baseline is sure of every grasp
     assert len(extra) > 0 and (extra.tier == 0).all()
-    pool = pool_affordance_candidates(field, scene, item)
+    pool = pool_affordance_candidates(field, scene)
     assert len(pool) == len(field) + len(extra)
     tail = slice(len(field), None)
     np.testing.assert_array_equal(pool.poses[tail], extra.poses)
@@ -262,15 +262,15 @@ def test_pooling_the_affordance_candidates_adds_them_measured_like_the_fields(cl
                       rank_contacts=True, held_weight=pl.held_weight)
     body = affordance_candidates(lift, replace(item, task="lift"))
     assert len(body) > 0 and (body.tier == 1).any()
-    sure = pool_affordance_candidates(field, lift, item)
+    sure = pool_affordance_candidates(field, lift)
     assert len(sure) == len(field) + int((body.tier == 0).sum())
     np.testing.assert_array_equal(sure.poses[len(field):], body.poses[body.tier == 0])
-    broad = pool_affordance_candidates(field, lift, item, broad=True)
+    broad = pool_affordance_candidates(field, lift, broad=True)
     np.testing.assert_array_equal(broad.poses[len(field):], body.poses)
     # with broad_tilt, the unsure ones only where the wall between the fingers is steep
     from model.baselines import wall_tilt
 
-    steep = pool_affordance_candidates(field, lift, item, broad=True, broad_tilt=12.0)
+    steep = pool_affordance_candidates(field, lift, broad=True, broad_tilt=12.0)
     want = (body.tier == 0) | (wall_tilt(lift, body.poses) < 12.0)
     np.testing.assert_array_equal(steep.poses[len(field):], body.poses[want])
     with pytest.raises(ValueError, match="pool_affordance"):
