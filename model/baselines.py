@@ -136,7 +136,6 @@ def _placed_grasps(scene: Scene) -> Optional[tuple[np.ndarray, ...]]:
     """Steps 1-5 of :func:`affordance_candidates`: the grasps' ``(K, 4, 4)`` poses,
     ``(K,)`` widths, whether each lies on a broad part and whether it closes through the
     part; None when the scene has no task map or no region."""
-    from .contacts import estimate_normals
     from .refine import task_regions
 
     pts = np.asarray(scene.points, dtype=np.float64)
@@ -159,7 +158,7 @@ def _placed_grasps(scene: Scene) -> Optional[tuple[np.ndarray, ...]]:
         members = region.members
         seeds = _spread(pts[members], tmap[members], AFFORDANCE_SEEDS)
         at = members[seeds]
-        normals = estimate_normals(pts, at=at)
+        normals = scene.normals_at(at)
         normals *= np.where(np.einsum("ij,ij->i", normals, pts[at] - centroid) < 0,
                             -1.0, 1.0)[:, None]
         mpts = pts[members]
@@ -220,30 +219,47 @@ def wall_tilt(scene: Scene, poses: np.ndarray) -> np.ndarray:
     normal's component along ``up``. 90 where fewer than 3 points lie between the
     fingers. A straight wall (a bottle's, a cup's) is near 0; a bowl's curve or a vase's
     bulge away from its widest point is not."""
-    from .contacts import estimate_normals
-
     out = np.full(len(poses), 90.0)
     if len(poses) == 0:
         return out
     pts = np.asarray(scene.points, dtype=np.float64)
     up = scene.constraints.up
     inside = scene.hand.points_between_fingers(poses, scene.points)
-    ends, owner = [], []
+    ends, owners, counts = [], [], []
     for k in range(len(poses)):
         idx = np.flatnonzero(inside[k])
         if len(idx) < 3:
             continue
         x = (pts[idx] - poses[k, :3, 3]) @ poses[k, :3, 0]
-        e = np.r_[idx[x <= np.quantile(x, 0.2)], idx[x >= np.quantile(x, 0.8)]]
+        xs = np.sort(x)
+        e = np.r_[idx[x <= _quantile(xs, 0.2)], idx[x >= _quantile(xs, 0.8)]]
         ends.append(e)
-        owner.append(np.full(len(e), k))
+        owners.append(k)
+        counts.append(len(e))
     if not ends:
         return out
-    e, o = np.concatenate(ends), np.concatenate(owner)
-    sin = np.abs(estimate_normals(pts, at=e) @ up)
-    for k in np.unique(o):
-        out[k] = float(np.degrees(np.arcsin(min(1.0, np.median(sin[o == k])))))
+    sin = np.abs(scene.normals_at(np.concatenate(ends)) @ up)
+    for k, part in zip(owners, np.split(sin, np.cumsum(counts)[:-1]), strict=True):
+        out[k] = float(np.degrees(np.arcsin(min(1.0, _median(part)))))
     return out
+
+
+def _quantile(xs: np.ndarray, q: float) -> float:
+    """``np.quantile(x, q)`` (its default, linear interpolation, the same arithmetic) of
+    ``xs``, the values ``x`` sorted ascending; a plain function: this runs per grasp."""
+    v = (len(xs) - 1) * q
+    i = int(np.floor(v))
+    g = v - i
+    a, b = xs[i], xs[min(i + 1, len(xs) - 1)]
+    return float(b - (b - a) * (1 - g)) if g >= 0.5 else float(a + (b - a) * g)
+
+
+def _median(x: np.ndarray) -> float:
+    """``np.median(x)``, the same arithmetic (the mean of the two middle values when
+    ``len(x)`` is even), per grasp."""
+    n = len(x)
+    part = np.partition(x, [(n - 1) // 2, n // 2])
+    return float(part[n // 2]) if n % 2 else float((part[n // 2 - 1] + part[n // 2]) / 2)
 
 
 def pool_affordance_candidates(cands: Candidates, scene: Scene, broad: bool = False,

@@ -36,18 +36,19 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["CONTACT_SPANS", "NO_CONTACT_DEG", "contact_affordance", "contact_angles",
-           "estimate_normals"]
+__all__ = ["CONTACT_SPANS", "NO_CONTACT_DEG", "CloudNormals", "contact_affordance",
+           "contact_angles", "estimate_normals"]
 
 #: The contact angle of a grasp with no cloud point between its fingers.
 NO_CONTACT_DEG = 90.0
 
 
 def estimate_normals(points: np.ndarray, k: int = 16,
-                     at: np.ndarray | None = None) -> np.ndarray:
+                     at: np.ndarray | None = None, tree=None) -> np.ndarray:
     """Unit surface normals (sign arbitrary): the least-variance direction of each point's
     ``k`` nearest neighbours in the cloud (itself included). ``(P, 3)`` for every point,
-    or ``(len(at), 3)`` for the points of index array ``at`` only."""
+    or ``(len(at), 3)`` for the points of index array ``at`` only. ``tree``: a
+    ``scipy.spatial.cKDTree`` of ``points`` already built (the same normals)."""
     from scipy.spatial import cKDTree
 
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -57,34 +58,72 @@ def estimate_normals(points: np.ndarray, k: int = 16,
     where = pts if at is None else pts[np.asarray(at, dtype=int)]
     if len(where) == 0:
         return np.zeros((0, 3))
-    _, idx = cKDTree(pts).query(where, k=k)
+    _, idx = (cKDTree(pts) if tree is None else tree).query(where, k=k)
     nb = pts[idx] - pts[idx].mean(axis=1, keepdims=True)
     cov = np.einsum("nki,nkj->nij", nb, nb)
     _, vecs = np.linalg.eigh(cov)  # ascending eigenvalues: column 0 is the normal
     return vecs[:, :, 0]
 
 
+class CloudNormals:
+    """A cloud's surface normals (:func:`estimate_normals`), each found the first time it
+    is asked for and then kept: the stages of one plan ask for overlapping points (the
+    pooled proposals' surface points, the contacts of several sets of grasps), and a
+    normal depends only on the cloud, so it is the same whichever set asks first.
+
+    ``points (P, 3)``, any frame; :meth:`at` returns normals in that frame."""
+
+    def __init__(self, points: np.ndarray, k: int = 16):
+        self.points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        self.k = k
+        self._tree = None
+        self._normals = np.zeros((len(self.points), 3))
+        self._known = np.zeros(len(self.points), dtype=bool)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.points.shape
+
+    def at(self, idx: np.ndarray) -> np.ndarray:
+        """``(len(idx), 3)`` unit normals (sign arbitrary) of the points of index array
+        ``idx``."""
+        idx = np.asarray(idx, dtype=int).reshape(-1)
+        new = np.unique(idx[~self._known[idx]])
+        if len(new):
+            if self._tree is None:
+                from scipy.spatial import cKDTree
+
+                self._tree = cKDTree(self.points)
+            self._normals[new] = estimate_normals(self.points, self.k, at=new, tree=self._tree)
+            self._known[new] = True
+        return self._normals[idx]
+
+
 def contact_angles(hand, poses: np.ndarray, points: np.ndarray,
-                   normals: np.ndarray | None = None, band: float = 0.005) -> np.ndarray:
+                   normals: "np.ndarray | CloudNormals | None" = None,
+                   band: float = 0.005) -> np.ndarray:
     """Contact angle in degrees ``(M,)`` of grasps ``poses (M, 4, 4)`` (or one ``(4, 4)``,
-    giving ``(1,)``) on the cloud ``points (P, 3)`` with ``normals (P, 3)``: 0° when the
-    closing axis meets the surface head-on at the contacts, :data:`NO_CONTACT_DEG` when
-    no point lies between the fingers. Without ``normals`` only the points between some
-    grasp's fingers get one (:func:`estimate_normals` ``at`` them): cheaper for a few
-    grasps on a large cloud, the same angles."""
+    giving ``(1,)``) on the cloud ``points (P, 3)`` with ``normals (P, 3)`` (or a
+    :class:`CloudNormals` of ``points``): 0° when the closing axis meets the surface
+    head-on at the contacts, :data:`NO_CONTACT_DEG` when no point lies between the
+    fingers. Without ``normals`` only the points between some grasp's fingers get one
+    (:func:`estimate_normals` ``at`` them): cheaper for a few grasps on a large cloud, the
+    same angles."""
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
     if len(poses) == 0:
         return np.zeros(0)
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if normals is not None:
+    if normals is not None and not isinstance(normals, CloudNormals):
         normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    if normals is not None:
         if normals.shape != pts.shape:
             raise ValueError(f"normals {normals.shape} do not match points {pts.shape}")
     inside = np.atleast_2d(hand.points_between_fingers(poses, pts, width=hand.max_opening))
     used = np.flatnonzero(inside.any(axis=0))  # only these points can be contacts
     if len(used) == 0:
         return np.full(len(poses), NO_CONTACT_DEG)
-    nrm = estimate_normals(pts, at=used) if normals is None else normals[used]
+    nrm = (estimate_normals(pts, at=used) if normals is None
+           else normals.at(used) if isinstance(normals, CloudNormals) else normals[used])
     pts, inside = pts[used], inside[:, used]
     cos = np.abs(poses[:, :3, 0] @ nrm.T)                            # (M, P) closing axis
     total = np.zeros(len(poses))

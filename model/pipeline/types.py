@@ -91,6 +91,7 @@ class Scene:
     axis: Optional[np.ndarray] = None
     centre_refused: float = 0.0
     _clusters: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+    _cloud_normals: Any = field(default=None, init=False, repr=False, compare=False)
 
     def clusters(self, params: "RefineParams") -> list:
         """:func:`model.refine.region_clusters` of the task map under ``params``, found
@@ -100,6 +101,21 @@ class Scene:
 
             self._clusters[params] = region_clusters(self.points, self.task_map, params)
         return self._clusters[params]
+
+    def normals_at(self, idx: np.ndarray) -> np.ndarray:
+        """``(len(idx), 3)`` surface normals (sign arbitrary) of the points of index array
+        ``idx``: the scene's ``normals`` when it has them, else each estimated once per
+        scene (:class:`model.contacts.CloudNormals`)."""
+        if self.normals is not None:
+            return np.asarray(self.normals, dtype=np.float64)[np.asarray(idx, dtype=int)]
+        return self._lazy_normals().at(idx)
+
+    def _lazy_normals(self):
+        if self._cloud_normals is None:
+            from ..contacts import CloudNormals
+
+            self._cloud_normals = CloudNormals(self.points)
+        return self._cloud_normals
 
     @property
     def hand(self) -> "PandaHand":
@@ -158,7 +174,8 @@ class Scene:
         normals when it has them."""
         from ..contacts import contact_angles
 
-        return contact_angles(self.hand, poses, self.points, self.normals)
+        return contact_angles(self.hand, poses, self.points,
+                              self.normals if self.normals is not None else self._lazy_normals())
 
 
 @dataclass

@@ -339,6 +339,7 @@ def test_wall_tilt_reads_the_surface_between_the_fingers():
     from types import SimpleNamespace
 
     from model.baselines import wall_tilt
+    from model.contacts import CloudNormals
     from service.settings import DEFAULT_WEIGHTS
 
     hand = PandaHand()
@@ -350,7 +351,9 @@ def test_wall_tilt_reads_the_surface_between_the_fingers():
         r = radius(hh.ravel())
         pts = np.c_[r * np.cos(aa.ravel()), r * np.sin(aa.ravel()), hh.ravel()]
         cons = SimpleNamespace(up=np.array([0.0, 0.0, 1.0]))
-        return SimpleNamespace(points=pts.astype(np.float32), constraints=cons, hand=hand)
+        pts = pts.astype(np.float32)
+        return SimpleNamespace(points=pts, constraints=cons, hand=hand,
+                               normals_at=CloudNormals(pts).at)
 
     def across(z):  # from the side (+y toward the axis), closing along x, at height z
         t = np.eye(4)
@@ -369,3 +372,17 @@ def test_wall_tilt_reads_the_surface_between_the_fingers():
     for bad in (0, -5, 95, True, "12"):
         with pytest.raises(ValueError, match="pool_broad_tilt"):
             Planner(net, pool_broad_tilt=bad)
+
+
+@pytest.mark.parametrize("n", [3, 4, 7, 50, 51])
+def test_wall_tilt_s_quantile_and_median_are_numpy_s(n):
+    """The per-grasp helpers of ``wall_tilt`` give NumPy's numbers exactly."""
+    from model.baselines import _median, _quantile
+
+    rng = np.random.default_rng(n)
+    for _ in range(20):
+        x = np.round(rng.normal(size=n), 2 if n > 7 else 6)  # ties too
+        xs = np.sort(x)
+        for q in (0.2, 0.5, 0.8):
+            assert _quantile(xs, q) == np.quantile(x, q)
+        assert _median(x) == np.median(x)

@@ -105,3 +105,25 @@ def test_lazy_normals_give_the_same_angles_as_the_whole_cloud_s():
     np.testing.assert_allclose(contact_angles(PandaHand(), poses, pts),
                                contact_angles(PandaHand(), poses, pts, nrm), atol=1e-9)
     np.testing.assert_allclose(estimate_normals(pts, at=[3, 700]), nrm[[3, 700]])
+
+
+def test_cloud_normals_are_the_whole_cloud_s_whatever_is_asked_first():
+    """``CloudNormals`` keeps each normal it finds; asked in pieces, in any order and
+    with repeats, it gives exactly the normals of the whole cloud, and the contact angles
+    with it are the angles of the whole cloud's normals."""
+    from model.contacts import CloudNormals
+
+    pts = cylinder(arc_deg=200.0)
+    whole = estimate_normals(pts)
+    lazy = CloudNormals(pts)
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        idx = rng.integers(0, len(pts), size=300)
+        np.testing.assert_array_equal(lazy.at(idx), whole[idx])
+    assert lazy.at(np.zeros(0, dtype=int)).shape == (0, 3)
+    poses = np.stack([side_grasp(o) for o in (0.0, 0.01, 0.02)])
+    fresh = CloudNormals(pts)
+    np.testing.assert_array_equal(contact_angles(PandaHand(), poses, pts, fresh),
+                                  contact_angles(PandaHand(), poses, pts, whole))
+    with pytest.raises(ValueError, match="do not match"):
+        contact_angles(PandaHand(), poses, pts[:-1], fresh)
