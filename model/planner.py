@@ -90,6 +90,28 @@ def _optional_in(what: str, value, low: float, high: float,
     return float(value)
 
 
+def _task_weights(what: str, value, tasks) -> dict[str, float]:
+    """A planner setting that is null or an object of task names to finite numbers
+    >= 0 (a JSON object in a card), as a dict; ValueError naming ``what`` for anything
+    else."""
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise ValueError(f"{what} must be an object of task names to weights or null, got "
+                         f"{value!r}")
+    out = {}
+    for task, w in value.items():
+        if task not in tasks:
+            raise ValueError(f"{what}: unknown task {task!r}; known tasks: "
+                             f"{', '.join(tasks)}")
+        if not (isinstance(w, (int, float, np.floating)) and not isinstance(w, bool)
+                and np.isfinite(w) and w >= 0):
+            raise ValueError(f"{what}: the weight of {task!r} must be a finite number >= 0, "
+                             f"got {w!r}")
+        out[task] = float(w)
+    return out
+
+
 def _clearance(what: str, value) -> float:
     """A planner setting in metres within [0, 0.02] (a JSON number in a card), as a
     float; ValueError naming ``what`` for anything else."""
@@ -147,6 +169,7 @@ class Planner:
                  face_origin: bool = False,
                  crop_judge=None,
                  crop_weight: float = 0.0,
+                 crop_task_weights: Optional[dict] = None,
                  crop_head: str = "task",
                  crop_pool: int = CROP_POOL,
                  reach_models: Optional[dict] = None,
@@ -243,9 +266,13 @@ class Planner:
                              f"answers' re-ranking, score + w*C) must be a finite number "
                              f">= 0, got {crop_weight!r}")
         self.crop_weight = float(crop_weight)
-        if self.crop_weight > 0 and crop_judge is None:
-            raise ValueError(f"crop_weight {crop_weight} needs crop_judge (a weights file "
-                             f"of model.crop_judge, or a CropJudge)")
+        self.crop_task_weights = _task_weights(
+            "crop_task_weights (per task, the crop judgement's weight in place of "
+            "crop_weight)", crop_task_weights, self.ontology.tasks)
+        if max([self.crop_weight, *self.crop_task_weights.values()]) > 0 and crop_judge is None:
+            raise ValueError(f"crop_weight {crop_weight} (or crop_task_weights) needs "
+                             f"crop_judge (a weights file of model.crop_judge, or a "
+                             f"CropJudge)")
         if isinstance(crop_judge, (str, Path)):
             from .crop_judge import load_crop_judge
 
@@ -516,7 +543,8 @@ class Planner:
         # 5. refinement (and the constraint flags of what it examined)
         do_refine = recipe.refine and item.refine and scene.task_map is not None
         # the crop judgement re-orders a pool of feasible answers: enough are checked
-        rerank = full and self.crop_weight > 0
+        crop_weight = self.crop_task_weights.get(item.task, self.crop_weight)
+        rerank = full and crop_weight > 0
         wanted = max(item.num_grasps, self.crop_pool) if rerank else item.num_grasps
         checked = refine_and_check(ranked, scene,
                                    params=scene.refine_params if do_refine else None,
@@ -525,7 +553,7 @@ class Planner:
         # 6. feasibility (and the crop judgement's re-ranking of the answers)
         selection = select_feasible(checked, wanted)
         if rerank:
-            selection = rerank_by_crop(selection, scene, self.crop_judge, self.crop_weight,
+            selection = rerank_by_crop(selection, scene, self.crop_judge, crop_weight,
                                        item.num_grasps, head=self.crop_head)
         # 7. response
         return to_output(selection, scene, item)

@@ -351,6 +351,23 @@ def test_the_planner_reranks_its_answers_by_the_crop_judgement(planned_data, cro
     assert key(out) == key(plain)
     sent = np.asarray(planner.plan(cloud, "grasp", num_grasps=3).poses)
     np.testing.assert_allclose(sent, out.poses[:3], atol=1e-9)
+    # crop_task_weights: a task's own weight in place of crop_weight (0: not re-ranked)
+    per_task = Planner.from_weights(tmp_path / "w.safetensors",
+                                    crop_task_weights={"grasp": 0.0, "pour": 50.0})
+    assert per_task.crop_task_weights == {"grasp": 0.0, "pour": 50.0}
+    unranked = Planner.from_weights(weights, crop_weight=0.0).plan(cloud, "grasp",
+                                                                   num_grasps=10)
+    np.testing.assert_array_equal(per_task.plan(cloud, "grasp", num_grasps=10).poses,
+                                  unranked.poses)
+    np.testing.assert_array_equal(per_task.plan(cloud, "pour", num_grasps=10).poses,
+                                  planner.plan(cloud, "pour", num_grasps=10).poses)
+    for bad, why in (({"stir": 1.0}, "unknown task 'stir'"), ({"pour": -1.0}, "'pour'"),
+                     ({"pour": True}, "'pour'"), ([1.0], "an object")):
+        with pytest.raises(ValueError, match=f"crop_task_weights.*{why}"):
+            Planner.from_weights(weights, crop_judge=judge, crop_task_weights=bad)
+    with pytest.raises(ValueError, match="crop_judge"):
+        Planner.from_weights(weights, crop_weight=0.0, crop_judge=None,
+                             crop_task_weights={"pour": 1.0})
 
 
 # ------------------------------------------------------ the task-aware crop judgement
