@@ -112,6 +112,20 @@ def _task_weights(what: str, value, tasks) -> dict[str, float]:
     return out
 
 
+def _tasks(what: str, value, tasks) -> Optional[frozenset]:
+    """A planner setting that is null or a list of task names (a JSON array in a card),
+    as None or a frozenset; ValueError naming ``what`` for anything else."""
+    if value is None:
+        return None
+    if not isinstance(value, (list, tuple)) or not all(isinstance(t, str) for t in value):
+        raise ValueError(f"{what} must be a list of task names or null, got {value!r}")
+    unknown = [t for t in value if t not in tasks]
+    if unknown:
+        raise ValueError(f"{what}: unknown task {unknown[0]!r}; known tasks: "
+                         f"{', '.join(tasks)}")
+    return frozenset(value)
+
+
 def _clearance(what: str, value) -> float:
     """A planner setting in metres within [0, 0.02] (a JSON number in a card), as a
     float; ValueError naming ``what`` for anything else."""
@@ -165,6 +179,7 @@ class Planner:
                  pool_affordance: bool = False,
                  pool_broad: bool = False,
                  pool_broad_tilt: Optional[float] = None,
+                 pool_tasks: Optional[list] = None,
                  arm_clearance: Optional[float] = None,
                  face_origin: bool = False,
                  crop_judge=None,
@@ -254,6 +269,8 @@ class Planner:
             "pool_broad_tilt (with pool_broad, the largest tilt from vertical of the wall a "
             "broad-part grasp closes on, degrees; null: any)", pool_broad_tilt, 0, 90,
             low_open=True)
+        self.pool_tasks = _tasks("pool_tasks (the tasks whose candidates pool_affordance "
+                                 "pools; null: every task)", pool_tasks, self.ontology.tasks)
         self.arm_clearance = _optional_in(
             "arm_clearance (how far above the support the arm behind the hand stays, m; "
             "null: off)", arm_clearance, 0, 0.5)
@@ -525,7 +542,8 @@ class Planner:
         lazy = recipe.propose is None and self.judge_top_k is not None
         cands = (recipe.propose(scene, item) if recipe.propose is not None
                  else network_candidates(scene, net, judge=not lazy))
-        if full and self.pool_affordance:
+        if full and self.pool_affordance and (self.pool_tasks is None
+                                              or item.task in self.pool_tasks):
             from .baselines import pool_affordance_candidates
 
             cands = pool_affordance_candidates(cands, scene, broad=self.pool_broad,

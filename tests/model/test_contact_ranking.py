@@ -220,7 +220,7 @@ def test_the_contact_stream_term_is_measured_for_every_candidate_and_ranks(cloud
     torch.manual_seed(0)
 
 
-def test_pooling_the_affordance_candidates_adds_them_measured_like_the_fields(cloud):
+def test_pooling_the_affordance_candidates_adds_them_measured_like_the_fields(cloud, monkeypatch):
     """``pool_affordance``: the full model's candidates are the grasp field's followed by
     the affordance-only baseline's, each with ``A``, ``A_c`` and, as stability, the held
     judgement ``H`` (the baseline's unsure grasps on a broad part only with ``broad``);
@@ -273,6 +273,24 @@ def test_pooling_the_affordance_candidates_adds_them_measured_like_the_fields(cl
     steep = pool_affordance_candidates(field, lift, broad=True, broad_tilt=12.0)
     want = (body.tier == 0) | (wall_tilt(lift, body.poses) < 12.0)
     np.testing.assert_array_equal(steep.poses[len(field):], body.poses[want])
+    # pool_tasks: only those tasks' candidates are pooled
+    import model.baselines
+
+    only = Planner.from_weights(DEFAULT_WEIGHTS, pool_affordance=True, pool_tasks=["handover"])
+    assert only.pool_tasks == {"handover"}
+    asked = []
+
+    def counted(cands, scene, **kw):
+        asked.append(scene.task)
+        return pool_affordance_candidates(cands, scene, **kw)
+
+    monkeypatch.setattr(model.baselines, "pool_affordance_candidates", counted)
+    np.testing.assert_array_equal(only.plan_batch([item])[0].poses, a.poses)
+    only.plan_batch([replace(item, task="drink"), replace(item, task="lift")])
+    assert asked == ["handover"]
+    for bad, why in ((["stir"], "unknown task 'stir'"), ("pour", "a list"), ([1], "a list")):
+        with pytest.raises(ValueError, match=f"pool_tasks.*{why}"):
+            Planner(pl.net, pool_tasks=bad)
     with pytest.raises(ValueError, match="pool_affordance"):
         Planner(pl.net, pool_affordance="yes")
     with pytest.raises(ValueError, match="pool_broad"):
