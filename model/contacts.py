@@ -115,9 +115,8 @@ def contact_angles(hand, poses: np.ndarray, points: np.ndarray,
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if normals is not None and not isinstance(normals, CloudNormals):
         normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
-    if normals is not None:
-        if normals.shape != pts.shape:
-            raise ValueError(f"normals {normals.shape} do not match points {pts.shape}")
+    if normals is not None and normals.shape != pts.shape:
+        raise ValueError(f"normals {normals.shape} do not match points {pts.shape}")
     inside = np.atleast_2d(hand.points_between_fingers(poses, pts, width=hand.max_opening))
     used = np.flatnonzero(inside.any(axis=0))  # only these points can be contacts
     if len(used) == 0:

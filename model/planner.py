@@ -99,11 +99,9 @@ def _task_weights(what: str, value, tasks) -> dict[str, float]:
     if not isinstance(value, dict):
         raise ValueError(f"{what} must be an object of task names to weights or null, got "
                          f"{value!r}")
+    _known_tasks(what, value, tasks)
     out = {}
     for task, w in value.items():
-        if task not in tasks:
-            raise ValueError(f"{what}: unknown task {task!r}; known tasks: "
-                             f"{', '.join(tasks)}")
         if not (isinstance(w, (int, float, np.floating)) and not isinstance(w, bool)
                 and np.isfinite(w) and w >= 0):
             raise ValueError(f"{what}: the weight of {task!r} must be a finite number >= 0, "
@@ -119,11 +117,16 @@ def _tasks(what: str, value, tasks) -> Optional[frozenset]:
         return None
     if not isinstance(value, (list, tuple)) or not all(isinstance(t, str) for t in value):
         raise ValueError(f"{what} must be a list of task names or null, got {value!r}")
-    unknown = [t for t in value if t not in tasks]
+    _known_tasks(what, value, tasks)
+    return frozenset(value)
+
+
+def _known_tasks(what: str, names, tasks) -> None:
+    """ValueError naming ``what`` and the first of ``names`` that is not one of ``tasks``."""
+    unknown = [t for t in names if t not in tasks]
     if unknown:
         raise ValueError(f"{what}: unknown task {unknown[0]!r}; known tasks: "
                          f"{', '.join(tasks)}")
-    return frozenset(value)
 
 
 def _clearance(what: str, value) -> float:
