@@ -20,7 +20,7 @@ from typing import Optional
 
 import numpy as np
 
-from .geometry import MAX_OPENING, grasp_frame, normalize, random_rotations
+from .geometry import MAX_OPENING, cross3, grasp_frame, normalize, random_rotations
 from .gripper import PAD_HALF_DEPTH, PAD_HALF_LENGTH
 from .pipeline.types import Candidates, Recipe, Scene
 from .plan_types import PlanItem
@@ -347,11 +347,11 @@ def _across(region_pts: np.ndarray, p: np.ndarray,
                 axis = t
                 break
     if axis is None:  # too few points: any tangent
-        axis = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+        axis = cross3(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
     axis = normalize(axis)
     # the extent across: over the region's points on a strip through p along the axis
     d = region_pts - p
-    strip = (np.abs(d @ np.cross(n, axis)) <= PAD_HALF_LENGTH) & (np.abs(d @ n) <= 0.02)
+    strip = (np.abs(d @ cross3(n, axis)) <= PAD_HALF_LENGTH) & (np.abs(d @ n) <= 0.02)
     proj = d[strip] @ axis
     return axis, float(proj.max() - proj.min()) if len(proj) else 0.0
 
@@ -360,7 +360,7 @@ def _frames(n: np.ndarray, across: np.ndarray, up: np.ndarray,
             max_upward: float) -> tuple[list, list, list]:
     """The candidate grasps' approach and closing directions at a surface point (see
     step 4 above), and whether each closes through the part (along ``n``)."""
-    along = np.cross(n, across)
+    along = cross3(n, across)
     approach, closing, through = [-n, -n], [across, along], [False, False]
     down = -(up - (up @ n) * n)
     if np.linalg.norm(down) > 0.3:

@@ -26,6 +26,15 @@ def normalize(v: np.ndarray, axis: int = -1, eps: float = 1e-12) -> np.ndarray:
     return v / np.maximum(n, eps)
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of two 3-vectors ``(3,)``, the same arithmetic, without its axis
+    handling (which costs more than the product for one pair; the pooled proposals take
+    a few dozen per plan)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def canonical_quat(q: np.ndarray) -> np.ndarray:
     """Unit quaternions ``(..., 4)`` wxyz with ``qw >= 0``."""
     q = normalize(q)

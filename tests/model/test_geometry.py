@@ -54,3 +54,13 @@ def test_project_to_so3_recovers_rotation(rng):
     p = g.project_to_so3(noisy)
     np.testing.assert_allclose(np.linalg.det(p), 1, atol=1e-10)
     assert g.rotation_angle_between(p, r, symmetric=False).max() < 0.05
+
+
+def test_cross3_is_numpy_s_cross_exactly():
+    from model.geometry import cross3
+
+    rng = np.random.default_rng(3)
+    for _ in range(2000):
+        a, b = rng.normal(size=3), rng.normal(size=3) * 1e-3
+        np.testing.assert_array_equal(cross3(a, b), np.cross(a, b))
+    np.testing.assert_array_equal(cross3([1.0, 0.0, 0.0], [0.0, 1.0, 0.0]), [0.0, 0.0, 1.0])
