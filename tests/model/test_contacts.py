@@ -127,3 +127,21 @@ def test_cloud_normals_are_the_whole_cloud_s_whatever_is_asked_first():
                                   contact_angles(PandaHand(), poses, pts, whole))
     with pytest.raises(ValueError, match="do not match"):
         contact_angles(PandaHand(), poses, pts[:-1], fresh)
+
+
+def test_a_scene_s_normals_are_its_own_or_estimated_once():
+    """``Scene.normals_at``: the scene's ``normals`` rows when it has them; otherwise the
+    cloud's estimated normals, kept for the next stage that asks."""
+    from model.pipeline.types import Scene
+
+    pts = cylinder(arc_deg=180.0)
+    idx = np.array([5, 9, 5, 400])
+    given = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    kw = dict(centroid=pts.mean(0), task="grasp", task_map=None, region_probs=None,
+              refine_params=None, constraints=None)
+    np.testing.assert_array_equal(Scene(points=pts, normals=given, **kw).normals_at(idx),
+                                  given[idx])
+    lazy = Scene(points=pts, **kw)
+    np.testing.assert_array_equal(lazy.normals_at(idx), estimate_normals(pts)[idx])
+    assert lazy._cloud_normals._known.sum() == 3  # 5, 9 and 400, once each
+    np.testing.assert_array_equal(lazy.normals_at([400]), estimate_normals(pts)[[400]])
