@@ -123,13 +123,25 @@ def affordance_candidates(scene: Scene, item: PlanItem) -> Candidates:
     if placed is None:
         return replace(Candidates.empty(), reason=NO_AFFORDANCE_REASON)
     poses, w, broad, through = placed
-    # On a broad part (a body) a grasp is unsure when it closes through the part (its
-    # far side is not observed and may lie beyond the fingers), or when its pads meet the
-    # observed surface at a slant (partway round the body, not at its silhouette): such
-    # grasps come after the rest.
-    slanted = scene.contact_angles(poses) > AFFORDANCE_MAX_CONTACT_DEG
-    tier = (broad & (through | slanted)).astype(int)
+    tier = _unsure(scene, poses, broad, through).astype(int)  # unsure ones come after
     return Candidates(poses, w, np.zeros(len(poses)), scene.affordance(poses, w), tier=tier)
+
+
+def _unsure(scene: Scene, poses: np.ndarray, broad: np.ndarray, through: np.ndarray,
+            among: Optional[np.ndarray] = None) -> np.ndarray:
+    """``(K,)`` whether each placed grasp is one the baseline is unsure of (its second
+    tier): on a broad part (a body), one that closes through the part (its far side is
+    not observed and may lie beyond the fingers) or whose pads meet the observed surface
+    at a slant (partway round the body, not at its silhouette; contact angle over
+    :data:`AFFORDANCE_MAX_CONTACT_DEG`). The angle is measured only where it decides: the
+    broad-part grasps that do not close through (and, with ``among (K,)``, only those
+    of them it marks)."""
+    unsure = broad & through
+    ask = broad & ~through if among is None else broad & ~through & among
+    ask = np.flatnonzero(ask)
+    if len(ask):
+        unsure[ask] = scene.contact_angles(poses[ask]) > AFFORDANCE_MAX_CONTACT_DEG
+    return unsure
 
 
 def _placed_grasps(scene: Scene) -> Optional[tuple[np.ndarray, ...]]:
@@ -283,10 +295,7 @@ def pool_affordance_candidates(cands: Candidates, scene: Scene, broad: bool = Fa
     poses, w, on_broad, through = placed
     keep = from_origin_side(poses, scene)
     if not broad or broad_tilt is not None:  # the first tier (affordance_candidates)
-        second = on_broad & through
-        ask = np.flatnonzero(keep & on_broad & ~through)  # the contact angle decides
-        if len(ask):
-            second[ask] = scene.contact_angles(poses[ask]) > AFFORDANCE_MAX_CONTACT_DEG
+        second = _unsure(scene, poses, on_broad, through, among=keep)
         if not broad:
             keep &= ~second
         else:  # the second tier only on a wall within broad_tilt of vertical
