@@ -75,6 +75,11 @@ def _flag(what: str, value) -> bool:
     return bool(value)
 
 
+def _is_number(value) -> bool:
+    """Whether a planner setting is a real number (a JSON number in a card), not a bool."""
+    return isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
+
+
 def _optional_in(what: str, value, low: float, high: float,
                  low_open: bool = False) -> Optional[float]:
     """A planner setting that is null or a number in ``[low, high]`` (``(low, high]``
@@ -82,8 +87,7 @@ def _optional_in(what: str, value, low: float, high: float,
     ``what`` for anything else."""
     if value is None:
         return None
-    ok = (isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
-          and (low < value if low_open else low <= value) and value <= high)
+    ok = _is_number(value) and (low < value if low_open else low <= value) and value <= high
     if not ok:
         raise ValueError(f"{what} must lie in {'(' if low_open else '['}{low:g}, {high:g}] "
                          f"or be null, got {value!r}")
@@ -102,8 +106,7 @@ def _task_weights(what: str, value, tasks) -> dict[str, float]:
     _known_tasks(what, value, tasks)
     out = {}
     for task, w in value.items():
-        if not (isinstance(w, (int, float, np.floating)) and not isinstance(w, bool)
-                and np.isfinite(w) and w >= 0):
+        if not (_is_number(w) and np.isfinite(w) and w >= 0):
             raise ValueError(f"{what}: the weight of {task!r} must be a finite number >= 0, "
                              f"got {w!r}")
         out[task] = float(w)
@@ -132,8 +135,7 @@ def _known_tasks(what: str, names, tasks) -> None:
 def _clearance(what: str, value) -> float:
     """A planner setting in metres within [0, 0.02] (a JSON number in a card), as a
     float; ValueError naming ``what`` for anything else."""
-    if not (isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
-            and np.isfinite(value) and 0 <= value <= 0.02):
+    if not (_is_number(value) and np.isfinite(value) and 0 <= value <= 0.02):
         raise ValueError(f"{what} must lie in [0, 0.02], got {value!r}")
     return float(value)
 
@@ -279,9 +281,7 @@ class Planner:
             "null: off)", arm_clearance, 0, 0.5)
         self.face_origin = _flag("face_origin (the network sees each cloud along +x from its "
                                  "frame's origin)", face_origin)
-        if not (isinstance(crop_weight, (int, float, np.floating))
-                and not isinstance(crop_weight, bool)
-                and np.isfinite(crop_weight) and crop_weight >= 0):
+        if not (_is_number(crop_weight) and np.isfinite(crop_weight) and crop_weight >= 0):
             raise ValueError(f"crop_weight (the weight of the crop judgement C in the "
                              f"answers' re-ranking, score + w*C) must be a finite number "
                              f">= 0, got {crop_weight!r}")
