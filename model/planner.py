@@ -190,6 +190,7 @@ class Planner:
                  crop_judge=None,
                  crop_weight: float = 0.0,
                  crop_task_weights: Optional[dict] = None,
+                 task_scale: Optional[dict] = None,
                  crop_head: str = "task",
                  crop_pool: int = CROP_POOL,
                  reach_models: Optional[dict] = None,
@@ -289,6 +290,9 @@ class Planner:
         self.crop_task_weights = _task_weights(
             "crop_task_weights (per task, the crop judgement's weight in place of "
             "crop_weight)", crop_task_weights, self.ontology.tasks)
+        self.task_scale = _task_weights(
+            "task_scale (per task, a factor on the task terms' weights lam, contact_weight "
+            "and contact_head_weight)", task_scale, self.ontology.tasks)
         if max([self.crop_weight, *self.crop_task_weights.values()]) > 0 and crop_judge is None:
             raise ValueError(f"crop_weight {crop_weight} (or crop_task_weights) needs "
                              f"crop_judge (a weights file of model.crop_judge, or a "
@@ -554,8 +558,11 @@ class Planner:
         # a grasp wider than the gripper opens is never returned
         cands = within_opening(cands, hand.max_opening)
         # 4. ranking
-        score = recipe.score or full_scorer(self.lam, self.antipodal_weight, self.contact_weight,
-                                            self.contact_head_weight, self.joint_ranking)
+        # task_scale weighs the task terms against the stability for one task
+        k = self.task_scale.get(item.task, 1.0)
+        score = recipe.score or full_scorer(k * self.lam, self.antipodal_weight,
+                                            k * self.contact_weight,
+                                            k * self.contact_head_weight, self.joint_ranking)
         if lazy:
             cands = judge_best(cands, scene, score, self.judge_top_k)
         ranked = rank(cands, score)

@@ -305,24 +305,23 @@ def plan_folder(folder: Path, weights: Path, config, threads: int = 1,
     replays each unless they have them; a summary row."""
     import torch
 
-    from ..weights import sha256_of
     from .planned import (has_robust, load_planned, plan_object, planned_is_fresh,
-                          robust_replays, save_planned)
+                          planner_identity, robust_replays, save_planned)
 
     torch.set_num_threads(threads)
     folder = Path(folder)
-    sha = sha256_of(weights)
-    fresh = planned_is_fresh(folder, sha, config)
+    identity = planner_identity(weights)
+    fresh = planned_is_fresh(folder, identity, config)
     rows = load_planned(folder) if fresh and robust else None  # read once, when needed
     if fresh and (robust == 0 or has_robust(rows, robust)):
         return {"object": folder.name, "skipped": True}
     t0 = time.perf_counter()
     if rows is None:
-        rows = plan_object(folder, _planner(weights, sha), config=config)
+        rows = plan_object(folder, _planner(weights, identity), config=config)
     if robust:
         rows.update(robust_replays(folder, rows, robust))
     seconds = time.perf_counter() - t0
-    save_planned(folder, rows, sha, config, seconds)
+    save_planned(folder, rows, identity, config, seconds)
     out = {"object": folder.name, "rows": int(len(rows["label"])),
            "stable": int(rows["label"].sum()), "planned_s": round(seconds, 3)}
     if robust:
@@ -333,15 +332,15 @@ def plan_folder(folder: Path, weights: Path, config, threads: int = 1,
 _PLANNERS: dict = {}
 
 
-def _planner(weights, sha):
+def _planner(weights, identity):
     """The planner of a weights file, kept per process (one pool worker plans many
-    objects)."""
+    objects) under its :func:`~model.data.planned.planner_identity`."""
     from ..planner import Planner
 
-    if sha not in _PLANNERS:
+    if identity not in _PLANNERS:
         _PLANNERS.clear()
-        _PLANNERS[sha] = Planner.from_weights(weights)
-    return _PLANNERS[sha]
+        _PLANNERS[identity] = Planner.from_weights(weights)
+    return _PLANNERS[identity]
 
 
 def cmd_planned(args) -> int:

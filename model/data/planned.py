@@ -31,10 +31,10 @@ from scipy.spatial.transform import Rotation
 from .regions import NO_REGION
 
 __all__ = ["PLANNED_FILE", "PlannedConfig", "has_robust", "load_planned", "plan_object",
-           "planned_is_fresh", "robust_replays"]
+           "planned_is_fresh", "planner_identity", "robust_replays"]
 
 PLANNED_FILE = "planned.npz"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the stamp identifies the planner (weights, card, named files)
 
 #: Where the harness stands objects (``sim_harness.scene.SceneConfig``: the robot's base
 #: at the origin, the table top at z = 0.4 m) and how its camera looks at them (the
@@ -192,6 +192,28 @@ def _empty() -> dict[str, np.ndarray]:
             "turn_deg": np.zeros(0)}
 
 
+def planner_identity(weights: str | Path) -> str:
+    """What makes a weights file's planner plan as it does, as one sha256: the weights,
+    their card's ``planner`` section and every file it names beside them (the crop
+    judgement, the reach models). A change of the card or of a named file makes an
+    object's rows stale."""
+    import hashlib
+
+    from ..weights import read_card, sha256_of
+
+    weights = Path(weights)
+    section = read_card(weights).get("planner") or {}
+    named = [section.get("crop_judge")] + list((section.get("reach_models") or {}).values())
+    files = {}
+    for f in named:
+        if isinstance(f, str):
+            path = Path(f) if Path(f).is_absolute() else weights.parent / f
+            files[f] = sha256_of(path) if path.is_file() else None
+    text = json.dumps({"weights": sha256_of(weights), "planner": section, "files": files},
+                      sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def _stamp(sha256: str, config: PlannedConfig) -> str:
     return json.dumps({"format_version": FORMAT_VERSION, "sha256": sha256,
                        "config": asdict(config)}, sort_keys=True)
@@ -215,7 +237,8 @@ def save_planned(folder: str | Path, rows: dict[str, np.ndarray], sha256: str,
 
 
 def planned_is_fresh(folder: str | Path, sha256: str, config: PlannedConfig) -> bool:
-    """``planned.npz`` exists and was made by these weights with these settings."""
+    """``planned.npz`` exists and was made by the planner ``sha256`` identifies
+    (:func:`planner_identity`) with these settings."""
     path = Path(folder) / PLANNED_FILE
     if not path.is_file():
         return False

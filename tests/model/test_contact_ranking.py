@@ -404,3 +404,25 @@ def test_wall_tilt_s_quantile_and_median_are_numpy_s(n):
         for q in (0.2, 0.5, 0.8):
             assert _quantile(xs, q) == np.quantile(x, q)
         assert _median(x) == np.median(x)
+
+
+def test_task_scale_weighs_one_task_s_terms_against_the_stability(cloud):
+    """``task_scale``: a task's factor on ``λ``, ``μ`` and ``ν``; that task plans as a
+    planner with the three weights scaled, every other task as without the key."""
+    from service.settings import DEFAULT_WEIGHTS
+
+    plain = Planner.from_weights(DEFAULT_WEIGHTS)
+    scaled = Planner.from_weights(DEFAULT_WEIGHTS, task_scale={"pour": 0.25})
+    assert scaled.task_scale == {"pour": 0.25}
+    by_hand = Planner.from_weights(DEFAULT_WEIGHTS, lam=0.25 * plain.lam,
+                                   contact_weight=0.25 * plain.contact_weight,
+                                   contact_head_weight=0.25 * plain.contact_head_weight)
+    pour = scaled.plan(cloud, "pour", num_grasps=10)
+    np.testing.assert_array_equal(pour.poses, by_hand.plan(cloud, "pour", num_grasps=10).poses)
+    assert not np.array_equal(pour.scores, plain.plan(cloud, "pour", num_grasps=10).scores)
+    np.testing.assert_array_equal(scaled.plan(cloud, "drink", num_grasps=10).poses,
+                                  plain.plan(cloud, "drink", num_grasps=10).poses)
+    for bad, why in (({"stir": 1.0}, "unknown task 'stir'"), ({"pour": -0.5}, "'pour'"),
+                     ({"pour": True}, "'pour'"), ([0.5], "an object")):
+        with pytest.raises(ValueError, match=f"task_scale.*{why}"):
+            Planner(plain.net, task_scale=bad)

@@ -98,7 +98,7 @@ def test_rows_lie_on_the_object_in_its_frame_and_are_judged_by_the_label_physics
     assert total > 0
 
 
-def test_rows_are_deterministic_and_a_rerun_skips_fresh_objects(planned_data):
+def test_rows_are_deterministic_and_a_rerun_skips_fresh_objects(planned_data, tmp_path):
     from model.planner import Planner
 
     root, weights = planned_data
@@ -112,12 +112,29 @@ def test_rows_are_deterministic_and_a_rerun_skips_fresh_objects(planned_data):
     from model.data.cli import plan_folder
 
     assert plan_folder(folder, weights, cfg) == {"object": folder.name, "skipped": True}
-    from model.weights import sha256_of
+    from model.data.planned import planner_identity
+    from model.weights import read_card, write_card
 
-    sha = sha256_of(weights)
+    sha = planner_identity(weights)
     assert planned_is_fresh(folder, sha, cfg)
     assert not planned_is_fresh(folder, sha, PlannedConfig(views=3, grasps=8))
     assert not planned_is_fresh(folder, "0" * 64, cfg)
+    # the card's planner section is part of the planner: a new setting makes rows stale
+    # and so is every file it names beside the weights (the crop judgement)
+    copy = tmp_path / "w.safetensors"
+    shutil.copy(weights, copy)
+    card = read_card(weights)
+    named = [card["planner"]["crop_judge"]]
+    for f in named:
+        shutil.copy(weights.parent / f, tmp_path / f)
+    write_card(copy, card)
+    assert planner_identity(copy) == sha
+    write_card(copy, {**card, "planner": {**card["planner"], "lam": 0.5}})
+    assert planner_identity(copy) != sha
+    assert not planned_is_fresh(folder, planner_identity(copy), cfg)
+    write_card(copy, card)
+    (tmp_path / named[0]).write_bytes(b"another judgement")
+    assert planner_identity(copy) != sha
 
 
 def test_save_is_atomic_and_load_reads_what_was_saved(tmp_path):
