@@ -186,7 +186,6 @@ class Planner:
                  pool_broad_tilt: Optional[float] = None,
                  pool_tasks: Optional[list] = None,
                  arm_clearance: Optional[float] = None,
-                 inside_margin: float = 0.0,
                  face_origin: bool = False,
                  crop_judge=None,
                  crop_weight: float = 0.0,
@@ -281,9 +280,6 @@ class Planner:
         self.arm_clearance = _optional_in(
             "arm_clearance (how far above the support the arm behind the hand stays, m; "
             "null: off)", arm_clearance, 0, 0.5)
-        self.inside_margin = _clearance(
-            "inside_margin (how far inside the cloud's convex hull a grasp centre must "
-            "lie, m)", inside_margin)
         self.face_origin = _flag("face_origin (the network sees each cloud along +x from its "
                                  "frame's origin)", face_origin)
         if not (_is_number(crop_weight) and np.isfinite(crop_weight) and crop_weight >= 0):
@@ -546,8 +542,7 @@ class Planner:
                            finger_clearance=self.finger_clearance,
                            centre_refused=self.centre_refused,
                            contact_span=self.contact_span,
-                           arm_clearance=self.arm_clearance,
-                           inside_margin=self.inside_margin)
+                           arm_clearance=self.arm_clearance)
         # 3. candidates
         # With judge_top_k the contact stream judges only the best candidates by the
         # other terms (judge_best), not all of them.

@@ -25,9 +25,8 @@ PLANNER_SETTINGS = ("lam", "antipodal_weight", "contact_weight", "contact_head_w
                     "held_weight", "joint_ranking", "judge_top_k", "collision_margin",
                     "finger_clearance", "mirror_hidden", "centre_refused", "contact_span",
                     "pool_affordance", "pool_broad", "pool_broad_tilt", "pool_tasks",
-                    "arm_clearance", "inside_margin", "face_origin", "num_queries",
-                    "crop_judge", "crop_weight", "crop_task_weights", "task_scale", "crop_head",
-                    "crop_pool", "reach_models")
+                    "arm_clearance", "face_origin", "num_queries", "crop_judge", "crop_weight",
+                    "crop_task_weights", "task_scale", "crop_head", "crop_pool", "reach_models")
 
 
 def planner_settings(card: dict) -> dict[str, Any]:

@@ -32,8 +32,7 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
                held_weight: float = 0.0, frame: Optional[SceneFrame] = None,
                margin: float = COLLISION_MARGIN, mirror_hidden: bool = False,
                finger_clearance: float = 0.0, centre_refused: float = 0.0,
-               contact_span: str = "pads", arm_clearance: Optional[float] = None,
-               inside_margin: float = 0.0) -> Scene:
+               contact_span: str = "pads", arm_clearance: Optional[float] = None) -> Scene:
     """The scene of one cloud; ``with_normals`` estimates its surface normals (for a
     ranking that weighs the contact angle), ``rank_contacts`` gives every candidate its
     contact affordance and ``rank_contact_stream`` its ``P_c`` (the contact stream's
@@ -52,8 +51,7 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
     the refinement move a refused grasp that far along its closing axis to centre the
     object's vertical axis between the fingers (:func:`model.refine.centre_on_axis`);
     ``contact_span`` is where the contact affordance seeks each finger's first touch
-    (:data:`model.contacts.CONTACT_SPANS`); ``inside_margin`` (m) how far inside the
-    cloud's hull a grasp centre must lie (:class:`model.refine.Constraints`)."""
+    (:data:`model.contacts.CONTACT_SPANS`)."""
     from ..contacts import estimate_normals
     from ..refine import Constraints, mirrored_back, upright_axis
 
@@ -73,11 +71,11 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
             floor=None if frame.floor is None else frame.floor - c[2],
             approach=frame.approach, margin=margin, hidden=hidden,
             finger_clearance=finger_clearance, reach=_centred_reach(frame.reach, c),
-            arm_clearance=arm_clearance, inside_margin=inside_margin)
+            arm_clearance=arm_clearance)
     else:
         constraints = Constraints(pts, hand, up=up, margin=margin, hidden=hidden,
                                   finger_clearance=finger_clearance,
-                                  arm_clearance=arm_clearance, inside_margin=inside_margin)
+                                  arm_clearance=arm_clearance)
     p_c = judge = None  # unmeasured without the stream's output (e.g. a caller's own)
     targets = ()
     if rank_contact_stream and net.contact_logits is not None:

@@ -445,38 +445,3 @@ def test_dbscan_labels_number_the_clusters_as_scikit_learn_does(seed):
         want = DBSCAN(eps=eps, min_samples=min_samples).fit_predict(pts)
         np.testing.assert_array_equal(dbscan_labels(pts, eps, min_samples), want)
     assert dbscan_labels(np.zeros((0, 3)), 0.02, 8).shape == (0,)
-
-
-def test_inside_margin_keeps_grasp_centres_that_far_inside_the_hull(hand):
-    """``inside_margin``: a centre counts as inside only that far within the cloud's
-    convex hull (the distance to its nearest facet)."""
-    pts = cylinder_cloud(r=0.03, h=0.12)  # axis along z through the origin
-    poses = np.repeat(np.eye(4)[None], 4, axis=0)
-    poses[:, :3, 3] = [[0.0, 0.0, 0.06], [0.0, 0.0, 0.119], [0.0, 0.0, 0.1185],
-                       [0.0, 0.0, 0.1175]]  # the middle, then 1, 1.5 and 2.5 mm below the top
-    top = pts[:, 2].max()
-    depth = top - poses[:, 2, 3]
-    plain, strict = Constraints(pts, hand), Constraints(pts, hand, inside_margin=0.002)
-    assert plain.inside(poses).all()
-    np.testing.assert_array_equal(strict.inside(poses), depth >= 0.002)
-    # the planner's answers, from the card key: that far inside the sent cloud's hull too
-    from pathlib import Path
-
-    import trimesh
-    from scipy.spatial import ConvexHull
-
-    from model.planner import Planner
-    from service.settings import DEFAULT_WEIGHTS
-
-    root = Path(__file__).resolve().parents[2]
-    mug = np.asarray(trimesh.load(root / "examples" / "mug.ply").vertices, np.float32)
-    planner = Planner.from_weights(DEFAULT_WEIGHTS, inside_margin=0.004)
-    assert planner.inside_margin == 0.004
-    out = planner.plan(mug, "drink")
-    assert len(out.poses) > 0
-    eq = ConvexHull(mug).equations
-    signed = np.asarray(out.poses)[:, :3] @ eq[:, :3].T + eq[:, 3]
-    assert (signed.max(1) <= -0.004 + 1e-6).all()
-    for bad in (-0.001, 0.05, True):
-        with pytest.raises(ValueError, match="inside_margin"):
-            Planner(planner.net, inside_margin=bad)
