@@ -9,10 +9,11 @@ the second poorly. :func:`plan_object` runs a planner on some of an object's vie
 the benchmark would see them (the cloud placed on the harness's table in front of the
 robot, a task per view), keeps its ``grasps`` best answers and verifies each in the label
 physics (``physics.verify_grasps``, the shared success rule). The rows are written to
-``planned.npz`` in the object folder (object frame), with the weights' sha256 and the
-settings that made them, so a rerun with the same weights and settings skips the
-object. ``GraspViewDataset(held_planned=P)`` mixes up to ``P`` of a view's rows into its
-held items.
+``planned.npz`` in the object folder (object frame), stamped with the planner that made
+them (:func:`planner_identity`: its weights, card and the files the card names) and the
+settings, so a rerun with the same planner and settings skips the object.
+``GraspViewDataset(held_planned=P)`` mixes up to ``P`` of a view's rows into its held
+items.
 
 Deterministic for an object folder, weights and settings (the placements derive from
 the object's seed; the planner and the physics are deterministic).
@@ -214,12 +215,12 @@ def planner_identity(weights: str | Path) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def _stamp(sha256: str, config: PlannedConfig) -> str:
-    return json.dumps({"format_version": FORMAT_VERSION, "sha256": sha256,
+def _stamp(identity: str, config: PlannedConfig) -> str:
+    return json.dumps({"format_version": FORMAT_VERSION, "sha256": identity,
                        "config": asdict(config)}, sort_keys=True)
 
 
-def save_planned(folder: str | Path, rows: dict[str, np.ndarray], sha256: str,
+def save_planned(folder: str | Path, rows: dict[str, np.ndarray], identity: str,
                  config: PlannedConfig, seconds: float = 0.0) -> Path:
     """Write ``planned.npz`` atomically (a temporary file renamed into place)."""
     folder = Path(folder)
@@ -227,7 +228,7 @@ def save_planned(folder: str | Path, rows: dict[str, np.ndarray], sha256: str,
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=".planned-", suffix=".npz")
     os.close(fd)
     try:
-        np.savez_compressed(tmp, stamp=np.array(_stamp(sha256, config)),
+        np.savez_compressed(tmp, stamp=np.array(_stamp(identity, config)),
                             seconds=np.array(seconds), **rows)
         os.replace(tmp, out)
     finally:
@@ -236,15 +237,15 @@ def save_planned(folder: str | Path, rows: dict[str, np.ndarray], sha256: str,
     return out
 
 
-def planned_is_fresh(folder: str | Path, sha256: str, config: PlannedConfig) -> bool:
-    """``planned.npz`` exists and was made by the planner ``sha256`` identifies
+def planned_is_fresh(folder: str | Path, identity: str, config: PlannedConfig) -> bool:
+    """``planned.npz`` exists and was made by the planner of this ``identity``
     (:func:`planner_identity`) with these settings."""
     path = Path(folder) / PLANNED_FILE
     if not path.is_file():
         return False
     try:
         with np.load(path) as z:
-            return str(z["stamp"]) == _stamp(sha256, config)
+            return str(z["stamp"]) == _stamp(identity, config)
     except (OSError, ValueError, KeyError):
         return False
 
