@@ -23,7 +23,8 @@ from torch import nn
 
 from .crop_judge import CROP_POINTS, CropJudge, crop_inputs, save_crop_judge
 
-__all__ = ["main", "train_crop_judge", "training_set", "view_task_maps"]
+__all__ = ["harness_set", "main", "merge_sets", "train_crop_judge", "training_set",
+           "view_task_maps"]
 
 
 def view_task_maps(planner, points: np.ndarray, tasks: Sequence[str]
@@ -201,23 +202,136 @@ def training_set(folders: Sequence[str | Path], *, num_points: int = 1024,
     return data
 
 
+def harness_set(answer_files: Sequence[str | Path], *, num_points: int = 1024,
+                points: int = CROP_POINTS, progress: bool = True) -> dict[str, np.ndarray]:
+    """Crops of every executed answer in ``answer_files`` (``igsf-harness answers``; a
+    run folder stands for its ``answers.jsonl``), labelled with the harness's own
+    outcome: ``label`` 1 when the arm's grasp held the object and lifted it level. Each
+    trial's saved cloud (``clouds/`` of the run, beside the answers file) is downsampled
+    to ``num_points`` as the planner downsamples a cloud; the grasps are the trial's
+    returned poses and widths, in the same world frame. Keys as :func:`training_set`'s
+    (``planned`` and ``harness`` true), with ``object`` an index into the sorted object
+    names of all the files, and ``group`` numbering the trials (a within-trial ranking
+    is measured over a group)."""
+    from tqdm import tqdm
+
+    from .geometry import pose_to_matrix
+    from .pipeline.preprocess import downsample
+
+    lines = []
+    for f in answer_files:
+        f = Path(f)
+        if f.is_dir():
+            f = f / "answers.jsonl"
+        if not f.is_file():
+            raise FileNotFoundError(f"no answers file {f} (run igsf-harness answers first)")
+        run = f.parent
+        trials = {}
+        tpath = run / "trials.jsonl"
+        if not tpath.is_file():
+            raise FileNotFoundError(f"{f}: no trials.jsonl beside it (the answers of a run "
+                                    f"live in the run's folder)")
+        for line in tpath.read_text().splitlines():
+            if line.strip():
+                d = json.loads(line)
+                if d.get("status") == "ok":
+                    trials[d["key"]] = d
+        for line in f.read_text().splitlines():
+            try:
+                r = json.loads(line)
+            except json.JSONDecodeError:  # a line cut short by a stopped run
+                continue
+            d = trials.get(r["key"])
+            if d is None or not d.get("cloud_file"):
+                continue
+            lines.append((run, r, d))
+    names = sorted({r["object"] for _, r, _ in lines})
+    out: dict[str, list] = {k: [] for k in ("crops", "glob", "label", "group", "object")}
+    for gi, (run, r, d) in enumerate(tqdm(lines, desc="harness rows", unit="trial",
+                                          disable=not progress)):
+        idx = [i for i, a in enumerate(r["answers"])
+               if a.get("reachable") and i < len(d["returned"])]
+        if not idx:
+            continue
+        pts = downsample(np.load(run / d["cloud_file"]).astype(np.float32), num_points)
+        poses = np.stack([pose_to_matrix(np.asarray(d["returned"][i]["pose"], np.float64))
+                          for i in idx])
+        widths = np.array([d["returned"][i].get("width", 0.08) for i in idx], np.float64)
+        c, g = crop_inputs(pts.astype(np.float64), poses, widths, num=points)
+        out["crops"].append(c)
+        out["glob"].append(g)
+        out["label"].append(np.array([bool(r["answers"][i].get("success")) for i in idx]))
+        out["group"].append(np.full(len(idx), gi))
+        out["object"].append(np.full(len(idx), names.index(r["object"])))
+    if not out["label"]:
+        raise ValueError("the answers files hold no executed answer with a saved cloud")
+    data = {k: np.concatenate(v) for k, v in out.items()}
+    n = len(data["label"])
+    data["target"] = data["label"].astype(np.float32)
+    data["replayed"] = np.zeros(n, bool)
+    data["planned"] = np.ones(n, bool)
+    data["harness"] = np.ones(n, bool)
+    return data
+
+
+def merge_sets(*sets: dict[str, np.ndarray], weights: Optional[Sequence[float]] = None
+               ) -> dict[str, np.ndarray]:
+    """One training set of several (:func:`training_set`, :func:`harness_set`; none
+    task-aware), each row weighted by its set's entry of ``weights`` (default 1) in the
+    loss; ``harness`` marks the harness rows, and ``object`` counts on from one set to
+    the next."""
+    if any("aligned" in s for s in sets):
+        raise ValueError("merge_sets joins sets for a judgement that is not task-aware")
+    weights = [1.0] * len(sets) if weights is None else [float(w) for w in weights]
+    if len(weights) != len(sets) or min(weights, default=1.0) <= 0:
+        raise ValueError("merge_sets wants one weight > 0 per set")
+    keys = ("crops", "glob", "label", "target", "replayed", "object", "planned")
+    if len({s["crops"].shape[1:] for s in sets}) > 1:
+        raise ValueError("the sets' crops differ in shape (points per crop)")
+    out = {k: np.concatenate([s[k] for s in sets]) for k in keys if k != "object"}
+    base, objects = 0, []
+    for s in sets:
+        objects.append(s["object"] + base)
+        base += int(s["object"].max()) + 1 if len(s["object"]) else 0
+    out["object"] = np.concatenate(objects)
+    out["harness"] = np.concatenate([s.get("harness", np.zeros(len(s["label"]), bool))
+                                     for s in sets])
+    out["weight"] = np.concatenate([np.full(len(s["label"]), w, np.float32)
+                                    for s, w in zip(sets, weights, strict=True)])
+    return out
+
+
 def train_crop_judge(data: dict[str, np.ndarray], *, epochs: int = 8, batch_size: int = 256,
                      lr: float = 1e-3, seed: int = 0, threads: int = 0, width: int = 256,
-                     progress: bool = True, log=None) -> CropJudge:
+                     progress: bool = True, log=None, init: Optional[CropJudge] = None
+                     ) -> CropJudge:
     """Binary cross-entropy of :class:`CropJudge` on ``data`` (:func:`training_set`),
     Adam, 1 mm of jitter on the crops' points, fitting ``target`` (soft where a row has
-    robust replays) where the set has it, else ``label``. A task-aware set (it has ``aligned``)
-    trains a task-aware judgement: each row, each epoch, is seen for one of its tasks
-    drawn at random (that task's ``A_T`` on the points; both heads' labels).
-    Deterministic for a seed (CPU)."""
+    robust replays) where the set has it, else ``label``, each row weighted by
+    ``weight`` where the set has it (:func:`merge_sets`). A task-aware set (it has
+    ``aligned``) trains a task-aware judgement: each row, each epoch, is seen for one of
+    its tasks drawn at random (that task's ``A_T`` on the points; both heads' labels).
+    ``init``: start from a copy of this judgement (fine-tuning; its width and kind must
+    match the set), not from random weights. Deterministic for a seed (CPU)."""
+    import copy
+
     from tqdm import tqdm
 
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(seed)
     aware = "aligned" in data
-    net = CropJudge(width=width, task_aware=aware, points=data["crops"].shape[1])
+    if init is not None:
+        if init.task_aware != aware:
+            raise ValueError(f"init is {'' if init.task_aware else 'not '}task-aware and "
+                             f"the set is {'' if aware else 'not '}task-aware")
+        net = copy.deepcopy(init).train()
+        net.points = int(data["crops"].shape[1])
+    else:
+        net = CropJudge(width=width, task_aware=aware, points=data["crops"].shape[1])
     opt = torch.optim.Adam(net.parameters(), lr)
+    w_all = (torch.from_numpy(np.asarray(data["weight"], np.float32))
+             if "weight" in data else None)
     x = torch.from_numpy(data["crops"])
     g = torch.from_numpy(data["glob"])
     y = torch.from_numpy(np.asarray(data.get("target", data["label"]), np.float32))
@@ -240,7 +354,13 @@ def train_crop_judge(data: dict[str, np.ndarray], *, epochs: int = 8, batch_size
                 yb = y[b]
             jitter = torch.zeros_like(xb)
             jitter[..., :3] = 0.001 * torch.randn(xb[..., :3].shape, generator=gen)
-            loss = nn.functional.binary_cross_entropy_with_logits(net(xb + jitter, g[b]), yb)
+            loss = nn.functional.binary_cross_entropy_with_logits(
+                net(xb + jitter, g[b]), yb, reduction="none")
+            if w_all is not None:
+                wb = w_all[b] if loss.dim() == 1 else w_all[b, None]
+                loss = (loss * wb).sum() / (wb.sum() * (loss.numel() // len(b)))
+            else:
+                loss = loss.mean()
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -254,8 +374,19 @@ def main(argv: Optional[list[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="python -m model.crop_training",
                                 description="train the crop judgement C(G)")
     sub = p.add_subparsers(dest="cmd", required=True)
-    t = sub.add_parser("train", help="train on the planner rows of labelled object folders")
-    t.add_argument("--data", nargs="+", required=True, help="object folders, or folders of them")
+    t = sub.add_parser("train", help="train on the planner rows of labelled object folders "
+                       "and on harness rows")
+    t.add_argument("--data", nargs="+", default=[],
+                   help="object folders, or folders of them (their planned.npz rows)")
+    t.add_argument("--harness", nargs="+", default=[], metavar="ANSWERS",
+                   help="answers files of igsf-harness answers (or run folders holding "
+                        "answers.jsonl): every executed answer, labelled by the harness")
+    t.add_argument("--harness-weight", type=float, default=1.0,
+                   help="the loss weight of a harness row against a planner row")
+    t.add_argument("--init", type=Path, default=None, metavar="WEIGHTS",
+                   help="fine-tune this crop judgement instead of starting from random "
+                        "weights")
+    t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--out", type=Path, required=True, help="weights file (.safetensors)")
     t.add_argument("--epochs", type=int, default=8)
     t.add_argument("--candidates", type=int, default=16,
@@ -278,28 +409,54 @@ def main(argv: Optional[list[str]] = None) -> int:
     if min(a.epochs, a.width, a.points) < 1:
         print("crop_training: --epochs, --width and --points must be >= 1", file=sys.stderr)
         return 2
+    if not (a.lr > 0 and a.harness_weight > 0):
+        print("crop_training: --lr and --harness-weight must be > 0", file=sys.stderr)
+        return 2
+    if not a.data and not a.harness:
+        print("crop_training: give --data (object folders) or --harness (answers files), "
+              "or both", file=sys.stderr)
+        return 2
+    if a.harness and a.task_aware is not None:
+        print("crop_training: harness rows train a judgement that is not task-aware; "
+              "leave out --task-aware", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
+    init = None
     try:
-        folders = object_folders(a.data)
-        planner = None
-        if a.task_aware is not None:
-            from .planner import Planner
-            from .weights import SHIPPED
+        if a.init is not None:
+            from .crop_judge import load_crop_judge
 
-            planner = Planner.from_weights(SHIPPED if a.task_aware == "shipped"
-                                           else a.task_aware)
-        data = training_set(folders, candidates=a.candidates, seed=a.seed, planner=planner,
-                            points=a.points, robust=not a.no_robust)
+            init = load_crop_judge(a.init)
+            a.width, a.points = init.width, init.points
+        sets = []
+        if a.data:
+            folders = object_folders(a.data)
+            planner = None
+            if a.task_aware is not None:
+                from .planner import Planner
+                from .weights import SHIPPED
+
+                planner = Planner.from_weights(SHIPPED if a.task_aware == "shipped"
+                                               else a.task_aware)
+            sets.append(training_set(folders, candidates=a.candidates, seed=a.seed,
+                                     planner=planner, points=a.points,
+                                     robust=not a.no_robust))
+        if a.harness:
+            sets.append(harness_set(a.harness, points=a.points))
+        data = (sets[0] if len(sets) == 1 and not a.harness else
+                merge_sets(*sets, weights=[1.0] * (len(sets) - 1) + [a.harness_weight]))
+        losses: list = []
+        net = train_crop_judge(data, epochs=a.epochs, seed=a.seed, threads=a.threads,
+                               width=a.width, lr=a.lr, log=losses.append, init=init)
     except (ValueError, FileNotFoundError) as e:
         print(f"crop_training: {e}", file=sys.stderr)
         return 2
-    losses = []
-    net = train_crop_judge(data, epochs=a.epochs, seed=a.seed, threads=a.threads,
-                           width=a.width, log=losses.append)
     secs = time.perf_counter() - t0
     card = save_crop_judge(net, a.out, {
         "train_command": "python -m model.crop_training " + " ".join(argv or sys.argv[1:]),
         "rows": int(len(data["label"])), "planner_rows": int(data["planned"].sum()),
+        "harness_rows": int(data.get("harness", np.zeros(0, bool)).sum()),
+        **({"init": str(a.init)} if a.init is not None else {}),
         "objects": int(len(np.unique(data["object"]))),
         "held_share": round(float(data["label"].mean()), 4),
         "replayed_rows": int(data["replayed"].sum()),

@@ -224,6 +224,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, default=1)
     s.add_argument("--no-progress", action="store_true")
 
+    a = sub.add_parser("answers", help="execute every answer of a run's trials on its own "
+                       "(the rows model.crop_training --harness learns from; resumable)")
+    a.add_argument("run", type=Path, help="a run folder (its trials.jsonl and config.json)")
+    a.add_argument("--out", type=Path, default=None,
+                   help="answers file (default RUN/answers.jsonl; resumes into it)")
+    a.add_argument("--trials", default="0",
+                   help="trial indices to replay, comma-separated, or 'all' (default 0)")
+    a.add_argument("--limit", type=int, default=None, help="at most this many new trials")
+    a.add_argument("--workers", type=int, default=1)
+    a.add_argument("--table", action="store_true",
+                   help="print the answers file's table (protocol against best of the "
+                   "answers) and stop")
+    a.add_argument("--no-progress", action="store_true")
+
     p = sub.add_parser("report", help="tables, tests and plots from result folders")
     p.add_argument(
         "folders",
@@ -400,9 +414,36 @@ def cmd_reach_samples(args) -> int:
     return 0
 
 
+def cmd_answers(args) -> int:
+    from .answers import ANSWERS_FILE, answer_table, load_answers, run_answers
+
+    out = args.out if args.out is not None else args.run / ANSWERS_FILE
+    if args.table:
+        if not out.is_file():
+            raise SystemExit(f"igsf-harness answers: no answers file {out}")
+        print(answer_table(load_answers(out)))
+        return 0
+    if args.workers < 1 or (args.limit is not None and args.limit < 0):
+        raise SystemExit("igsf-harness answers: --workers must be >= 1 and --limit >= 0")
+    trials = None
+    if args.trials != "all":
+        try:
+            trials = [int(t) for t in args.trials.split(",") if t.strip()]
+        except ValueError:
+            raise SystemExit(f"igsf-harness answers: --trials wants indices such as 0,1 or "
+                             f"'all', got {args.trials!r}") from None
+    try:
+        out = run_answers(args.run, out, trials=trials, workers=args.workers,
+                          limit=args.limit, progress=not args.no_progress)
+    except ValueError as e:
+        raise SystemExit(f"igsf-harness answers: {e}") from None
+    print(f"wrote {out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return {"run": cmd_run, "report": cmd_report,
+    return {"run": cmd_run, "report": cmd_report, "answers": cmd_answers,
             "reach-samples": cmd_reach_samples}[args.cmd](args)
 
 
