@@ -24,7 +24,7 @@ from torch import nn
 from .crop_judge import CROP_POINTS, CropJudge, crop_inputs, save_crop_judge
 
 __all__ = ["harness_set", "main", "merge_sets", "train_crop_judge", "training_set",
-           "view_task_maps"]
+           "view_task_maps", "widened"]
 
 
 def view_task_maps(planner, points: np.ndarray, tasks: Sequence[str]
@@ -203,7 +203,8 @@ def training_set(folders: Sequence[str | Path], *, num_points: int = 1024,
 
 
 def harness_set(answer_files: Sequence[str | Path], *, num_points: int = 1024,
-                points: int = CROP_POINTS, progress: bool = True) -> dict[str, np.ndarray]:
+                points: int = CROP_POINTS, progress: bool = True, planner=None
+                ) -> dict[str, np.ndarray]:
     """Crops of every executed answer in ``answer_files`` (``igsf-harness answers``; a
     run folder stands for its ``answers.jsonl``), labelled with the harness's own
     outcome: ``label`` 1 when the arm's grasp held the object and lifted it level. Each
@@ -211,8 +212,15 @@ def harness_set(answer_files: Sequence[str | Path], *, num_points: int = 1024,
     to ``num_points`` as the planner downsamples a cloud; the grasps are the trial's
     returned poses and widths, in the same world frame. Keys as :func:`training_set`'s
     (``planned`` and ``harness`` true), with ``object`` an index into the sorted object
-    names of all the files, and ``group`` numbering the trials (a within-trial ranking
-    is measured over a group)."""
+    names of all the files, ``group`` numbering the trials (a within-trial ranking is
+    measured over a group) and ``trial_task`` naming each row's trial task.
+
+    With a ``planner`` the set is task-aware, as :func:`training_set`'s: ``planner``
+    downsamples each cloud and predicts ``A_T`` for each of its ontology's tasks (crops
+    ``(M, K, 3 + T)``), and ``aligned (M, T)`` says whether the answer held level with
+    both fingers on the targets of that task (the ontology's on the trial's object
+    regions), from the regions the fingers touched, which do not depend on the task
+    asked."""
     from tqdm import tqdm
 
     from .geometry import pose_to_matrix
@@ -246,32 +254,69 @@ def harness_set(answer_files: Sequence[str | Path], *, num_points: int = 1024,
                 continue
             lines.append((run, r, d))
     names = sorted({r["object"] for _, r, _ in lines})
-    out: dict[str, list] = {k: [] for k in ("crops", "glob", "label", "group", "object")}
+    tasks = tuple(planner.ontology.tasks) if planner is not None else ()
+    keys = ("crops", "glob", "label", "group", "object", "trial_task") + (
+        ("aligned",) if tasks else ())
+    out: dict[str, list] = {k: [] for k in keys}
     for gi, (run, r, d) in enumerate(tqdm(lines, desc="harness rows", unit="trial",
                                           disable=not progress)):
         idx = [i for i, a in enumerate(r["answers"])
                if a.get("reachable") and i < len(d["returned"])]
         if not idx:
             continue
-        pts = downsample(np.load(run / d["cloud_file"]).astype(np.float32), num_points)
+        cloud = np.load(run / d["cloud_file"]).astype(np.float32)
+        values = None
+        if tasks:
+            pts, maps = view_task_maps(planner, cloud.astype(np.float64), tasks)
+            values = maps.T
+        else:
+            pts = downsample(cloud, num_points).astype(np.float64)
         poses = np.stack([pose_to_matrix(np.asarray(d["returned"][i]["pose"], np.float64))
                           for i in idx])
         widths = np.array([d["returned"][i].get("width", 0.08) for i in idx], np.float64)
-        c, g = crop_inputs(pts.astype(np.float64), poses, widths, num=points)
+        c, g = crop_inputs(pts, poses, widths, values=values, num=points)
+        label = np.array([bool(r["answers"][i].get("success")) for i in idx])
         out["crops"].append(c)
         out["glob"].append(g)
-        out["label"].append(np.array([bool(r["answers"][i].get("success")) for i in idx]))
+        out["label"].append(label)
         out["group"].append(np.full(len(idx), gi))
         out["object"].append(np.full(len(idx), names.index(r["object"])))
+        out["trial_task"].append(np.full(len(idx), r["task"]))
+        if tasks:
+            present = d.get("object_regions") or []
+            targets = [planner.ontology.select_targets(t, present) for t in tasks]
+            touched = [r["answers"][i].get("touched") or [] for i in idx]
+            out["aligned"].append(np.array(
+                [[ok and len(hit) == 2 and all(h in tg for h in hit) for tg in targets]
+                 for ok, hit in zip(label, touched, strict=True)], dtype=bool))
     if not out["label"]:
         raise ValueError("the answers files hold no executed answer with a saved cloud")
     data = {k: np.concatenate(v) for k, v in out.items()}
+    if tasks:
+        data["tasks"] = np.asarray(tasks)
+        data["target_aligned"] = data["aligned"].astype(np.float32)
     n = len(data["label"])
     data["target"] = data["label"].astype(np.float32)
     data["replayed"] = np.zeros(n, bool)
     data["planned"] = np.ones(n, bool)
     data["harness"] = np.ones(n, bool)
     return data
+
+
+def widened(judge: CropJudge) -> CropJudge:
+    """A task-aware judgement that answers as ``judge`` (one that is not) does, to start
+    fine-tuning from: its first layer gains a zero weight for ``A_T``, and both of its
+    heads (:data:`~model.crop_judge.HEADS`) start as ``judge``'s one output."""
+    if judge.task_aware:
+        return judge
+    net = CropJudge(width=judge.width, task_aware=True, points=judge.points)
+    state = {k: v.clone() for k, v in judge.state_dict().items()}
+    first, last = "point_mlp.0.weight", f"head.{len(judge.head) - 1}"
+    state[first] = torch.cat([state[first], torch.zeros_like(state[first][:, :1])], 1)
+    state[last + ".weight"] = state[last + ".weight"].repeat(2, 1)
+    state[last + ".bias"] = state[last + ".bias"].repeat(2)
+    net.load_state_dict(state)
+    return net.eval()
 
 
 def merge_sets(*sets: dict[str, np.ndarray], weights: Optional[Sequence[float]] = None
@@ -311,8 +356,9 @@ def train_crop_judge(data: dict[str, np.ndarray], *, epochs: int = 8, batch_size
     ``weight`` where the set has it (:func:`merge_sets`). A task-aware set (it has
     ``aligned``) trains a task-aware judgement: each row, each epoch, is seen for one of
     its tasks drawn at random (that task's ``A_T`` on the points; both heads' labels).
-    ``init``: start from a copy of this judgement (fine-tuning; its width and kind must
-    match the set), not from random weights. Deterministic for a seed (CPU)."""
+    ``init``: start from a copy of this judgement (fine-tuning; :func:`widened` to a
+    task-aware one for a task-aware set), not from random weights. Deterministic for a
+    seed (CPU)."""
     import copy
 
     from tqdm import tqdm
@@ -322,10 +368,9 @@ def train_crop_judge(data: dict[str, np.ndarray], *, epochs: int = 8, batch_size
     torch.manual_seed(seed)
     aware = "aligned" in data
     if init is not None:
-        if init.task_aware != aware:
-            raise ValueError(f"init is {'' if init.task_aware else 'not '}task-aware and "
-                             f"the set is {'' if aware else 'not '}task-aware")
-        net = copy.deepcopy(init).train()
+        if init.task_aware and not aware:
+            raise ValueError("init is task-aware and the set is not")
+        net = copy.deepcopy(widened(init) if aware else init).train()
         net.points = int(data["crops"].shape[1])
     else:
         net = CropJudge(width=width, task_aware=aware, points=data["crops"].shape[1])
@@ -416,10 +461,6 @@ def main(argv: Optional[list[str]] = None) -> int:
         print("crop_training: give --data (object folders) or --harness (answers files), "
               "or both", file=sys.stderr)
         return 2
-    if a.harness and a.task_aware is not None:
-        print("crop_training: harness rows train a judgement that is not task-aware; "
-              "leave out --task-aware", file=sys.stderr)
-        return 2
     t0 = time.perf_counter()
     init = None
     try:
@@ -428,22 +469,24 @@ def main(argv: Optional[list[str]] = None) -> int:
 
             init = load_crop_judge(a.init)
             a.width, a.points = init.width, init.points
+        planner = None
+        if a.task_aware is not None:
+            from .planner import Planner
+            from .weights import SHIPPED
+
+            planner = Planner.from_weights(SHIPPED if a.task_aware == "shipped"
+                                           else a.task_aware)
+        if a.data and a.harness and planner is not None:
+            raise ValueError("a task-aware judgement learns from --data or from --harness "
+                             "rows, not both at once")
         sets = []
         if a.data:
-            folders = object_folders(a.data)
-            planner = None
-            if a.task_aware is not None:
-                from .planner import Planner
-                from .weights import SHIPPED
-
-                planner = Planner.from_weights(SHIPPED if a.task_aware == "shipped"
-                                               else a.task_aware)
-            sets.append(training_set(folders, candidates=a.candidates, seed=a.seed,
-                                     planner=planner, points=a.points,
+            sets.append(training_set(object_folders(a.data), candidates=a.candidates,
+                                     seed=a.seed, planner=planner, points=a.points,
                                      robust=not a.no_robust))
         if a.harness:
-            sets.append(harness_set(a.harness, points=a.points))
-        data = (sets[0] if len(sets) == 1 and not a.harness else
+            sets.append(harness_set(a.harness, points=a.points, planner=planner))
+        data = (sets[0] if len(sets) == 1 else
                 merge_sets(*sets, weights=[1.0] * (len(sets) - 1) + [a.harness_weight]))
         losses: list = []
         net = train_crop_judge(data, epochs=a.epochs, seed=a.seed, threads=a.threads,

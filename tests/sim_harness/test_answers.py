@@ -185,5 +185,67 @@ def test_a_judgement_fine_tuned_on_harness_rows_learns_them(run_folder, answers,
     assert (p[data["label"]] > 0.8).all() and (p[~data["label"]] < 0.2).all()
     assert main(["train", "--out", str(out)]) == 2
     assert "--harness" in capsys.readouterr().err
-    assert main(["train", "--harness", str(run), "--task-aware", "--out", str(out)]) == 2
     assert main(["train", "--harness", str(run), "--lr", "0", "--out", str(out)]) == 2
+
+
+def test_widened_judgement_answers_as_the_plain_one_on_both_heads():
+    import torch
+
+    from model.crop_judge import CropJudge, crop_inputs
+    from model.crop_training import widened
+
+    torch.manual_seed(1)
+    plain = CropJudge(width=32).eval()
+    wide = widened(plain)
+    assert wide.task_aware and wide.width == 32 and widened(wide) is wide
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(300, 3)) * 0.03
+    poses = np.tile(np.eye(4), (4, 1, 1))
+    poses[:, :3, 3] = rng.normal(size=(4, 3)) * 0.01
+    crops, glob = crop_inputs(pts, poses, np.full(4, 0.05), values=rng.random((300, 1)))
+    with torch.no_grad():
+        a = plain(torch.from_numpy(crops[..., :3].copy()), torch.from_numpy(glob))
+        b = wide(torch.from_numpy(crops), torch.from_numpy(glob))
+    torch.testing.assert_close(b, torch.stack([a, a], -1))
+
+
+def test_task_aware_harness_rows_label_every_task_from_the_touched_regions(run_folder,
+                                                                            answers, tmp_path):
+    from model.crop_training import harness_set, main
+    from model.planner import Planner
+
+    run, rows = run_folder
+    planner = Planner.random_init("compact", seed=0)
+    data = harness_set([run], planner=planner, progress=False)
+    tasks = list(data["tasks"])
+    assert tasks == list(planner.ontology.tasks)
+    n = 2 * len(rows)
+    assert data["crops"].shape == (n, 256, 3 + len(tasks))
+    assert data["aligned"].shape == (n, len(tasks)) and data["trial_task"].tolist() == ["lift"] * n
+    # The cylinder's body: held level on it serves lift, handover and grasp (whose targets
+    # are the body here), never drink (the rim); the answer in the air serves none.
+    held = data["label"]
+    assert not data["aligned"][~held].any()
+    for t in ("lift", "grasp"):
+        assert data["aligned"][held, tasks.index(t)].all()
+    assert not data["aligned"][held, tasks.index("drink")].any()
+    assert ((0 <= data["crops"][..., 3:]) & (data["crops"][..., 3:] <= 1)).all()
+    # The CLI fine-tunes a plain judgement into a task-aware one on these rows (the
+    # shipped planner's A_T), and refuses to mix them with --data rows.
+    import torch
+
+    from model.crop_judge import CropJudge, load_crop_judge, save_crop_judge
+
+    base = tmp_path / "base.safetensors"
+    torch.manual_seed(0)
+    save_crop_judge(CropJudge(width=32), base, {"train_command": "test"})
+    out = tmp_path / "aware.safetensors"
+    assert main(["train", "--harness", str(run), "--task-aware", "--init", str(base),
+                 "--out", str(out), "--epochs", "60", "--lr", "3e-3", "--threads", "1"]) == 0
+    net = load_crop_judge(out)
+    assert net.task_aware and net.width == 32
+    card = json.loads(out.with_suffix(".json").read_text())
+    assert card["harness_rows"] == n and card["tasks"] == tasks
+    assert card["losses"][-1] < card["losses"][0]
+    assert main(["train", "--harness", str(run), "--data", str(tmp_path), "--task-aware",
+                 "--out", str(out)]) == 2
