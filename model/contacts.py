@@ -140,24 +140,14 @@ def _first_touch_bands(poses: np.ndarray, pts: np.ndarray, inside: np.ndarray, b
     that side has cloud points between the open fingers (``inside (M, P)``), and which
     of them lie within ``band`` of the outermost one along the closing axis (where that
     pad touches first; every point when the side has none)."""
-    m = len(poses)
     axis = poses[:, :3, 0]
-    # only the (grasp, point) pairs between the fingers: a few in a hundred of M x P
-    rows, cols = np.nonzero(inside)
-    s = (np.einsum("ij,ij->i", pts[cols], axis[rows])
-         - np.einsum("mi,mi->m", poses[:, :3, 3], axis)[rows])
+    s = (pts @ axis.T).T - np.einsum("mi,mi->m", poses[:, :3, 3], axis)[:, None]  # (M, P)
     out = []
     for sign in (-1.0, 1.0):
-        on = sign * s > 0
-        r, c, d = rows[on], cols[on], sign * s[on]
-        far = np.full(m, -np.inf)
-        np.maximum.at(far, r, d)
+        d = np.where(inside & (sign * s > 0), sign * s, -np.inf)
+        far = d.max(axis=1)
         has = np.isfinite(far)
-        touch = np.zeros(inside.shape, dtype=bool)
-        near = d >= far[r] - band
-        touch[r[near], c[near]] = True
-        touch[~has] = True
-        out.append((has, touch))
+        out.append((has, d >= (far - band)[:, None]))
     return out
 
 

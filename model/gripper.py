@@ -135,11 +135,6 @@ class _Hull:
         self.hi = self.vertices.max(axis=0)
 
 
-#: Grasps per block of :meth:`Gripper.points_between_fingers_at`: a block's (grasps,
-#: points) planes of a 1,024-point cloud stay within a core's cache.
-_PLANE_BLOCK = 64
-
-
 class Gripper:
     """A parallel-jaw gripper's collision geometry, expressed in the grasp-centre frame:
     a palm and two fingers, each a convex hull, the fingers sliding along ``±x`` with the
@@ -551,24 +546,20 @@ class Gripper:
         ``widths`` (each a scalar, ``(M,)`` or None for the full opening), ``(M, P)``
         each: the grasp-frame coordinates are computed once for all of them."""
         poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
-        m = len(poses)
-        # float32 (sub-micrometre at these sizes): the (M, P) planes are the cost of
+        # float32 (sub-micrometre at these sizes): the (P, M) planes are the cost of
         # ranking a thousand candidates, and half the bytes is twice the speed.
-        pts_t = np.ascontiguousarray(np.asarray(points, dtype=np.float32).reshape(-1, 3).T)
+        pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
         rot, t = poses[:, :3, :3].astype(np.float32), poses[:, :3, 3].astype(np.float32)
-        # local_k = (p - t) . R[:, k] = p . R[:, k] - t . R[:, k]: one (M, 3) x (3, P) GEMM
-        # per axis instead of M small (P, 3) x (3, 3) products.
-        shift = np.einsum("mik,mi->mk", rot, t)  # (M, 3)
-        halves = [(self._openings(w, m) / 2.0).astype(np.float32) for w in widths]
-        out = [np.empty((m, pts_t.shape[1]), dtype=bool) for _ in widths]
-        # in blocks of grasps whose planes stay in the cache: the same arithmetic
-        for s in range(0, m, _PLANE_BLOCK):
-            b = slice(s, min(s + _PLANE_BLOCK, m))
-            box = np.abs(rot[b, :, 2] @ pts_t - shift[b, 2:3]) <= self.pad_half_length
-            box &= np.abs(rot[b, :, 1] @ pts_t - shift[b, 1:2]) <= self.pad_half_depth
-            across = np.abs(rot[b, :, 0] @ pts_t - shift[b, 0:1])
-            for o, half in zip(out, halves, strict=True):
-                np.logical_and(box, across <= half[b, None], out=o[b])
+        # local_k = (p - t) . R[:, k] = p . R[:, k] - t . R[:, k]: one (P, 3) x (3, M) GEMM
+        # per axis instead of M small (P, 3) x (3, 3) products; (P, M) planes.
+        shift = np.einsum("mik,mi->km", rot, t)  # (3, M)
+        box = np.abs(pts @ rot[:, :, 2].T - shift[2]) <= self.pad_half_length
+        box &= np.abs(pts @ rot[:, :, 1].T - shift[1]) <= self.pad_half_depth
+        across = np.abs(pts @ rot[:, :, 0].T - shift[0])
+        out = []
+        for width in widths:
+            w = self._openings(width, len(poses))
+            out.append((box & (across <= (w / 2.0).astype(np.float32)[None, :])).T)
         return out
 
     def outline(self, pose: np.ndarray, width=None) -> np.ndarray:
