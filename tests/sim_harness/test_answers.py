@@ -10,7 +10,6 @@ import pytest
 
 pytest.importorskip("pybullet")
 
-from model.geometry import grasp_frame, matrix_to_pose  # noqa: E402
 from sim_harness.runner import trial_seed  # noqa: E402
 from sim_harness.trial import (  # noqa: E402
     PlanReply,
@@ -19,18 +18,14 @@ from sim_harness.trial import (  # noqa: E402
     TrialSpec,
     trial_config_dict,
 )
+from tests.sim_harness.test_trial import _centroid_planner  # noqa: E402
 
 
 def _two_answers(points, spec, k):
-    """A sideways grasp in the air first (reachable by the floating hand, holds nothing),
-    then top-down at the cloud's top (holds the cylinder)."""
-    c = points.mean(0)
-    t = np.eye(4)
-    t[:3, :3] = grasp_frame(np.array([0, 0, -1.0]), np.array([0, 1.0, 0]))
-    t[:3, 3] = [c[0], c[1], points[:, 2].max() - 0.03]
-    air = t.copy()
-    air[2, 3] += 0.3
-    poses = np.stack([matrix_to_pose(air), matrix_to_pose(t)])
+    """test_trial's two grasps the other way round: one in the air first (reachable by
+    the floating hand, holds nothing), then top-down at the cloud's top (holds the
+    cylinder), each with the width, opening and score an answer carries."""
+    poses = _centroid_planner(points, spec, k).poses[::-1]
     return PlanReply(poses, grasps=[{"pose": p.tolist(), "width": 0.05, "opening": 0.08,
                                      "score": 1.0 - i} for i, p in enumerate(poses)])
 
