@@ -226,7 +226,10 @@ def harness_set(answer_files: Sequence[str | Path], *, num_points: int = 1024,
     from .geometry import pose_to_matrix
     from .pipeline.preprocess import downsample
 
+    from .data.regions import NO_REGION, REGION_INDEX
+
     lines = []
+    runs: dict[Path, dict] = {}  # a run's trials, read once for all its answers files
     for f in answer_files:
         f = Path(f)
         if f.is_dir():
@@ -234,16 +237,18 @@ def harness_set(answer_files: Sequence[str | Path], *, num_points: int = 1024,
         if not f.is_file():
             raise FileNotFoundError(f"no answers file {f} (run igsf-harness answers first)")
         run = f.parent
-        trials = {}
-        tpath = run / "trials.jsonl"
-        if not tpath.is_file():
-            raise FileNotFoundError(f"{f}: no trials.jsonl beside it (the answers of a run "
-                                    f"live in the run's folder)")
-        for line in tpath.read_text().splitlines():
-            if line.strip():
-                d = json.loads(line)
-                if d.get("status") == "ok":
-                    trials[d["key"]] = d
+        if run not in runs:
+            tpath = run / "trials.jsonl"
+            if not tpath.is_file():
+                raise FileNotFoundError(f"{f}: no trials.jsonl beside it (the answers of a "
+                                        f"run live in the run's folder)")
+            runs[run] = {}
+            for line in tpath.read_text().splitlines():
+                if line.strip():
+                    d = json.loads(line)
+                    if d.get("status") == "ok":
+                        runs[run][d["key"]] = d
+        trials = runs[run]
         for line in f.read_text().splitlines():
             try:
                 r = json.loads(line)
@@ -253,7 +258,7 @@ def harness_set(answer_files: Sequence[str | Path], *, num_points: int = 1024,
             if d is None or not d.get("cloud_file"):
                 continue
             lines.append((run, r, d))
-    names = sorted({r["object"] for _, r, _ in lines})
+    names = {n: i for i, n in enumerate(sorted({r["object"] for _, r, _ in lines}))}
     tasks = tuple(planner.ontology.tasks) if planner is not None else ()
     keys = ("crops", "glob", "label", "group", "object", "trial_task") + (
         ("aligned",) if tasks else ())
@@ -280,15 +285,18 @@ def harness_set(answer_files: Sequence[str | Path], *, num_points: int = 1024,
         out["glob"].append(g)
         out["label"].append(label)
         out["group"].append(np.full(len(idx), gi))
-        out["object"].append(np.full(len(idx), names.index(r["object"])))
+        out["object"].append(np.full(len(idx), names[r["object"]]))
         out["trial_task"].append(np.full(len(idx), r["task"]))
         if tasks:
             present = d.get("object_regions") or []
-            targets = [planner.ontology.select_targets(t, present) for t in tasks]
-            touched = [r["answers"][i].get("touched") or [] for i in idx]
-            out["aligned"].append(np.array(
-                [[ok and len(hit) == 2 and all(h in tg for h in hit) for tg in targets]
-                 for ok, hit in zip(label, touched, strict=True)], dtype=bool))
+            aligned_of = _AlignedOf([[REGION_INDEX[x] for x in
+                                     planner.ontology.select_targets(t, present)]
+                                    for t in tasks])
+            touched = [(list(r["answers"][i].get("touched") or []) + [None, None])[:2]
+                       for i in idx]  # a finger without a contact has no region
+            out["aligned"].append(aligned_of(
+                [[NO_REGION if h is None else REGION_INDEX[h] for h in hit]
+                 for hit in touched]) & label[:, None])
     if not out["label"]:
         raise ValueError("the answers files hold no executed answer with a saved cloud")
     data = {k: np.concatenate(v) for k, v in out.items()}

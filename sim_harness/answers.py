@@ -70,6 +70,8 @@ def replay_trial(runner, row: dict) -> dict:
     """The ``answers.jsonl`` line of one trial ``row`` (of ``trials.jsonl``), each of its
     returned grasps executed by ``runner`` (a :class:`~sim_harness.trial.TrialRunner` of
     the run's config)."""
+    from .metrics import task_aligned
+
     hobj = runner.object(row["object_folder"])
     targets = list((row.get("flags") or {}).get("targets") or [])
     service = runner.cfg.pregrasp == "service"
@@ -83,9 +85,7 @@ def replay_trial(runner, row: dict) -> dict:
             ex = runner.execute(chosen[1], hobj)
             hit = list(ex["closing"]["touched"])
             rec.update(success=bool(ex["success"]), held=bool(ex["held"]),
-                       rise=ex["rise"], touched=hit,
-                       aligned=len(hit) == 2 and all(t is not None and t in targets
-                                                     for t in hit))
+                       rise=ex["rise"], touched=hit, aligned=task_aligned(hit, targets))
         answers.append(rec)
     chosen = row.get("chosen") or {}
     flags = row.get("flags") or {}

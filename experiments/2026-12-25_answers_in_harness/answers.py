@@ -35,29 +35,9 @@ def _init() -> None:
 
 
 def _trial(d: dict) -> dict:
-    r = _RUNNER
-    hobj = r.object(d["object_folder"])
-    targets = list(d["flags"].get("targets") or [])
-    answers = []
-    for g in d.get("returned") or []:
-        r.setup(hobj, np.random.default_rng(d["seed"]))
-        pose = np.asarray(g["pose"], np.float64)[None]
-        chosen, _ = r.choose(pose, [g.get("opening")])
-        rec = {"reachable": chosen is not None}
-        if chosen is not None:
-            ex = r.execute(chosen[1], hobj)
-            hit = ex["closing"]["touched"]
-            rec.update(success=bool(ex["success"]), held=bool(ex["held"]),
-                       rise=ex["rise"], touched=hit,
-                       aligned=len(hit) == 2 and all(t is not None and t in targets
-                                                     for t in hit))
-        answers.append(rec)
-    chosen = d.get("chosen") or {}
-    return {"key": d["key"], "object": d["object"], "category": d["category"],
-            "task": d["task"], "trial": d["trial"], "targets": targets,
-            "protocol_rank": chosen.get("rank"),
-            "protocol_success": bool(d["flags"]["success"]),
-            "protocol_aligned": bool(d["flags"]["task_aligned"]), "answers": answers}
+    from sim_harness.answers import replay_trial
+
+    return replay_trial(_RUNNER, d)
 
 
 def run(trials: str, out: str, index: int, workers: int) -> None:
