@@ -356,8 +356,8 @@ def merge_sets(*sets: dict[str, np.ndarray], weights: Optional[Sequence[float]] 
 
 def train_crop_judge(data: dict[str, np.ndarray], *, epochs: int = 8, batch_size: int = 256,
                      lr: float = 1e-3, seed: int = 0, threads: int = 0, width: int = 256,
-                     progress: bool = True, log=None, init: Optional[CropJudge] = None
-                     ) -> CropJudge:
+                     progress: bool = True, log=None, init: Optional[CropJudge] = None,
+                     pairwise: float = 0.0) -> CropJudge:
     """Binary cross-entropy of :class:`CropJudge` on ``data`` (:func:`training_set`),
     Adam, 1 mm of jitter on the crops' points, fitting ``target`` (soft where a row has
     robust replays) where the set has it, else ``label``, each row weighted by
@@ -365,8 +365,15 @@ def train_crop_judge(data: dict[str, np.ndarray], *, epochs: int = 8, batch_size
     ``aligned``) trains a task-aware judgement: each row, each epoch, is seen for one of
     its tasks drawn at random (that task's ``A_T`` on the points; both heads' labels).
     ``init``: start from a copy of this judgement (fine-tuning; :func:`widened` to a
-    task-aware one for a task-aware set), not from random weights. Deterministic for a
-    seed (CPU)."""
+    task-aware one for a task-aware set), not from random weights.
+
+    ``pairwise`` > 0 adds, with that weight, a ranking loss within each ``group`` (the
+    answers of one harness trial, :func:`harness_set`): for every pair of a group's rows
+    whose labels differ, the logistic loss of the better row's logit over the worse
+    one's, per head. What the planner needs of the judgement is the order of a plan's
+    answers. Batches then hold whole groups (about ``batch_size`` rows), and a task-aware
+    set draws one task per group, so that a group's rows are compared under the same
+    ``A_T``. Deterministic for a seed (CPU)."""
     import copy
 
     from tqdm import tqdm
@@ -390,16 +397,23 @@ def train_crop_judge(data: dict[str, np.ndarray], *, epochs: int = 8, batch_size
     y = torch.from_numpy(np.asarray(data.get("target", data["label"]), np.float32))
     on = (torch.from_numpy(np.asarray(data.get("target_aligned", data["aligned"]), np.float32))
           if aware else None)
+    if pairwise < 0:
+        raise ValueError("pairwise must be >= 0")
+    if pairwise and "group" not in data:
+        raise ValueError("a pairwise loss needs the set's groups (harness rows)")
+    grp = torch.from_numpy(np.asarray(data["group"], np.int64)) if pairwise else None
     gen = torch.Generator().manual_seed(seed)
     for ep in range(epochs):
-        perm = torch.randperm(len(y), generator=gen)
+        batches = (_group_batches(grp, batch_size, gen) if pairwise else
+                   torch.randperm(len(y), generator=gen).split(batch_size))
         total = 0.0
-        for i in tqdm(range(0, len(perm), batch_size), desc=f"epoch {ep + 1}/{epochs}",
-                      disable=not progress):
-            b = perm[i:i + batch_size]
+        for b in tqdm(batches, desc=f"epoch {ep + 1}/{epochs}", disable=not progress):
             xb = x[b]
-            if aware:  # one task per row: its A_T beside the points, both labels
+            if aware:  # one task per row (per group): its A_T beside the points, both labels
                 t = torch.randint(on.shape[1], (len(b),), generator=gen)
+                if pairwise:
+                    gb = torch.unique(grp[b], return_inverse=True)[1]
+                    t = torch.randint(on.shape[1], (int(gb.max()) + 1,), generator=gen)[gb]
                 amap = xb[torch.arange(len(b)), :, 3 + t].unsqueeze(-1)
                 xb = torch.cat([xb[..., :3], amap], -1)
                 yb = torch.stack([y[b], on[b, t]], -1)
@@ -407,13 +421,15 @@ def train_crop_judge(data: dict[str, np.ndarray], *, epochs: int = 8, batch_size
                 yb = y[b]
             jitter = torch.zeros_like(xb)
             jitter[..., :3] = 0.001 * torch.randn(xb[..., :3].shape, generator=gen)
-            loss = nn.functional.binary_cross_entropy_with_logits(
-                net(xb + jitter, g[b]), yb, reduction="none")
+            logit = net(xb + jitter, g[b])
+            loss = nn.functional.binary_cross_entropy_with_logits(logit, yb, reduction="none")
             if w_all is not None:
                 wb = w_all[b] if loss.dim() == 1 else w_all[b, None]
                 loss = (loss * wb).sum() / (wb.sum() * (loss.numel() // len(b)))
             else:
                 loss = loss.mean()
+            if pairwise:
+                loss = loss + pairwise * _pair_loss(logit, yb, grp[b])
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -421,6 +437,42 @@ def train_crop_judge(data: dict[str, np.ndarray], *, epochs: int = 8, batch_size
         if log is not None:
             log({"epoch": ep + 1, "loss": total / max(len(y), 1)})
     return net.eval()
+
+
+def _group_batches(groups: torch.Tensor, batch_size: int, gen: torch.Generator
+                   ) -> list[torch.Tensor]:
+    """Row indices in batches of whole groups, the groups in a random order, each batch
+    closed once it holds ``batch_size`` rows or more."""
+    order = torch.argsort(groups, stable=True)
+    ids, counts = torch.unique_consecutive(groups[order], return_counts=True)
+    members = order.split(counts.tolist())
+    out, cur, n = [], [], 0
+    for k in torch.randperm(len(ids), generator=gen).tolist():
+        cur.append(members[k])
+        n += len(members[k])
+        if n >= batch_size:
+            out.append(torch.cat(cur))
+            cur, n = [], 0
+    if cur:
+        out.append(torch.cat(cur))
+    return out
+
+
+def _pair_loss(logit: torch.Tensor, target: torch.Tensor, group: torch.Tensor
+               ) -> torch.Tensor:
+    """Mean logistic loss ``log(1 + exp(-(s_i - s_j)))`` over the pairs ``(i, j)`` of one
+    group with ``target_i > target_j``, per head (a column of ``logit``); 0 where a batch
+    has no such pair."""
+    if logit.dim() == 1:
+        logit, target = logit[:, None], target[:, None]
+    same = group[:, None] == group[None, :]
+    terms = []
+    for h in range(logit.shape[1]):
+        better = same & (target[:, h, None] > target[None, :, h])
+        if better.any():
+            diff = logit[:, h, None] - logit[None, :, h]
+            terms.append(nn.functional.softplus(-diff[better]).mean())
+    return torch.stack(terms).mean() if terms else logit.sum() * 0.0
 
 
 def main(argv: Optional[list[str]] = None) -> int:
@@ -440,6 +492,9 @@ def main(argv: Optional[list[str]] = None) -> int:
                    help="fine-tune this crop judgement instead of starting from random "
                         "weights")
     t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--pairwise", type=float, default=0.0, metavar="W",
+                   help="add a ranking loss of this weight over the pairs of answers of "
+                        "one harness trial (--harness alone)")
     t.add_argument("--out", type=Path, required=True, help="weights file (.safetensors)")
     t.add_argument("--epochs", type=int, default=8)
     t.add_argument("--candidates", type=int, default=16,
@@ -464,6 +519,10 @@ def main(argv: Optional[list[str]] = None) -> int:
         return 2
     if not (a.lr > 0 and a.harness_weight > 0):
         print("crop_training: --lr and --harness-weight must be > 0", file=sys.stderr)
+        return 2
+    if a.pairwise < 0 or (a.pairwise and (a.data or not a.harness)):
+        print("crop_training: --pairwise wants a weight >= 0 and --harness rows alone",
+              file=sys.stderr)
         return 2
     if not a.data and not a.harness:
         print("crop_training: give --data (object folders) or --harness (answers files), "
@@ -498,7 +557,8 @@ def main(argv: Optional[list[str]] = None) -> int:
                 merge_sets(*sets, weights=[1.0] * (len(sets) - 1) + [a.harness_weight]))
         losses: list = []
         net = train_crop_judge(data, epochs=a.epochs, seed=a.seed, threads=a.threads,
-                               width=a.width, lr=a.lr, log=losses.append, init=init)
+                               width=a.width, lr=a.lr, log=losses.append, init=init,
+                               pairwise=a.pairwise)
     except (ValueError, FileNotFoundError) as e:
         print(f"crop_training: {e}", file=sys.stderr)
         return 2
@@ -514,6 +574,7 @@ def main(argv: Optional[list[str]] = None) -> int:
         **({"tasks": [str(t) for t in data["tasks"]],
             "aligned_share": [round(float(v), 4) for v in data["aligned"].mean(0)]}
            if "aligned" in data else {}),
+        **({"pairwise": a.pairwise} if a.pairwise else {}),
         "epochs": a.epochs, "losses": [round(r["loss"], 5) for r in losses],
         "seconds": round(secs, 1)})
     print(f"wrote {a.out} ({card['rows']} rows, {secs:.0f} s)")

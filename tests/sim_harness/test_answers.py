@@ -244,3 +244,68 @@ def test_task_aware_harness_rows_label_every_task_from_the_touched_regions(run_f
     assert card["losses"][-1] < card["losses"][0]
     assert main(["train", "--harness", str(run), "--data", str(tmp_path), "--task-aware",
                  "--out", str(out)]) == 2
+
+
+def test_pairwise_batches_keep_groups_whole_and_the_pair_loss_ranks_within_them():
+    import torch
+
+    from model.crop_training import _group_batches, _pair_loss
+
+    groups = torch.tensor([3, 0, 0, 1, 3, 2, 2, 2, 1, 0])
+    for seed in (0, 1):
+        batches = _group_batches(groups, 4, torch.Generator().manual_seed(seed))
+        rows = torch.cat(batches)
+        assert sorted(rows.tolist()) == list(range(10))  # every row once
+        for b in batches:  # a group lies in one batch, whole
+            for k in groups[b].unique():
+                assert int((groups[b] == k).sum()) == int((groups == k).sum())
+        again = _group_batches(groups, 4, torch.Generator().manual_seed(seed))
+        assert all(torch.equal(a, b) for a, b in zip(batches, again, strict=True))
+    # Only pairs of one group with different targets count: here (0 over 1) in group 0;
+    # row 2 (group 1) outranks nothing of its own group.
+    logit = torch.tensor([2.0, 0.0, 5.0])
+    target = torch.tensor([1.0, 0.0, 0.0])
+    g = torch.tensor([0, 0, 1])
+    torch.testing.assert_close(_pair_loss(logit, target, g),
+                               torch.nn.functional.softplus(torch.tensor(-2.0)))
+    # Two heads: each head's pairs, the mean over the heads that have any.
+    two = _pair_loss(torch.stack([logit, -logit], -1), torch.stack([target, target], -1), g)
+    torch.testing.assert_close(two, (torch.nn.functional.softplus(torch.tensor(-2.0))
+                                     + torch.nn.functional.softplus(torch.tensor(2.0))) / 2)
+    assert float(_pair_loss(logit, torch.zeros(3), g)) == 0.0
+
+
+def test_a_pairwise_judgement_orders_each_trial_and_the_cli_checks_its_use(run_folder,
+                                                                           answers, tmp_path,
+                                                                           capsys):
+    import torch
+
+    from model.crop_judge import CropJudge, load_crop_judge, save_crop_judge
+    from model.crop_training import harness_set, main, train_crop_judge
+
+    run, _ = run_folder
+    data = harness_set([run], progress=False)
+    with pytest.raises(ValueError, match="groups"):
+        train_crop_judge({k: v for k, v in data.items() if k != "group"}, epochs=1,
+                         pairwise=1.0, progress=False)
+    torch.manual_seed(0)
+    base = tmp_path / "base.safetensors"
+    save_crop_judge(CropJudge(width=32), base, {"train_command": "test"})
+    out = tmp_path / "pw.safetensors"
+    assert main(["train", "--harness", str(run), "--init", str(base), "--out", str(out),
+                 "--epochs", "60", "--lr", "3e-3", "--threads", "1", "--pairwise", "2"]) == 0
+    card = json.loads(out.with_suffix(".json").read_text())
+    assert card["pairwise"] == 2.0 and card["losses"][-1] < card["losses"][0]
+    net = load_crop_judge(out)
+    with torch.no_grad():
+        p = net(torch.from_numpy(data["crops"]), torch.from_numpy(data["glob"])).numpy()
+    mixed = 0
+    for k in np.unique(data["group"]):  # within each trial, the held answer ranks first
+        m = data["group"] == k
+        if 0 < data["label"][m].sum() < m.sum():
+            mixed += 1
+            assert p[m][data["label"][m]].min() > p[m][~data["label"][m]].max()
+    assert mixed == len(np.unique(data["group"]))  # each trial: one answer fails, one holds
+    for bad in (["--pairwise", "-1"], ["--pairwise", "1", "--data", str(run)]):
+        assert main(["train", "--harness", str(run), "--out", str(out), *bad]) == 2
+        assert "--pairwise" in capsys.readouterr().err
