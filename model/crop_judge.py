@@ -35,7 +35,7 @@ import torch
 from torch import nn
 
 __all__ = ["BOX_HI", "BOX_LO", "CROP_POINTS", "CROP_POOL", "GLOBAL_DIM", "HEADS",
-           "CropJudge", "crop_inputs", "load_crop_judge", "save_crop_judge"]
+           "CropEnsemble", "CropJudge", "crop_inputs", "load_crop_judge", "save_crop_judge"]
 
 #: The box around the open hand, grasp frame (m): the jaws' span across ``x`` (the
 #: Panda opens 8 cm), the pads' width and a margin across ``y``, from behind the pads
@@ -151,16 +151,46 @@ class CropJudge(nn.Module):
         return out.numpy().astype(np.float64)
 
 
+class CropEnsemble(CropJudge):
+    """Several judgements of one shape (width, points, task awareness) as one: each
+    output is the mean of the members' probabilities (``forward`` gives its logit), so
+    :meth:`CropJudge.probability` answers their mean. Members trained on the same rows
+    with different objectives or seeds err differently; their mean orders a plan's
+    answers better than either alone (docs/results.md, session 30)."""
+
+    def __init__(self, members: Sequence[CropJudge]):
+        nn.Module.__init__(self)
+        members = list(members)
+        if len(members) < 2:
+            raise ValueError("an ensemble wants at least 2 judgements")
+        shapes = {(m.width, m.points, m.task_aware) for m in members}
+        if len(shapes) > 1 or any(isinstance(m, CropEnsemble) for m in members):
+            raise ValueError("an ensemble's judgements must share width, points and task "
+                             "awareness (and not be ensembles)")
+        self.width, self.points, self.task_aware = shapes.pop()
+        self.members = nn.ModuleList(members)
+
+    def forward(self, crops: torch.Tensor, glob: torch.Tensor) -> torch.Tensor:
+        p = torch.stack([torch.sigmoid(m(crops, glob)) for m in self.members]).mean(0)
+        return torch.logit(p, eps=1e-6)
+
+
 def load_crop_judge(path: str | Path) -> CropJudge:
-    """A judgement saved by :func:`save_crop_judge`, checked against its card's sha256."""
+    """A judgement saved by :func:`save_crop_judge`, checked against its card's sha256
+    (a :class:`CropEnsemble` where its card names ``members``)."""
     from safetensors.torch import load_file
 
     from .weights import checked_card
 
     card = checked_card(path, "crop judge weights")
-    net = CropJudge(width=int(card.get("width", 256)),
-                    task_aware=bool(card.get("task_aware", False)),
-                    points=int(card.get("points", CROP_POINTS)))
+
+    def one():
+        return CropJudge(width=int(card.get("width", 256)),
+                         task_aware=bool(card.get("task_aware", False)),
+                         points=int(card.get("points", CROP_POINTS)))
+
+    members = int(card.get("members", 0))
+    net = CropEnsemble([one() for _ in range(members)]) if members else one()
     net.load_state_dict(load_file(str(path)))
     return net.eval()
 
@@ -175,4 +205,6 @@ def save_crop_judge(net: CropJudge, path: str | Path, card: dict) -> dict:
     save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(path))
     return write_card(path, {"name": path.stem, "version": "2" if net.task_aware else "1",
                               "width": net.width, "points": net.points,
-                              "task_aware": net.task_aware, **card})
+                              "task_aware": net.task_aware,
+                              **({"members": len(net.members)}
+                                 if isinstance(net, CropEnsemble) else {}), **card})

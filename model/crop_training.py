@@ -21,10 +21,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from .crop_judge import CROP_POINTS, CropJudge, crop_inputs, save_crop_judge
+from .crop_judge import CROP_POINTS, CropEnsemble, CropJudge, crop_inputs, save_crop_judge
 
-__all__ = ["harness_set", "main", "merge_sets", "train_crop_judge", "training_set",
-           "view_task_maps", "widened"]
+__all__ = ["ensemble", "harness_set", "main", "merge_sets", "train_crop_judge",
+           "training_set", "view_task_maps", "widened"]
 
 
 def view_task_maps(planner, points: np.ndarray, tasks: Sequence[str]
@@ -383,6 +383,8 @@ def train_crop_judge(data: dict[str, np.ndarray], *, epochs: int = 8, batch_size
     torch.manual_seed(seed)
     aware = "aligned" in data
     if init is not None:
+        if isinstance(init, CropEnsemble):
+            raise ValueError("init is an ensemble: fine-tune one of its judgements")
         if init.task_aware and not aware:
             raise ValueError("init is task-aware and the set is not")
         net = copy.deepcopy(widened(init) if aware else init).train()
@@ -475,6 +477,22 @@ def _pair_loss(logit: torch.Tensor, target: torch.Tensor, group: torch.Tensor
     return torch.stack(terms).mean() if terms else logit.sum() * 0.0
 
 
+def ensemble(files: Sequence[str | Path], out: str | Path) -> dict:
+    """Write the :class:`~model.crop_judge.CropEnsemble` of the judgements in ``files`` to
+    ``out``; its card lists each member's file, sha256 and training command."""
+    from .crop_judge import load_crop_judge
+    from .weights import checked_card
+
+    cards = [checked_card(f, "crop judge weights") for f in files]
+    net = CropEnsemble([load_crop_judge(f) for f in files])
+    return save_crop_judge(net, out, {
+        "train_command": "python -m model.crop_training ensemble --out "
+                         + " ".join([str(out), *map(str, files)]),
+        "member_files": [{"file": Path(f).name, "sha256": c.get("sha256"),
+                          "train_command": c.get("train_command")}
+                         for f, c in zip(files, cards, strict=True)]})
+
+
 def main(argv: Optional[list[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="python -m model.crop_training",
                                 description="train the crop judgement C(G)")
@@ -511,7 +529,18 @@ def main(argv: Optional[list[str]] = None) -> int:
                         "replays")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=0)
+    e = sub.add_parser("ensemble", help="one judgement that answers the mean of several")
+    e.add_argument("judges", nargs="+", type=Path, help="judgement files (.safetensors)")
+    e.add_argument("--out", type=Path, required=True, help="weights file (.safetensors)")
     a = p.parse_args(argv)
+    if a.cmd == "ensemble":
+        try:
+            card = ensemble(a.judges, a.out)
+        except (ValueError, FileNotFoundError) as err:
+            print(f"crop_training: {err}", file=sys.stderr)
+            return 2
+        print(f"wrote {a.out} ({card['members']} judgements)")
+        return 0
     from .data.dataset import object_folders
 
     if min(a.epochs, a.width, a.points) < 1:
