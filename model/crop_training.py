@@ -528,7 +528,8 @@ def main(argv: Optional[list[str]] = None) -> int:
                    help="fit the planner rows' own labels even where they have robust "
                         "replays")
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--threads", type=int, default=0)
+    t.add_argument("--threads", type=int, default=0,
+                   help="torch threads for building the rows and training (0: torch's default)")
     e = sub.add_parser("ensemble", help="one judgement that answers the mean of several")
     e.add_argument("judges", nargs="+", type=Path, help="judgement files (.safetensors)")
     e.add_argument("--out", type=Path, required=True, help="weights file (.safetensors)")
@@ -557,6 +558,8 @@ def main(argv: Optional[list[str]] = None) -> int:
         print("crop_training: give --data (object folders) or --harness (answers files), "
               "or both", file=sys.stderr)
         return 2
+    if a.threads:  # the planner that predicts A_T for the rows runs under the same limit
+        torch.set_num_threads(a.threads)
     t0 = time.perf_counter()
     init = None
     try:
