@@ -75,6 +75,7 @@ COPY examples/ examples/
 # IGSF_WEIGHTS); a build without them would give an image that stops at start.
 RUN python -m compileall -q model service client contract \
     && for f in igsf_compact.safetensors igsf_compact.json igsf_crop_judge.safetensors igsf_crop_judge.json \
+                igsf_crop_judge_harness.safetensors igsf_crop_judge_harness.json \
                 reach_panda.safetensors reach_panda.json; do \
          test -f "model/weights/$f" || { echo "model/weights/$f is missing" >&2; exit 1; }; \
        done

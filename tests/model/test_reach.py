@@ -173,7 +173,7 @@ def test_a_card_may_name_its_own_reach_model(placed_mug, tmp_path):
     src = Path(__file__).resolve().parents[2] / WEIGHTS
     for suffix in (".safetensors", ".json"):
         shutil.copy(src.with_suffix(suffix), root / f"igsf_compact{suffix}")
-    for f in src.parent.glob("igsf_crop_judge.*"):
+    for f in src.parent.glob("igsf_crop_judge*.*"):
         shutil.copy(f, root / f.name)
     shutil.copy(refuse, root / refuse.name)
     shutil.copy(refuse.with_suffix(".json"), root / "reach_refuse.json")
