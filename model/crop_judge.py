@@ -154,9 +154,8 @@ class CropJudge(nn.Module):
 class CropEnsemble(CropJudge):
     """Several judgements of one shape (width, points, task awareness) as one: each
     output is the mean of the members' probabilities (``forward`` gives its logit), so
-    :meth:`CropJudge.probability` answers their mean. Members trained on the same rows
-    with different objectives or seeds err differently; their mean orders a plan's
-    answers better than either alone (docs/results.md, session 30)."""
+    :meth:`CropJudge.probability` answers their mean (members trained with different
+    objectives or seeds, e.g. ``crop_training train --pairwise``)."""
 
     def __init__(self, members: Sequence[CropJudge]):
         nn.Module.__init__(self)

@@ -4,6 +4,12 @@ the fit.
 
     python -m model.crop_training train --data data/train \
         --out model/weights/igsf_crop_judge.safetensors [--task-aware [WEIGHTS]]
+    python -m model.crop_training train --harness RUN... --task-aware \
+        --init model/weights/igsf_crop_judge.safetensors --out FILE [--pairwise W]
+    python -m model.crop_training ensemble A B... --out FILE
+
+The second learns from the harness's own outcomes (``igsf-harness answers``); the
+shipped card's judgement was made so (its card has the exact command).
 
 A task-aware set needs a planner (its network predicts each view's ``A_T``), so this
 module, not :mod:`model.crop_judge` (which the planner itself uses), builds one.
