@@ -487,10 +487,10 @@ def ensemble(files: Sequence[str | Path], out: str | Path) -> dict:
     """Write the :class:`~model.crop_judge.CropEnsemble` of the judgements in ``files`` to
     ``out``; its card lists each member's file, sha256 and training command."""
     from .crop_judge import load_crop_judge
-    from .weights import checked_card
+    from .weights import read_card
 
-    cards = [checked_card(f, "crop judge weights") for f in files]
-    net = CropEnsemble([load_crop_judge(f) for f in files])
+    net = CropEnsemble([load_crop_judge(f) for f in files])  # each checked against its card
+    cards = [read_card(f) for f in files]
     return save_crop_judge(net, out, {
         "train_command": "python -m model.crop_training ensemble --out "
                          + " ".join([str(out), *map(str, files)]),

@@ -30,6 +30,18 @@ def _two_answers(points, spec, k):
                                      "score": 1.0 - i} for i, p in enumerate(poses)])
 
 
+def _base_judge(tmp_path):
+    """A small random plain judgement (seed 0) saved with its card, to fine-tune from."""
+    import torch
+
+    from model.crop_judge import CropJudge, save_crop_judge
+
+    torch.manual_seed(0)
+    base = tmp_path / "base.safetensors"
+    save_crop_judge(CropJudge(width=32), base, {"train_command": "test"})
+    return base
+
+
 @pytest.fixture(scope="module")
 def run_folder(cylinder_folder, tmp_path_factory):
     """A run folder of three trials (config.json, trials.jsonl, clouds/), as
@@ -159,13 +171,11 @@ def test_a_judgement_fine_tuned_on_harness_rows_learns_them(run_folder, answers,
                                                              capsys):
     import torch
 
-    from model.crop_judge import CropJudge, load_crop_judge, save_crop_judge
+    from model.crop_judge import load_crop_judge
     from model.crop_training import harness_set, main
 
     run, _ = run_folder
-    torch.manual_seed(0)
-    base = tmp_path / "base.safetensors"
-    save_crop_judge(CropJudge(width=32), base, {"train_command": "test"})
+    base = _base_judge(tmp_path)
     out = tmp_path / "tuned.safetensors"
     assert main(["train", "--harness", str(run), "--init", str(base), "--out", str(out),
                  "--epochs", "80", "--lr", "3e-3", "--threads", "1"]) == 0
@@ -227,13 +237,10 @@ def test_task_aware_harness_rows_label_every_task_from_the_touched_regions(run_f
     assert ((0 <= data["crops"][..., 3:]) & (data["crops"][..., 3:] <= 1)).all()
     # The CLI fine-tunes a plain judgement into a task-aware one on these rows (the
     # shipped planner's A_T), and refuses to mix them with --data rows.
-    import torch
 
-    from model.crop_judge import CropJudge, load_crop_judge, save_crop_judge
+    from model.crop_judge import load_crop_judge
 
-    base = tmp_path / "base.safetensors"
-    torch.manual_seed(0)
-    save_crop_judge(CropJudge(width=32), base, {"train_command": "test"})
+    base = _base_judge(tmp_path)
     out = tmp_path / "aware.safetensors"
     assert main(["train", "--harness", str(run), "--task-aware", "--init", str(base),
                  "--out", str(out), "--epochs", "60", "--lr", "3e-3", "--threads", "1"]) == 0
@@ -280,7 +287,7 @@ def test_a_pairwise_judgement_orders_each_trial_and_the_cli_checks_its_use(run_f
                                                                            capsys):
     import torch
 
-    from model.crop_judge import CropJudge, load_crop_judge, save_crop_judge
+    from model.crop_judge import load_crop_judge
     from model.crop_training import harness_set, main, train_crop_judge
 
     run, _ = run_folder
@@ -288,9 +295,7 @@ def test_a_pairwise_judgement_orders_each_trial_and_the_cli_checks_its_use(run_f
     with pytest.raises(ValueError, match="groups"):
         train_crop_judge({k: v for k, v in data.items() if k != "group"}, epochs=1,
                          pairwise=1.0, progress=False)
-    torch.manual_seed(0)
-    base = tmp_path / "base.safetensors"
-    save_crop_judge(CropJudge(width=32), base, {"train_command": "test"})
+    base = _base_judge(tmp_path)
     out = tmp_path / "pw.safetensors"
     assert main(["train", "--harness", str(run), "--init", str(base), "--out", str(out),
                  "--epochs", "60", "--lr", "3e-3", "--threads", "1", "--pairwise", "2"]) == 0
