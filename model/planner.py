@@ -178,6 +178,7 @@ class Planner:
                  judge_top_k: Optional[int] = None,
                  collision_margin: float = COLLISION_MARGIN,
                  finger_clearance: float = 0.0,
+                 inside_margin: float = 0.0,
                  mirror_hidden: bool = False,
                  centre_refused: float = 0.0,
                  contact_span: str = "pads",
@@ -253,6 +254,9 @@ class Planner:
         self.finger_clearance = _clearance(
             "finger_clearance (the fingers' clearance from the cloud for a grasp approached "
             "fully open, m)", finger_clearance)
+        self.inside_margin = _clearance(
+            "inside_margin (how far inside the cloud's convex hull a grasp centre must lie, "
+            "m)", inside_margin)
         self.mirror_hidden = _flag("mirror_hidden (the collision test also counts the view "
                                    "turned half a turn about the object's axis)",
                                    mirror_hidden)
@@ -540,6 +544,7 @@ class Planner:
                            held_weight=self.held_weight if full else 0.0, frame=frame,
                            margin=self.collision_margin, mirror_hidden=self.mirror_hidden,
                            finger_clearance=self.finger_clearance,
+                           inside_margin=self.inside_margin,
                            centre_refused=self.centre_refused,
                            contact_span=self.contact_span,
                            arm_clearance=self.arm_clearance)

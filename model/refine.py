@@ -346,6 +346,10 @@ class Constraints:
     approach fully open (no narrower pre-grasp opening, :meth:`openings`) needs between
     its fingers and those points: such a grasp holds an object about as wide as the hand
     opens, and its fingers pass the object's sides closely on the way in.
+    ``inside_margin`` (m, 0: the hull itself) is how far inside the cloud's hull a grasp
+    centre must lie: the hull of a noisy cloud reaches past the surface it samples (most
+    at a rim's top edge, the cloud's extreme), so a centre on its boundary may lie
+    outside the object.
     """
 
     def __init__(self, points: np.ndarray, hand, *, up: np.ndarray | None = None,
@@ -356,7 +360,7 @@ class Constraints:
                  approach_steps: tuple[float, ...] = (0.025, 0.05, 0.075, 0.1),
                  hidden: np.ndarray | None = None, finger_clearance: float = 0.0,
                  arm_clearance: float | None = None,
-                 reach: tuple | None = None):
+                 reach: tuple | None = None, inside_margin: float = 0.0):
         from scipy.spatial import ConvexHull, QhullError
 
         self.points = np.asarray(points, dtype=np.float64)
@@ -368,6 +372,7 @@ class Constraints:
         self.depth = float(getattr(hand, "depth", HAND_DEPTH))
         self.margin = margin
         self.finger_clearance = float(finger_clearance)
+        self.inside_margin = float(inside_margin)
         self.up = np.asarray(up if up is not None else (0.0, 0.0, 1.0), dtype=np.float64)
         self.up = self.up / np.linalg.norm(self.up)
         self.floor = float((self.points @ self.up).min()) if floor is None else float(floor)
@@ -445,7 +450,8 @@ class Constraints:
         if self._planes is None:
             return np.zeros(len(poses), dtype=bool)
         c = poses[:, :3, 3]
-        return np.all(c @ self._planes[:, :3].T + self._planes[:, 3] <= 1e-9, axis=1)
+        return np.all(c @ self._planes[:, :3].T + self._planes[:, 3]
+                      <= 1e-9 - self.inside_margin, axis=1)
 
     def above_support(self, poses: np.ndarray) -> np.ndarray:
         z = poses[:, :3, 2]

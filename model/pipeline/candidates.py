@@ -32,7 +32,8 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
                held_weight: float = 0.0, frame: Optional[SceneFrame] = None,
                margin: float = COLLISION_MARGIN, mirror_hidden: bool = False,
                finger_clearance: float = 0.0, centre_refused: float = 0.0,
-               contact_span: str = "pads", arm_clearance: Optional[float] = None) -> Scene:
+               contact_span: str = "pads", arm_clearance: Optional[float] = None,
+               inside_margin: float = 0.0) -> Scene:
     """The scene of one cloud; ``with_normals`` estimates its surface normals (for a
     ranking that weighs the contact angle), ``rank_contacts`` gives every candidate its
     contact affordance and ``rank_contact_stream`` its ``P_c`` (the contact stream's
@@ -47,7 +48,8 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
     to that test (:func:`model.refine.mirrored_back`: the side the camera missed);
     ``finger_clearance`` is the constraints' clearance for grasps the hand approaches
     fully open and ``arm_clearance`` the height the arm behind the hand keeps above the
-    support (both :class:`model.refine.Constraints`); ``centre_refused`` (m, 0: off) lets
+    support and ``inside_margin`` how far inside the cloud's hull a grasp centre must lie
+    (all :class:`model.refine.Constraints`); ``centre_refused`` (m, 0: off) lets
     the refinement move a refused grasp that far along its closing axis to centre the
     object's vertical axis between the fingers (:func:`model.refine.centre_on_axis`);
     ``contact_span`` is where the contact affordance seeks each finger's first touch
@@ -71,11 +73,11 @@ def make_scene(prepared: Prepared, net: NetworkOutput, task: str, *, ontology, h
             floor=None if frame.floor is None else frame.floor - c[2],
             approach=frame.approach, margin=margin, hidden=hidden,
             finger_clearance=finger_clearance, reach=_centred_reach(frame.reach, c),
-            arm_clearance=arm_clearance)
+            arm_clearance=arm_clearance, inside_margin=inside_margin)
     else:
         constraints = Constraints(pts, hand, up=up, margin=margin, hidden=hidden,
                                   finger_clearance=finger_clearance,
-                                  arm_clearance=arm_clearance)
+                                  arm_clearance=arm_clearance, inside_margin=inside_margin)
     p_c = judge = None  # unmeasured without the stream's output (e.g. a caller's own)
     targets = ()
     if rank_contact_stream and net.contact_logits is not None:

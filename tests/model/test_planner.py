@@ -225,3 +225,24 @@ def test_every_grasp_opened_to_its_opening_clears_the_cloud_on_the_way_in(cloud)
                                                      margin=PREGRASP_CLEARANCE - 1e-6,
                                                      parts=(1, 2))[0]
     assert seen > 0  # the mug's grasps are not all opened fully
+
+
+def test_inside_margin_keeps_every_answer_that_far_inside_the_cloud(cloud):
+    """``inside_margin`` (the shipped weights): every drink grasp on the mug's rim has its
+    centre at least that far inside the hull of the cloud the network saw; the setting
+    refuses values outside [0, 0.02] m."""
+    from scipy.spatial import ConvexHull
+
+    from model.pipeline.preprocess import downsample
+    from service.settings import DEFAULT_WEIGHTS
+
+    pl = Planner.from_weights(DEFAULT_WEIGHTS, inside_margin=0.003)
+    pts = downsample(np.asarray(cloud, np.float32), pl.num_points).astype(np.float64)
+    planes = ConvexHull(pts).equations
+    out = pl.plan(cloud, "drink", num_grasps=10)
+    assert len(out.poses) > 0
+    depth = (pose_to_matrix(out.poses)[:, :3, 3] @ planes[:, :3].T + planes[:, 3]).max(1)
+    assert (depth <= -0.003 + 1e-9).all()
+    for bad in (-0.001, 0.05, float("nan"), True):
+        with pytest.raises(ValueError, match="inside_margin"):
+            Planner.random_init("compact", inside_margin=bad)

@@ -445,3 +445,17 @@ def test_dbscan_labels_number_the_clusters_as_scikit_learn_does(seed):
         want = DBSCAN(eps=eps, min_samples=min_samples).fit_predict(pts)
         np.testing.assert_array_equal(dbscan_labels(pts, eps, min_samples), want)
     assert dbscan_labels(np.zeros((0, 3)), 0.02, 8).shape == (0,)
+
+
+def test_inside_margin_keeps_centres_that_far_inside_the_hull(hand):
+    """A centre 1 mm below a box cloud's top face is inside the hull, and not once the
+    centre must lie 2 mm inside; the box's middle is inside either way."""
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(0, 0.1, size=(2000, 3))
+    pts[:, 2] = np.where(rng.random(2000) < 0.5, 0.1, pts[:, 2])  # a dense top face
+    pts = np.concatenate([pts, [[0, 0, 0], [0.1, 0.1, 0.1], [0, 0.1, 0.1], [0.1, 0, 0.1]]])
+    poses = np.repeat(np.eye(4)[None], 2, axis=0)
+    poses[0, :3, 3] = (0.05, 0.05, 0.099)
+    poses[1, :3, 3] = (0.05, 0.05, 0.05)
+    assert Constraints(pts, hand).inside(poses).tolist() == [True, True]
+    assert Constraints(pts, hand, inside_margin=0.002).inside(poses).tolist() == [False, True]
