@@ -32,7 +32,8 @@ from .gripper import Gripper, PandaHand, build_gripper
 from .pipeline import NetworkOutput, Prepared, Recipe
 from .pipeline.candidates import judge_best, make_scene, network_candidates, within_opening
 from .crop_judge import CROP_POOL, HEADS
-from .pipeline.feasibility import rerank_by_crop, select_feasible, select_unfiltered
+from .pipeline.feasibility import (rerank_by_crop, seat_below_top, select_feasible,
+                                   select_unfiltered)
 from .pipeline.network import run_network
 from .pipeline.frame import SceneFrame, scene_frame
 from .pipeline.preprocess import degenerate_reason, prepare
@@ -179,6 +180,7 @@ class Planner:
                  collision_margin: float = COLLISION_MARGIN,
                  finger_clearance: float = 0.0,
                  inside_margin: float = 0.0,
+                 rim_seat: float = 0.0,
                  mirror_hidden: bool = False,
                  centre_refused: float = 0.0,
                  contact_span: str = "pads",
@@ -257,6 +259,9 @@ class Planner:
         self.inside_margin = _clearance(
             "inside_margin (how far inside the cloud's convex hull a grasp centre must lie, "
             "m)", inside_margin)
+        self.rim_seat = _clearance(
+            "rim_seat (how far below the top of the surface it closes on the full model "
+            "seats an answer whose centre lies near that top, m)", rim_seat)
         self.mirror_hidden = _flag("mirror_hidden (the collision test also counts the view "
                                    "turned half a turn about the object's axis)",
                                    mirror_hidden)
@@ -585,6 +590,8 @@ class Planner:
                                    chunk=self.candidates_per_request)
         # 6. feasibility (and the crop judgement's re-ranking of the answers)
         selection = select_feasible(checked, wanted)
+        if full and self.rim_seat > 0:  # answers at a rim's top edge close on its wall
+            selection = seat_below_top(selection, scene, self.rim_seat)
         if rerank:
             selection = rerank_by_crop(selection, scene, self.crop_judge, crop_weight,
                                        item.num_grasps, head=self.crop_head)

@@ -49,6 +49,56 @@ def select_feasible(checked: Checked, num_grasps: int) -> Selection:
     return Selection(checked, np.asarray(keep, dtype=int), reason)
 
 
+#: How far (m) across ``up`` from a grasp centre, and along it, the cloud's points count
+#: for the top of the surface the grasp closes on (:func:`seat_below_top`).
+SEAT_RADIUS = 0.01
+SEAT_HEIGHT = 0.02
+
+
+def seat_below_top(sel: Selection, scene: Scene, seat: float) -> Selection:
+    """The answers of ``sel`` whose centre lies within ``seat`` (m) of the top of the
+    surface it closes on, moved straight down (along ``-up``) to ``seat`` below that top,
+    where the moved grasp still passes every constraint; the others as they were.
+
+    The top is the highest cloud point within :data:`SEAT_RADIUS` of the centre across
+    ``up`` and :data:`SEAT_HEIGHT` along it: a rim's top edge, where a noisy cloud ends a
+    little above the surface it samples. A centre from ``seat`` above that point to
+    ``seat`` below it moves at most ``2 · seat``. A rim grasp's pads then close on the
+    rim's wall rather than on its edge. The moved answers keep their scores and count as
+    refined."""
+    c, keep = sel.checked.candidates, sel.keep
+    if len(keep) == 0 or seat <= 0:
+        return sel
+    up = np.asarray(scene.constraints.up, dtype=np.float64)
+    pts = np.asarray(scene.points, dtype=np.float64)
+    height = pts @ up
+    poses = c.poses[keep]
+    centre = poses[:, :3, 3]
+    rel = pts[None, :, :] - centre[:, None, :]                      # (k, N, 3)
+    along = rel @ up                                                # (k, N)
+    across2 = np.einsum("knd,knd->kn", rel, rel) - along ** 2
+    near = (across2 < SEAT_RADIUS ** 2) & (np.abs(along) < SEAT_HEIGHT)
+    top = np.where(near, height[None, :], -np.inf).max(axis=1)
+    gap = top - centre @ up                                         # top above the centre
+    move = np.isfinite(top) & (gap < seat) & (gap >= -seat)
+    if not move.any():
+        return sel
+    idx = np.flatnonzero(move)
+    moved = np.array(poses[idx], dtype=np.float64, copy=True)
+    moved[:, :3, 3] -= (seat - gap[idx])[:, None] * up
+    fl = scene.constraints.check(moved)
+    ok = fl["collision_free"] & fl["inside"] & fl["above_support"]
+    if not ok.any():
+        return sel
+    rows = keep[idx[ok]]
+    new_poses = np.array(c.poses, copy=True)
+    new_poses[rows] = moved[ok]
+    refined = np.array(sel.checked.refined, copy=True)
+    refined[rows] = True
+    checked = replace(sel.checked, candidates=replace(c, poses=new_poses), refined=refined)
+    return Selection(checked, keep, sel.reason)
+
+
 def rerank_by_crop(sel: Selection, scene: Scene, judge, weight: float,
                    num_grasps: int, head: str = "task") -> Selection:
     """The answers of ``sel`` re-ordered by ``score + weight·C(G)``, the crop judgement

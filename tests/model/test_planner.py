@@ -246,3 +246,34 @@ def test_inside_margin_keeps_every_answer_that_far_inside_the_cloud(cloud):
     for bad in (-0.001, 0.05, float("nan"), True):
         with pytest.raises(ValueError, match="inside_margin"):
             Planner.random_init("compact", inside_margin=bad)
+
+
+def test_rim_seat_moves_rim_answers_onto_the_wall_and_leaves_the_rest(cloud):
+    """``rim_seat`` (the shipped weights): every drink answer on the mug's rim ends at
+    least that far below the highest cloud point around its centre (within 1 cm across
+    and 2 cm along the vertical), counts as refined and stays feasible; handover answers
+    on the handle and body, far below any top, are the same as without it."""
+    from model.pipeline.feasibility import SEAT_HEIGHT, SEAT_RADIUS
+    from service.settings import DEFAULT_WEIGHTS
+
+    plain = Planner.from_weights(DEFAULT_WEIGHTS)
+    seated = Planner.from_weights(DEFAULT_WEIGHTS, rim_seat=0.003)
+    before = plain.plan(cloud, "drink", num_grasps=10)
+    out = seated.plan(cloud, "drink", num_grasps=10)
+    assert len(out.poses) == len(before.poses) > 0
+
+    def gap(o):
+        rel = o.points[None].astype(np.float64) - o.poses[:, None, :3]
+        near = (np.hypot(rel[..., 0], rel[..., 1]) < SEAT_RADIUS) & (
+            np.abs(rel[..., 2]) < SEAT_HEIGHT)
+        return np.where(near, rel[..., 2], -np.inf).max(1)
+
+    assert (gap(before) < 0.003).any()
+    assert (gap(out) >= 0.003 - 1e-9).all()
+    assert out.refined.all() and out.collision_free.all() and out.inside.all()
+    hand_plain = plain.plan(cloud, "handover", num_grasps=10)
+    hand_seated = seated.plan(cloud, "handover", num_grasps=10)
+    np.testing.assert_array_equal(hand_plain.poses, hand_seated.poses)
+    for bad in (-0.001, 0.05, float("nan"), True):
+        with pytest.raises(ValueError, match="rim_seat"):
+            Planner.random_init("compact", rim_seat=bad)
