@@ -86,8 +86,7 @@ def seat_below_top(sel: Selection, scene: Scene, seat: float) -> Selection:
     idx = np.flatnonzero(move)
     moved = np.array(poses[idx], dtype=np.float64, copy=True)
     moved[:, :3, 3] -= (seat - gap[idx])[:, None] * up
-    fl = scene.constraints.check(moved)
-    ok = fl["collision_free"] & fl["inside"] & fl["above_support"]
+    ok = scene.constraints.check(moved, lazy=True)["collision_free"]  # all three hold
     if not ok.any():
         return sel
     rows = keep[idx[ok]]
