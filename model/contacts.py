@@ -37,7 +37,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["CONTACT_SPANS", "NO_CONTACT_DEG", "CloudNormals", "contact_affordance",
-           "contact_angles", "estimate_normals"]
+           "contact_angles", "contact_slope", "estimate_normals"]
 
 #: The contact angle of a grasp with no cloud point between its fingers.
 NO_CONTACT_DEG = 90.0
@@ -133,6 +133,47 @@ def contact_angles(hand, poses: np.ndarray, points: np.ndarray,
         total += np.where(has, np.degrees(np.arccos(np.clip(mean_cos, 0.0, 1.0))), 0.0)
         sides += has
     return np.where(sides > 0, total / np.maximum(sides, 1), NO_CONTACT_DEG)
+
+
+def contact_slope(hand, poses: np.ndarray, points: np.ndarray,
+                  normals: "np.ndarray | CloudNormals | None", up: np.ndarray,
+                  band: float = 0.005) -> np.ndarray:
+    """How much the surface each finger pad touches first faces ``up``: per side of each
+    grasp ``poses (M, 4, 4)``, the mean over that side's first-touch band (as in
+    :func:`contact_angles`) of the outward normal's component along ``up``, then the
+    mean over the sides that have points; ``(M,)`` in [-1, 1], 0 with nothing between
+    the fingers. The outward normal at a band point is the one that faces its finger.
+
+    A pad closing on a surface that faces up (a shoulder above a body's widest part)
+    pushes the object down as it squeezes; one on a surface that faces down (below the
+    widest part) wedges it up. ``normals`` as in :func:`contact_angles` (None: estimated
+    at the band points)."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    if len(poses) == 0:
+        return np.zeros(0)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    up = np.asarray(up, dtype=np.float64).reshape(3)
+    inside = np.atleast_2d(hand.points_between_fingers(poses, pts, width=hand.max_opening))
+    used = np.flatnonzero(inside.any(axis=0))
+    if len(used) == 0:
+        return np.zeros(len(poses))
+    nrm = (estimate_normals(pts, at=used) if normals is None
+           else normals.at(used) if isinstance(normals, CloudNormals)
+           else np.asarray(normals, dtype=np.float64).reshape(-1, 3)[used])
+    pts, inside = pts[used], inside[:, used]
+    along = nrm @ up                                                  # (P,)
+    facing = poses[:, :3, 0] @ nrm.T                                  # (M, P): n . x
+    total = np.zeros(len(poses))
+    sides = np.zeros(len(poses))
+    for sign, (has, touch) in zip((-1.0, 1.0), _first_touch_bands(poses, pts, inside, band),
+                                  strict=True):
+        # the normal turned to face this side's finger: sign(n . (sign x)) n
+        out_up = np.where(sign * facing < 0, -1.0, 1.0) * along[None, :]
+        n = touch.sum(axis=1)
+        mean = np.where(has, (out_up * touch).sum(axis=1) / np.maximum(n, 1), 0.0)
+        total += mean
+        sides += has
+    return np.where(sides > 0, total / np.maximum(sides, 1), 0.0)
 
 
 def _first_touch_bands(poses: np.ndarray, pts: np.ndarray, inside: np.ndarray, band: float):

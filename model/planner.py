@@ -32,8 +32,8 @@ from .gripper import Gripper, PandaHand, build_gripper
 from .pipeline import NetworkOutput, Prepared, Recipe
 from .pipeline.candidates import judge_best, make_scene, network_candidates, within_opening
 from .crop_judge import CROP_POOL, HEADS
-from .pipeline.feasibility import (rerank_by_crop, seat_below_top, select_feasible,
-                                   select_unfiltered)
+from .pipeline.feasibility import (SLIP_FLOOR, penalise_slip, rerank_by_crop,
+                                   seat_below_top, select_feasible, select_unfiltered)
 from .pipeline.network import run_network
 from .pipeline.frame import SceneFrame, scene_frame
 from .pipeline.preprocess import degenerate_reason, prepare
@@ -181,6 +181,9 @@ class Planner:
                  finger_clearance: float = 0.0,
                  inside_margin: float = 0.0,
                  rim_seat: float = 0.0,
+                 slip_weight: float = 0.0,
+                 slip_floor: float = SLIP_FLOOR,
+                 slip_tasks: Optional[list] = None,
                  mirror_hidden: bool = False,
                  centre_refused: float = 0.0,
                  contact_span: str = "pads",
@@ -262,6 +265,18 @@ class Planner:
         self.rim_seat = _clearance(
             "rim_seat (how far below the top of the surface it closes on the full model "
             "seats an answer whose centre lies near that top, m)", rim_seat)
+        if not (_is_number(slip_weight) and np.isfinite(slip_weight) and slip_weight >= 0):
+            raise ValueError(f"slip_weight (the weight of the answers' contact slope above "
+                             f"slip_floor in their re-ranking) must be a finite number >= 0, "
+                             f"got {slip_weight!r}")
+        self.slip_weight = float(slip_weight)
+        if not (_is_number(slip_floor) and -1 <= slip_floor <= 1):
+            raise ValueError(f"slip_floor (the contact slope, the up component of the "
+                             f"touched surface's normal, below which slip_weight costs "
+                             f"nothing) must lie in [-1, 1], got {slip_floor!r}")
+        self.slip_floor = float(slip_floor)
+        self.slip_tasks = _tasks("slip_tasks (the tasks whose answers slip_weight re-ranks; "
+                                 "null: every task)", slip_tasks, self.ontology.tasks)
         self.mirror_hidden = _flag("mirror_hidden (the collision test also counts the view "
                                    "turned half a turn about the object's axis)",
                                    mirror_hidden)
@@ -592,6 +607,9 @@ class Planner:
         selection = select_feasible(checked, wanted)
         if full and self.rim_seat > 0:  # answers at a rim's top edge close on its wall
             selection = seat_below_top(selection, scene, self.rim_seat)
+        if full and self.slip_weight > 0 and (self.slip_tasks is None
+                                              or item.task in self.slip_tasks):
+            selection = penalise_slip(selection, scene, self.slip_weight, self.slip_floor)
         if rerank:
             selection = rerank_by_crop(selection, scene, self.crop_judge, crop_weight,
                                        item.num_grasps, head=self.crop_head)

@@ -98,6 +98,27 @@ def seat_below_top(sel: Selection, scene: Scene, seat: float) -> Selection:
     return Selection(checked, keep, sel.reason)
 
 
+#: The contact slope (:meth:`Scene.contact_slope`) below which :func:`penalise_slip`
+#: costs nothing: a wall within about 6° of vertical.
+SLIP_FLOOR = 0.1
+
+
+def penalise_slip(sel: Selection, scene: Scene, weight: float, floor: float) -> Selection:
+    """The answers of ``sel`` re-ordered by ``score − weight·max(0, s(G) − floor)``, where
+    ``s(G)`` (:meth:`Scene.contact_slope`) is how much the surface the pads touch first
+    faces up: pads that close on a shoulder push the object down out of the grasp. Their
+    scores become the penalised ones."""
+    c, keep = sel.checked.candidates, sel.keep
+    if len(keep) == 0 or weight <= 0:
+        return sel
+    excess = np.maximum(scene.contact_slope(c.poses[keep]) - floor, 0.0)
+    scores = np.array(c.scores, dtype=np.float64, copy=True)
+    scores[keep] = scores[keep] - weight * excess
+    order = np.argsort(-scores[keep], kind="stable")
+    checked = replace(sel.checked, candidates=replace(c, scores=scores))
+    return Selection(checked, keep[order], sel.reason)
+
+
 def rerank_by_crop(sel: Selection, scene: Scene, judge, weight: float,
                    num_grasps: int, head: str = "task") -> Selection:
     """The answers of ``sel`` re-ordered by ``score + weight·C(G)``, the crop judgement

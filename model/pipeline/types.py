@@ -169,6 +169,16 @@ class Scene:
         return (self._mean_affordance(mask),
                 contact_affordance(self.hand, poses, self.points, self.task_map, inside=full))
 
+    def contact_slope(self, poses: np.ndarray) -> np.ndarray:
+        """``(M,)`` how much the surface each pad touches first faces ``up``
+        (:func:`model.contacts.contact_slope`), with the scene's normals when it has
+        them."""
+        from ..contacts import contact_slope
+
+        return contact_slope(self.hand, poses, self.points,
+                             self.normals if self.normals is not None else self._lazy_normals(),
+                             self.constraints.up)
+
     def contact_angles(self, poses: np.ndarray) -> np.ndarray:
         """``θ(G)`` in degrees (:func:`model.contacts.contact_angles`), with the scene's
         normals when it has them."""

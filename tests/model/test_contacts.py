@@ -145,3 +145,43 @@ def test_a_scene_s_normals_are_its_own_or_estimated_once():
     np.testing.assert_array_equal(lazy.normals_at(idx), estimate_normals(pts)[idx])
     assert lazy._cloud_normals._known.sum() == 3  # 5, 9 and 400, once each
     np.testing.assert_array_equal(lazy.normals_at([400]), estimate_normals(pts)[[400]])
+
+
+def frustum(slope, n_around=240, n_up=40, radius=RADIUS, height=0.04):
+    """Wall points of an upright cone frustum about the origin whose radius changes by
+    ``-slope`` per metre up (``slope > 0``: it narrows upward, a shoulder)."""
+    a = np.deg2rad(np.linspace(0.0, 360.0, n_around, endpoint=False))
+    z = np.linspace(-height / 2, height / 2, n_up)
+    aa, zz = np.meshgrid(a, z)
+    r = radius - slope * zz
+    return np.stack([r * np.cos(aa), r * np.sin(aa), zz], -1).reshape(-1, 3)
+
+
+@pytest.mark.parametrize("slope", [-0.5, -0.2, 0.0, 0.2, 0.5])
+def test_contact_slope_is_how_much_the_touched_wall_faces_up(slope):
+    """A side grasp across an upright frustum: the pads first touch the wall at both ends
+    of the closing chord, whose outward normal has the up component
+    ``slope / sqrt(1 + slope**2)`` (positive where the wall narrows upward, the surface
+    facing up), with the cloud's own normals and with given ones, for either sign of
+    the closing axis."""
+    from model.contacts import contact_slope
+
+    pts = frustum(slope)
+    want = slope / np.sqrt(1.0 + slope ** 2)
+    up = np.array([0.0, 0.0, 1.0])
+    hand = PandaHand()
+    flipped = side_grasp()
+    flipped[:3, :2] *= -1.0  # closing along -x (the same grasp turned about its approach)
+    poses = np.stack([side_grasp(), flipped])
+    for normals in (None, estimate_normals(pts), -estimate_normals(pts)):
+        s = contact_slope(hand, poses, pts, normals, up)
+        assert s.shape == (2,)
+        np.testing.assert_allclose(s, want, atol=0.03)
+    # one side seen (a camera on +x): that side's wall alone
+    half = pts[pts[:, 0] > 0]
+    assert contact_slope(hand, side_grasp(), half, None, up)[0] == pytest.approx(want, abs=0.03)
+    # nothing between the fingers, and no grasps
+    far = side_grasp()
+    far[:3, 3] = [0.0, 0.0, 1.0]
+    assert contact_slope(hand, far, pts, None, up).tolist() == [0.0]
+    assert contact_slope(hand, np.zeros((0, 4, 4)), pts, None, up).shape == (0,)

@@ -277,3 +277,40 @@ def test_rim_seat_moves_rim_answers_onto_the_wall_and_leaves_the_rest(cloud):
     for bad in (-0.001, 0.05, float("nan"), True):
         with pytest.raises(ValueError, match="rim_seat"):
             Planner.random_init("compact", rim_seat=bad)
+
+
+def test_slip_weight_puts_answers_on_upward_facing_walls_last(cloud):
+    """``slip_weight`` (the shipped weights, the mug's handover answers, some on walls that
+    face up): with a weight no score outweighs, every answer whose pads touch a wall
+    facing up by more than ``slip_floor`` comes after every answer that does not; the
+    same answers are returned. ``slip_tasks`` leaves other tasks' answers as they were."""
+    from model.contacts import contact_slope
+    from model.geometry import quat_to_matrix
+    from model.pipeline.feasibility import SLIP_FLOOR
+    from service.settings import DEFAULT_WEIGHTS
+
+    def slopes(p, o):
+        poses = np.tile(np.eye(4), (len(o.poses), 1, 1))
+        poses[:, :3, :3] = quat_to_matrix(o.poses[:, 3:])
+        poses[:, :3, 3] = o.poses[:, :3]
+        return contact_slope(p.hand, poses, o.points, None, o.up)
+
+    plain = Planner.from_weights(DEFAULT_WEIGHTS)
+    slip = Planner.from_weights(DEFAULT_WEIGHTS, slip_weight=1000.0)
+    before = plain.plan(cloud, "handover", num_grasps=10)
+    out = slip.plan(cloud, "handover", num_grasps=10)
+    def steep_before_gentle(s):  # some steep answer precedes one at most the floor
+        steep, gentle = np.flatnonzero(s > SLIP_FLOOR + 0.02), np.flatnonzero(s <= SLIP_FLOOR)
+        assert len(steep) and len(gentle)
+        return steep[0] < gentle[-1]
+
+    assert steep_before_gentle(slopes(plain, before))
+    assert not steep_before_gentle(slopes(slip, out))
+    assert sorted(map(tuple, out.poses.round(9))) == sorted(map(tuple, before.poses.round(9)))
+    lifted = Planner.from_weights(DEFAULT_WEIGHTS, slip_weight=1000.0, slip_tasks=["lift"])
+    np.testing.assert_array_equal(lifted.plan(cloud, "handover", num_grasps=10).poses,
+                                  before.poses)
+    for key, bad in (("slip_weight", -1.0), ("slip_weight", float("nan")),
+                     ("slip_floor", 1.5), ("slip_tasks", ["stir"])):
+        with pytest.raises(ValueError, match=key):
+            Planner.random_init("compact", **{key: bad})
