@@ -133,6 +133,20 @@ def _known_tasks(what: str, names, tasks) -> None:
                          f"{', '.join(tasks)}")
 
 
+def _regions(what: str, value) -> Optional[frozenset]:
+    """A planner setting that is null or a list of region names (a JSON array in a card),
+    as None or a frozenset; ValueError naming ``what`` for anything else."""
+    from .data.regions import REGIONS
+
+    if value is None:
+        return None
+    if (not isinstance(value, (list, tuple)) or not value
+            or not all(isinstance(r, str) and r in REGIONS for r in value)):
+        raise ValueError(f"{what} must be a non-empty list of regions ({', '.join(REGIONS)}) "
+                         f"or null, got {value!r}")
+    return frozenset(value)
+
+
 def _clearance(what: str, value) -> float:
     """A planner setting in metres within [0, 0.02] (a JSON number in a card), as a
     float; ValueError naming ``what`` for anything else."""
@@ -183,7 +197,7 @@ class Planner:
                  rim_seat: float = 0.0,
                  slip_weight: float = 0.0,
                  slip_floor: float = SLIP_FLOOR,
-                 slip_tasks: Optional[list] = None,
+                 slip_targets: Optional[list] = ("body",),
                  mirror_hidden: bool = False,
                  centre_refused: float = 0.0,
                  contact_span: str = "pads",
@@ -275,8 +289,9 @@ class Planner:
                              f"touched surface's normal, below which slip_weight costs "
                              f"nothing) must lie in [-1, 1], got {slip_floor!r}")
         self.slip_floor = float(slip_floor)
-        self.slip_tasks = _tasks("slip_tasks (the tasks whose answers slip_weight re-ranks; "
-                                 "null: every task)", slip_tasks, self.ontology.tasks)
+        self.slip_targets = _regions(
+            "slip_targets (slip_weight re-ranks a plan whose task targets only these "
+            "regions on the object; null: every plan)", slip_targets)
         self.mirror_hidden = _flag("mirror_hidden (the collision test also counts the view "
                                    "turned half a turn about the object's axis)",
                                    mirror_hidden)
@@ -446,6 +461,15 @@ class Planner:
             built = self._built[key] = build_gripper(desc)
         return built
 
+    def _slips(self, task: str, net: NetworkOutput) -> bool:
+        """Whether ``slip_weight`` re-ranks this plan: its task's targets on the object
+        (as ``A_T`` counts them) all lie in ``slip_targets``."""
+        if self.slip_targets is None:
+            return True
+        targets = (self.ontology.targets(task) if net.region_probs is None
+                   else self.ontology.preferred_regions(task, net.region_probs))
+        return set(targets) <= self.slip_targets
+
     # ------------------------------------------------------------------ planning
     def plan(self, points: np.ndarray, task: str, **kw) -> PlanOutput:
         """Plan for one cloud; raises ``ValueError`` for a bad cloud, task or mode."""
@@ -607,8 +631,7 @@ class Planner:
         selection = select_feasible(checked, wanted)
         if full and self.rim_seat > 0:  # answers at a rim's top edge close on its wall
             selection = seat_below_top(selection, scene, self.rim_seat)
-        if full and self.slip_weight > 0 and (self.slip_tasks is None
-                                              or item.task in self.slip_tasks):
+        if full and self.slip_weight > 0 and self._slips(item.task, net):
             selection = penalise_slip(selection, scene, self.slip_weight, self.slip_floor)
         if rerank:
             selection = rerank_by_crop(selection, scene, self.crop_judge, crop_weight,

@@ -283,7 +283,8 @@ def test_slip_weight_puts_answers_on_upward_facing_walls_last(cloud):
     """``slip_weight`` (the shipped weights, the mug's handover answers, some on walls that
     face up): with a weight no score outweighs, every answer whose pads touch a wall
     facing up by more than ``slip_floor`` comes after every answer that does not; the
-    same answers are returned. ``slip_tasks`` leaves other tasks' answers as they were."""
+    same answers are returned. A plan whose targets are not all ``slip_targets`` is left
+    as it was."""
     from model.contacts import contact_slope
     from model.geometry import quat_to_matrix
     from model.pipeline.feasibility import SLIP_FLOOR
@@ -296,7 +297,7 @@ def test_slip_weight_puts_answers_on_upward_facing_walls_last(cloud):
         return contact_slope(p.hand, poses, o.points, None, o.up)
 
     plain = Planner.from_weights(DEFAULT_WEIGHTS)
-    slip = Planner.from_weights(DEFAULT_WEIGHTS, slip_weight=1000.0)
+    slip = Planner.from_weights(DEFAULT_WEIGHTS, slip_weight=1000.0, slip_targets=None)
     before = plain.plan(cloud, "handover", num_grasps=10)
     out = slip.plan(cloud, "handover", num_grasps=10)
     def steep_before_gentle(s):  # some steep answer precedes one at most the floor
@@ -307,10 +308,12 @@ def test_slip_weight_puts_answers_on_upward_facing_walls_last(cloud):
     assert steep_before_gentle(slopes(plain, before))
     assert not steep_before_gentle(slopes(slip, out))
     assert sorted(map(tuple, out.poses.round(9))) == sorted(map(tuple, before.poses.round(9)))
-    lifted = Planner.from_weights(DEFAULT_WEIGHTS, slip_weight=1000.0, slip_tasks=["lift"])
-    np.testing.assert_array_equal(lifted.plan(cloud, "handover", num_grasps=10).poses,
+    body = Planner.from_weights(DEFAULT_WEIGHTS, slip_weight=1000.0)  # the mug has a handle
+    assert body.slip_targets == {"body"}
+    np.testing.assert_array_equal(body.plan(cloud, "handover", num_grasps=10).poses,
                                   before.poses)
     for key, bad in (("slip_weight", -1.0), ("slip_weight", float("nan")),
-                     ("slip_floor", 1.5), ("slip_tasks", ["stir"])):
+                     ("slip_floor", 1.5), ("slip_targets", ["lid"]),
+                     ("slip_targets", [])):
         with pytest.raises(ValueError, match=key):
             Planner.random_init("compact", **{key: bad})
