@@ -400,15 +400,17 @@ def _place(rots: np.ndarray, at: np.ndarray, region_pts: np.ndarray,
     ok = slab.any(1) & (span <= AFFORDANCE_MAX_SPAN)
     poses = np.tile(np.eye(4), (len(rots), 1, 1))
     widths = np.zeros(len(rots))
-    for f in np.flatnonzero(ok):
-        rot, p = rots[f], at[f]
-        x = (lo[f] + hi[f]) / 2
-        if span[f] < ONE_SIDE_SPAN:  # one observed side: go into the part, toward the cloud
-            x += ONE_SIDE_DEPTH if rot[:, 0] @ (centroid - p) >= 0 else -ONE_SIDE_DEPTH
-        z = first[f] + min(PAD_HALF_LENGTH, span[f] / 2 + 0.002)
-        poses[f, :3, :3] = rot
-        poses[f, :3, 3] = p + rot @ np.array([x, 0.0, z])
-        widths[f] = float(np.clip(span[f] + 0.01, 0.01, MAX_OPENING))
+    rot, p, span = rots[ok], at[ok], span[ok]
+    x = (lo[ok] + hi[ok]) / 2
+    # one observed side: go into the part, toward the cloud
+    toward = np.einsum("fi,fi->f", rot[:, :, 0], centroid - p) >= 0
+    x = np.where(span < ONE_SIDE_SPAN,
+                 x + np.where(toward, ONE_SIDE_DEPTH, -ONE_SIDE_DEPTH), x)
+    z = first[ok] + np.minimum(PAD_HALF_LENGTH, span / 2 + 0.002)
+    local_centre = np.stack([x, np.zeros(len(x)), z], axis=1)
+    poses[ok, :3, :3] = rot
+    poses[ok, :3, 3] = p + np.matmul(rot, local_centre[:, :, None])[:, :, 0]
+    widths[ok] = np.clip(span + 0.01, 0.01, MAX_OPENING)
     return poses, widths, ok
 
 
