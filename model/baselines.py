@@ -20,7 +20,7 @@ from typing import Optional
 
 import numpy as np
 
-from .geometry import MAX_OPENING, cross3, grasp_frame, normalize, random_rotations
+from .geometry import MAX_OPENING, cross3, grasp_frame, normalize, norms, random_rotations
 from .gripper import PAD_HALF_DEPTH, PAD_HALF_LENGTH
 from .pipeline.types import Candidates, Recipe, Scene
 from .plan_types import PlanItem
@@ -330,13 +330,13 @@ def _spread(pts: np.ndarray, aff: np.ndarray, k: int) -> np.ndarray:
     """Indices of up to ``k`` of ``pts`` by farthest-point sampling, starting from the
     point of highest affordance ``aff`` (the first one of ties)."""
     chosen = [int(np.argmax(aff))]
-    dist = np.linalg.norm(pts - pts[chosen[0]], axis=1)
+    dist = norms(pts - pts[chosen[0]])
     while len(chosen) < min(k, len(pts)):
         i = int(np.argmax(dist))
         if dist[i] <= 0:
             break
         chosen.append(i)
-        dist = np.minimum(dist, np.linalg.norm(pts - pts[i], axis=1))
+        dist = np.minimum(dist, norms(pts - pts[i]))
     return np.asarray(chosen)
 
 
@@ -345,7 +345,7 @@ def _across(region_pts: np.ndarray, p: np.ndarray,
     """The unit tangent at ``p`` (orthogonal to ``n``) along which the region's nearby
     points extend least (the second principal axis of the neighbourhood, projected), and
     the region's extent along it through ``p`` (m; over a 2 cm wide strip)."""
-    near = region_pts[np.linalg.norm(region_pts - p, axis=1) <= AFFORDANCE_RADIUS]
+    near = region_pts[norms(region_pts - p) <= AFFORDANCE_RADIUS]
     axis = None
     if len(near) >= 5:
         x = near - near.mean(0)

@@ -26,6 +26,17 @@ def normalize(v: np.ndarray, axis: int = -1, eps: float = 1e-12) -> np.ndarray:
     return v / np.maximum(n, eps)
 
 
+def norms(v: np.ndarray) -> np.ndarray:
+    """Lengths ``(...)`` of the vectors ``v (..., D)``: ``np.linalg.norm(v, axis=-1)``, the
+    same arithmetic (the squares summed in order), without a reduction over the short
+    last axis, which for 2- and 3-vectors costs several times the products."""
+    v = np.asarray(v, dtype=np.float64)
+    total = v[..., 0] * v[..., 0]
+    for k in range(1, v.shape[-1]):
+        total = total + v[..., k] * v[..., k]
+    return np.sqrt(total)
+
+
 def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``np.cross`` of two 3-vectors ``(3,)``, the same arithmetic, without its axis
     handling (which costs more than the product for one pair; the pooled proposals take

@@ -32,7 +32,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .geometry import HAND_DEPTH, project_to_so3
+from .geometry import HAND_DEPTH, norms, project_to_so3
 
 
 @dataclass(frozen=True)
@@ -224,11 +224,11 @@ def upright_axis(points: np.ndarray, *, tol: float = 0.003, tries: int = 64,
     if not ok.any():
         return None
     centres = np.linalg.solve(a[ok], rhs[ok][..., None])[..., 0]  # (T', 2)
-    radii = np.linalg.norm(tri[ok, 0] - centres, axis=1)
+    radii = norms(tri[ok, 0] - centres)
     vote = xy[:: max(1, len(xy) // 512)]  # the vote needs a few hundred points, not all
-    dist = np.abs(np.linalg.norm(vote[None] - centres[:, None], axis=2) - radii[:, None])
+    dist = np.abs(norms(vote[None] - centres[:, None]) - radii[:, None])
     best = int(np.argmax((dist < tol).sum(1)))
-    inl = np.abs(np.linalg.norm(xy - centres[best], axis=1) - radii[best]) < tol
+    inl = np.abs(norms(xy - centres[best]) - radii[best]) < tol
     if inl.sum() < max(10, len(xy) // 4):
         return None
     # least-squares circle of the inliers: x^2 + y^2 + D x + E y + F = 0
@@ -255,7 +255,7 @@ def _body_of_revolution(points: np.ndarray, centre: np.ndarray, *, tol: float, b
     lo, hi = start + (size - 1) // 2, start + size // 2  # each band's middle, sorted
     thick = size >= min_band
     for _ in range(rounds):
-        dist = np.linalg.norm(xy - c, axis=1)
+        dist = norms(xy - c)
         ordered = dist[np.lexsort((dist, bands))]  # by band, then by distance
         radius = np.where(thick, 0.5 * (ordered[np.minimum(lo, len(dist) - 1)]
                                         + ordered[np.minimum(hi, len(dist) - 1)]), np.nan)
@@ -270,7 +270,7 @@ def _body_of_revolution(points: np.ndarray, centre: np.ndarray, *, tol: float, b
             # is diagonal (one band per point), so the centre's 2 x 2 Schur complement
             # gives the step, and each band's radius step follows from it.
             v = q - c
-            n = np.maximum(np.linalg.norm(v, axis=1), 1e-12)
+            n = np.maximum(norms(v), 1e-12)
             u = v / n[:, None]
             e = n - r[which]
             b = np.stack([np.bincount(which, u[:, j], len(ids)) for j in (0, 1)])  # (2, K)

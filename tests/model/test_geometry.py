@@ -64,3 +64,13 @@ def test_cross3_is_numpy_s_cross_exactly():
         a, b = rng.normal(size=3), rng.normal(size=3) * 1e-3
         np.testing.assert_array_equal(cross3(a, b), np.cross(a, b))
     np.testing.assert_array_equal(cross3([1.0, 0.0, 0.0], [0.0, 1.0, 0.0]), [0.0, 0.0, 1.0])
+
+
+def test_norms_is_numpy_s_norm_exactly():
+    from model.geometry import norms
+
+    rng = np.random.default_rng(4)
+    for shape in ((500, 3), (64, 200, 2), (3,), (0, 3)):
+        v = rng.normal(size=shape) * 0.05
+        np.testing.assert_array_equal(norms(v), np.linalg.norm(v, axis=-1))
+    np.testing.assert_array_equal(norms([[3.0, 4.0], [0.0, 0.0]]), [5.0, 0.0])
