@@ -237,41 +237,55 @@ def wall_tilt(scene: Scene, poses: np.ndarray) -> np.ndarray:
     pts = np.asarray(scene.points, dtype=np.float64)
     up = scene.constraints.up
     inside = scene.hand.points_between_fingers(poses, scene.points)
-    ends, owners, counts = [], [], []
-    for k in range(len(poses)):
-        idx = np.flatnonzero(inside[k])
-        if len(idx) < 3:
-            continue
-        x = (pts[idx] - poses[k, :3, 3]) @ poses[k, :3, 0]
-        xs = np.sort(x)
-        e = np.r_[idx[x <= _quantile(xs, 0.2)], idx[x >= _quantile(xs, 0.8)]]
-        ends.append(e)
-        owners.append(k)
-        counts.append(len(e))
-    if not ends:
+    # every grasp at once: (grasp, point) pairs grouped by grasp, points ascending
+    rows, cols = np.nonzero(inside)
+    enough = np.bincount(rows, minlength=len(poses)) >= 3
+    rows, cols = rows[enough[rows]], cols[enough[rows]]
+    if len(rows) == 0:
         return out
-    sin = np.abs(scene.normals_at(np.concatenate(ends)) @ up)
-    for k, part in zip(owners, np.split(sin, np.cumsum(counts)[:-1]), strict=True):
-        out[k] = float(np.degrees(np.arcsin(min(1.0, _median(part)))))
+    x = np.einsum("ni,ni->n", pts[cols] - poses[rows, :3, 3], poses[rows, :3, 0])
+    order = np.lexsort((x, rows))  # by grasp, then along the closing axis
+    low = x <= _group_quantile(x[order], rows[order], 0.2)[rows]
+    high = x >= _group_quantile(x[order], rows[order], 0.8)[rows]
+    # per grasp its points in the outer fifth toward -x, then those toward +x
+    owner = np.concatenate([rows[low], rows[high]])
+    by_grasp = np.argsort(owner, kind="stable")
+    owner, ends = owner[by_grasp], np.concatenate([cols[low], cols[high]])[by_grasp]
+    sin = np.abs(scene.normals_at(ends) @ up)
+    owned = np.unique(owner)
+    med = _group_median(sin[np.lexsort((sin, owner))], owner)[owned]
+    out[owned] = np.degrees(np.arcsin(np.minimum(1.0, med)))
     return out
 
 
-def _quantile(xs: np.ndarray, q: float) -> float:
+def _group_starts(groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where each group of the sorted labels ``groups (n,)`` starts, and its size:
+    ``(G,)`` each, indexed by label (0 for a label that does not occur)."""
+    size = np.bincount(groups)
+    return np.concatenate([[0], np.cumsum(size)[:-1]]), size
+
+
+def _group_quantile(xs: np.ndarray, groups: np.ndarray, q: float) -> np.ndarray:
     """``np.quantile(x, q)`` (its default, linear interpolation, the same arithmetic) of
-    ``xs``, the values ``x`` sorted ascending; a plain function: this runs per grasp."""
-    v = (len(xs) - 1) * q
-    i = int(np.floor(v))
+    each group of values ``xs (n,)``, sorted by the group labels ``groups (n,)`` and
+    ascending within a group: ``(G,)`` by label (meaningless for a missing label)."""
+    start, size = _group_starts(groups)
+    v = np.maximum(size - 1, 0) * q
+    i = np.floor(v)
     g = v - i
-    a, b = xs[i], xs[min(i + 1, len(xs) - 1)]
-    return float(b - (b - a) * (1 - g)) if g >= 0.5 else float(a + (b - a) * g)
+    i = i.astype(np.int64)
+    a = xs[np.minimum(start + i, len(xs) - 1)]
+    b = xs[np.minimum(start + np.minimum(i + 1, np.maximum(size - 1, 0)), len(xs) - 1)]
+    return np.where(g >= 0.5, b - (b - a) * (1 - g), a + (b - a) * g)
 
 
-def _median(x: np.ndarray) -> float:
-    """``np.median(x)``, the same arithmetic (the mean of the two middle values when
-    ``len(x)`` is even), per grasp."""
-    n = len(x)
-    part = np.partition(x, [(n - 1) // 2, n // 2])
-    return float(part[n // 2]) if n % 2 else float((part[n // 2 - 1] + part[n // 2]) / 2)
+def _group_median(xs: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    """``np.median`` (the mean of the two middle values for an even count) of each group
+    of ``xs (n,)``, sorted as for :func:`_group_quantile`: ``(G,)`` by label."""
+    start, size = _group_starts(groups)
+    hi = np.minimum(start + size // 2, len(xs) - 1)
+    lo = np.minimum(start + np.maximum(size - 1, 0) // 2, len(xs) - 1)
+    return np.where(size % 2 == 1, xs[hi], (xs[lo] + xs[hi]) / 2)
 
 
 def pool_affordance_candidates(cands: Candidates, scene: Scene, broad: bool = False,

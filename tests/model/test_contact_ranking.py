@@ -392,18 +392,25 @@ def test_wall_tilt_reads_the_surface_between_the_fingers():
             Planner(net, pool_broad_tilt=bad)
 
 
-@pytest.mark.parametrize("n", [3, 4, 7, 50, 51])
-def test_wall_tilt_s_quantile_and_median_are_numpy_s(n):
-    """The per-grasp helpers of ``wall_tilt`` give NumPy's numbers exactly."""
-    from model.baselines import _median, _quantile
+def test_wall_tilt_s_group_quantile_and_median_are_numpy_s():
+    """The grouped helpers of ``wall_tilt`` give NumPy's numbers exactly, per group
+    (groups of 3 to 51 values, one label missing)."""
+    from model.baselines import _group_median, _group_quantile
 
-    rng = np.random.default_rng(n)
+    rng = np.random.default_rng(5)
     for _ in range(20):
-        x = np.round(rng.normal(size=n), 2 if n > 7 else 6)  # ties too
-        xs = np.sort(x)
+        sizes = {0: 3, 1: 4, 3: 7, 4: 50, 5: 51}
+        parts = {k: np.round(rng.normal(size=n), 2 if n > 7 else 6)  # ties too
+                 for k, n in sizes.items()}
+        groups = np.concatenate([np.full(n, k) for k, n in sizes.items()])
+        xs = np.concatenate([np.sort(parts[k]) for k in sizes])
         for q in (0.2, 0.5, 0.8):
-            assert _quantile(xs, q) == np.quantile(x, q)
-        assert _median(x) == np.median(x)
+            got = _group_quantile(xs, groups, q)
+            for k, x in parts.items():
+                assert got[k] == np.quantile(x, q)
+        got = _group_median(xs, groups)
+        for k, x in parts.items():
+            assert got[k] == np.median(x)
 
 
 def test_task_scale_weighs_one_task_s_terms_against_the_stability(cloud):
