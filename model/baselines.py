@@ -20,7 +20,7 @@ from typing import Optional
 
 import numpy as np
 
-from .geometry import MAX_OPENING, cross3, grasp_frame, normalize, random_rotations
+from .geometry import MAX_OPENING, cross3, grasp_frame, normalize, norms, random_rotations
 from .gripper import PAD_HALF_DEPTH, PAD_HALF_LENGTH
 from .pipeline.types import Candidates, Recipe, Scene
 from .plan_types import PlanItem
@@ -237,41 +237,55 @@ def wall_tilt(scene: Scene, poses: np.ndarray) -> np.ndarray:
     pts = np.asarray(scene.points, dtype=np.float64)
     up = scene.constraints.up
     inside = scene.hand.points_between_fingers(poses, scene.points)
-    ends, owners, counts = [], [], []
-    for k in range(len(poses)):
-        idx = np.flatnonzero(inside[k])
-        if len(idx) < 3:
-            continue
-        x = (pts[idx] - poses[k, :3, 3]) @ poses[k, :3, 0]
-        xs = np.sort(x)
-        e = np.r_[idx[x <= _quantile(xs, 0.2)], idx[x >= _quantile(xs, 0.8)]]
-        ends.append(e)
-        owners.append(k)
-        counts.append(len(e))
-    if not ends:
+    # every grasp at once: (grasp, point) pairs grouped by grasp, points ascending
+    rows, cols = np.nonzero(inside)
+    enough = np.bincount(rows, minlength=len(poses)) >= 3
+    rows, cols = rows[enough[rows]], cols[enough[rows]]
+    if len(rows) == 0:
         return out
-    sin = np.abs(scene.normals_at(np.concatenate(ends)) @ up)
-    for k, part in zip(owners, np.split(sin, np.cumsum(counts)[:-1]), strict=True):
-        out[k] = float(np.degrees(np.arcsin(min(1.0, _median(part)))))
+    x = np.einsum("ni,ni->n", pts[cols] - poses[rows, :3, 3], poses[rows, :3, 0])
+    order = np.lexsort((x, rows))  # by grasp, then along the closing axis
+    low = x <= _group_quantile(x[order], rows[order], 0.2)[rows]
+    high = x >= _group_quantile(x[order], rows[order], 0.8)[rows]
+    # per grasp its points in the outer fifth toward -x, then those toward +x
+    owner = np.concatenate([rows[low], rows[high]])
+    by_grasp = np.argsort(owner, kind="stable")
+    owner, ends = owner[by_grasp], np.concatenate([cols[low], cols[high]])[by_grasp]
+    sin = np.abs(scene.normals_at(ends) @ up)
+    owned = np.unique(owner)
+    med = _group_median(sin[np.lexsort((sin, owner))], owner)[owned]
+    out[owned] = np.degrees(np.arcsin(np.minimum(1.0, med)))
     return out
 
 
-def _quantile(xs: np.ndarray, q: float) -> float:
+def _group_starts(groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where each group of the sorted labels ``groups (n,)`` starts, and its size:
+    ``(G,)`` each, indexed by label (0 for a label that does not occur)."""
+    size = np.bincount(groups)
+    return np.concatenate([[0], np.cumsum(size)[:-1]]), size
+
+
+def _group_quantile(xs: np.ndarray, groups: np.ndarray, q: float) -> np.ndarray:
     """``np.quantile(x, q)`` (its default, linear interpolation, the same arithmetic) of
-    ``xs``, the values ``x`` sorted ascending; a plain function: this runs per grasp."""
-    v = (len(xs) - 1) * q
-    i = int(np.floor(v))
+    each group of values ``xs (n,)``, sorted by the group labels ``groups (n,)`` and
+    ascending within a group: ``(G,)`` by label (meaningless for a missing label)."""
+    start, size = _group_starts(groups)
+    v = np.maximum(size - 1, 0) * q
+    i = np.floor(v)
     g = v - i
-    a, b = xs[i], xs[min(i + 1, len(xs) - 1)]
-    return float(b - (b - a) * (1 - g)) if g >= 0.5 else float(a + (b - a) * g)
+    i = i.astype(np.int64)
+    a = xs[np.minimum(start + i, len(xs) - 1)]
+    b = xs[np.minimum(start + np.minimum(i + 1, np.maximum(size - 1, 0)), len(xs) - 1)]
+    return np.where(g >= 0.5, b - (b - a) * (1 - g), a + (b - a) * g)
 
 
-def _median(x: np.ndarray) -> float:
-    """``np.median(x)``, the same arithmetic (the mean of the two middle values when
-    ``len(x)`` is even), per grasp."""
-    n = len(x)
-    part = np.partition(x, [(n - 1) // 2, n // 2])
-    return float(part[n // 2]) if n % 2 else float((part[n // 2 - 1] + part[n // 2]) / 2)
+def _group_median(xs: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    """``np.median`` (the mean of the two middle values for an even count) of each group
+    of ``xs (n,)``, sorted as for :func:`_group_quantile`: ``(G,)`` by label."""
+    start, size = _group_starts(groups)
+    hi = np.minimum(start + size // 2, len(xs) - 1)
+    lo = np.minimum(start + np.maximum(size - 1, 0) // 2, len(xs) - 1)
+    return np.where(size % 2 == 1, xs[hi], (xs[lo] + xs[hi]) / 2)
 
 
 def pool_affordance_candidates(cands: Candidates, scene: Scene, broad: bool = False,
@@ -330,13 +344,13 @@ def _spread(pts: np.ndarray, aff: np.ndarray, k: int) -> np.ndarray:
     """Indices of up to ``k`` of ``pts`` by farthest-point sampling, starting from the
     point of highest affordance ``aff`` (the first one of ties)."""
     chosen = [int(np.argmax(aff))]
-    dist = np.linalg.norm(pts - pts[chosen[0]], axis=1)
+    dist = norms(pts - pts[chosen[0]])
     while len(chosen) < min(k, len(pts)):
         i = int(np.argmax(dist))
         if dist[i] <= 0:
             break
         chosen.append(i)
-        dist = np.minimum(dist, np.linalg.norm(pts - pts[i], axis=1))
+        dist = np.minimum(dist, norms(pts - pts[i]))
     return np.asarray(chosen)
 
 
@@ -345,7 +359,7 @@ def _across(region_pts: np.ndarray, p: np.ndarray,
     """The unit tangent at ``p`` (orthogonal to ``n``) along which the region's nearby
     points extend least (the second principal axis of the neighbourhood, projected), and
     the region's extent along it through ``p`` (m; over a 2 cm wide strip)."""
-    near = region_pts[np.linalg.norm(region_pts - p, axis=1) <= AFFORDANCE_RADIUS]
+    near = region_pts[norms(region_pts - p) <= AFFORDANCE_RADIUS]
     axis = None
     if len(near) >= 5:
         x = near - near.mean(0)
@@ -400,15 +414,17 @@ def _place(rots: np.ndarray, at: np.ndarray, region_pts: np.ndarray,
     ok = slab.any(1) & (span <= AFFORDANCE_MAX_SPAN)
     poses = np.tile(np.eye(4), (len(rots), 1, 1))
     widths = np.zeros(len(rots))
-    for f in np.flatnonzero(ok):
-        rot, p = rots[f], at[f]
-        x = (lo[f] + hi[f]) / 2
-        if span[f] < ONE_SIDE_SPAN:  # one observed side: go into the part, toward the cloud
-            x += ONE_SIDE_DEPTH if rot[:, 0] @ (centroid - p) >= 0 else -ONE_SIDE_DEPTH
-        z = first[f] + min(PAD_HALF_LENGTH, span[f] / 2 + 0.002)
-        poses[f, :3, :3] = rot
-        poses[f, :3, 3] = p + rot @ np.array([x, 0.0, z])
-        widths[f] = float(np.clip(span[f] + 0.01, 0.01, MAX_OPENING))
+    rot, p, span = rots[ok], at[ok], span[ok]
+    x = (lo[ok] + hi[ok]) / 2
+    # one observed side: go into the part, toward the cloud
+    toward = np.einsum("fi,fi->f", rot[:, :, 0], centroid - p) >= 0
+    x = np.where(span < ONE_SIDE_SPAN,
+                 x + np.where(toward, ONE_SIDE_DEPTH, -ONE_SIDE_DEPTH), x)
+    z = first[ok] + np.minimum(PAD_HALF_LENGTH, span / 2 + 0.002)
+    local_centre = np.stack([x, np.zeros(len(x)), z], axis=1)
+    poses[ok, :3, :3] = rot
+    poses[ok, :3, 3] = p + np.matmul(rot, local_centre[:, :, None])[:, :, 0]
+    widths[ok] = np.clip(span + 0.01, 0.01, MAX_OPENING)
     return poses, widths, ok
 
 
