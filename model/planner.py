@@ -198,6 +198,7 @@ class Planner:
                  slip_weight: float = 0.0,
                  slip_floor: float = SLIP_FLOOR,
                  slip_targets: Optional[list] = ("body",),
+                 slip_pool: Optional[int] = None,
                  mirror_hidden: bool = False,
                  centre_refused: float = 0.0,
                  contact_span: str = "pads",
@@ -292,6 +293,13 @@ class Planner:
         self.slip_targets = _regions(
             "slip_targets (slip_weight re-ranks a plan whose task targets only these "
             "regions on the object; null: every plan)", slip_targets)
+        if slip_pool is not None and not (
+                isinstance(slip_pool, (int, np.integer)) and not isinstance(slip_pool, bool)
+                and 1 <= slip_pool <= MAX_GRASPS * 4):
+            raise ValueError(f"slip_pool (how many feasible answers a plan that slip_weight "
+                             f"re-ranks gathers; null: as many as crop_pool) must be null or "
+                             f"an integer in 1..{MAX_GRASPS * 4}, got {slip_pool!r}")
+        self.slip_pool = None if slip_pool is None else int(slip_pool)
         self.mirror_hidden = _flag("mirror_hidden (the collision test also counts the view "
                                    "turned half a turn about the object's axis)",
                                    mirror_hidden)
@@ -623,6 +631,9 @@ class Planner:
         crop_weight = self.crop_task_weights.get(item.task, self.crop_weight)
         rerank = full and crop_weight > 0
         wanted = max(item.num_grasps, self.crop_pool) if rerank else item.num_grasps
+        slips = full and self.slip_weight > 0 and self._slips(item.task, net)
+        if slips and self.slip_pool is not None:  # room to find answers off a shoulder
+            wanted = max(wanted, self.slip_pool)
         checked = refine_and_check(ranked, scene,
                                    params=scene.refine_params if do_refine else None,
                                    score=score, num_grasps=wanted,
@@ -631,8 +642,9 @@ class Planner:
         selection = select_feasible(checked, wanted)
         if full and self.rim_seat > 0:  # answers at a rim's top edge close on its wall
             selection = seat_below_top(selection, scene, self.rim_seat)
-        if full and self.slip_weight > 0 and self._slips(item.task, net):
-            selection = penalise_slip(selection, scene, self.slip_weight, self.slip_floor)
+        if slips:  # the crop judgement, when it follows, cuts to num_grasps
+            selection = penalise_slip(selection, scene, self.slip_weight, self.slip_floor,
+                                      wanted if rerank else item.num_grasps)
         if rerank:
             selection = rerank_by_crop(selection, scene, self.crop_judge, crop_weight,
                                        item.num_grasps, head=self.crop_head)

@@ -24,7 +24,7 @@ from .settings import Settings
 PLANNER_SETTINGS = ("lam", "antipodal_weight", "contact_weight", "contact_head_weight",
                     "held_weight", "joint_ranking", "judge_top_k", "collision_margin",
                     "finger_clearance", "inside_margin", "rim_seat", "slip_weight",
-                    "slip_floor", "slip_targets", "mirror_hidden",
+                    "slip_floor", "slip_targets", "slip_pool", "mirror_hidden",
                     "centre_refused", "contact_span", "pool_affordance", "pool_broad",
                     "pool_broad_tilt", "pool_tasks", "arm_clearance", "face_origin",
                     "num_queries", "crop_judge", "crop_weight", "crop_task_weights",

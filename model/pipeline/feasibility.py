@@ -103,11 +103,12 @@ def seat_below_top(sel: Selection, scene: Scene, seat: float) -> Selection:
 SLIP_FLOOR = 0.1
 
 
-def penalise_slip(sel: Selection, scene: Scene, weight: float, floor: float) -> Selection:
+def penalise_slip(sel: Selection, scene: Scene, weight: float, floor: float,
+                  num_grasps: int) -> Selection:
     """The answers of ``sel`` re-ordered by ``score − weight·max(0, s(G) − floor)``, where
     ``s(G)`` (:meth:`Scene.contact_slope`) is how much the surface the pads touch first
-    faces up: pads that close on a shoulder push the object down out of the grasp. Their
-    scores become the penalised ones."""
+    faces up: pads that close on a shoulder push the object down out of the grasp. Cut
+    to ``num_grasps``; their scores become the penalised ones."""
     c, keep = sel.checked.candidates, sel.keep
     if len(keep) == 0 or weight <= 0:
         return sel
@@ -116,7 +117,9 @@ def penalise_slip(sel: Selection, scene: Scene, weight: float, floor: float) -> 
     scores[keep] = scores[keep] - weight * excess
     order = np.argsort(-scores[keep], kind="stable")
     checked = replace(sel.checked, candidates=replace(c, scores=scores))
-    return Selection(checked, keep[order], sel.reason)
+    new = keep[order][:num_grasps]
+    reason = sel.reason if len(new) < num_grasps else sel.checked.reason
+    return Selection(checked, new, reason)
 
 
 def rerank_by_crop(sel: Selection, scene: Scene, judge, weight: float,

@@ -284,7 +284,7 @@ def test_slip_weight_puts_answers_on_upward_facing_walls_last(cloud):
     face up): with a weight no score outweighs, every answer whose pads touch a wall
     facing up by more than ``slip_floor`` comes after every answer that does not; the
     same answers are returned. A plan whose targets are not all ``slip_targets`` is left
-    as it was."""
+    as it was; ``slip_pool`` widens the pool such plans re-rank."""
     from model.contacts import contact_slope
     from model.geometry import quat_to_matrix
     from model.pipeline.feasibility import SLIP_FLOOR
@@ -302,8 +302,7 @@ def test_slip_weight_puts_answers_on_upward_facing_walls_last(cloud):
     out = slip.plan(cloud, "handover", num_grasps=10)
     def steep_before_gentle(s):  # some steep answer precedes one at most the floor
         steep, gentle = np.flatnonzero(s > SLIP_FLOOR + 0.02), np.flatnonzero(s <= SLIP_FLOOR)
-        assert len(steep) and len(gentle)
-        return steep[0] < gentle[-1]
+        return len(steep) > 0 and len(gentle) > 0 and steep[0] < gentle[-1]
 
     assert steep_before_gentle(slopes(plain, before))
     assert not steep_before_gentle(slopes(slip, out))
@@ -312,7 +311,17 @@ def test_slip_weight_puts_answers_on_upward_facing_walls_last(cloud):
     assert body.slip_targets == {"body"}
     np.testing.assert_array_equal(body.plan(cloud, "handover", num_grasps=10).poses,
                                   before.poses)
-    for key, bad in (("slip_weight", -1.0), ("slip_weight", float("nan")),
+    # a wider pool for those plans: still num_grasps answers, with or without the crop
+    # judgement after it, none steep before a gentle one
+    for crop in (None, 0.0):
+        kw = {} if crop is None else {"crop_weight": crop}
+        wide = Planner.from_weights(DEFAULT_WEIGHTS, slip_weight=1000.0, slip_targets=None,
+                                    slip_pool=20, **kw)
+        o = wide.plan(cloud, "handover", num_grasps=10)
+        assert len(o.poses) == 10 and o.collision_free.all() and o.inside.all()
+        assert not steep_before_gentle(slopes(wide, o))
+    for key, bad in (("slip_pool", 0), ("slip_pool", 2.5), ("slip_pool", True),
+                     ("slip_weight", -1.0), ("slip_weight", float("nan")),
                      ("slip_floor", 1.5), ("slip_targets", ["lid"]),
                      ("slip_targets", [])):
         with pytest.raises(ValueError, match=key):
