@@ -296,8 +296,9 @@ def test_slip_weight_puts_answers_on_upward_facing_walls_last(cloud):
         poses[:, :3, 3] = o.poses[:, :3]
         return contact_slope(p.hand, poses, o.points, None, o.up)
 
-    plain = Planner.from_weights(DEFAULT_WEIGHTS)
-    slip = Planner.from_weights(DEFAULT_WEIGHTS, slip_weight=1000.0, slip_targets=None)
+    plain = Planner.from_weights(DEFAULT_WEIGHTS, slip_weight=0.0)
+    slip = Planner.from_weights(DEFAULT_WEIGHTS, slip_weight=1000.0, slip_targets=None,
+                                slip_pool=None)
     before = plain.plan(cloud, "handover", num_grasps=10)
     out = slip.plan(cloud, "handover", num_grasps=10)
     def steep_before_gentle(s):  # some steep answer precedes one at most the floor
@@ -307,8 +308,8 @@ def test_slip_weight_puts_answers_on_upward_facing_walls_last(cloud):
     assert steep_before_gentle(slopes(plain, before))
     assert not steep_before_gentle(slopes(slip, out))
     assert sorted(map(tuple, out.poses.round(9))) == sorted(map(tuple, before.poses.round(9)))
-    body = Planner.from_weights(DEFAULT_WEIGHTS, slip_weight=1000.0)  # the mug has a handle
-    assert body.slip_targets == {"body"}
+    body = Planner.from_weights(DEFAULT_WEIGHTS, slip_weight=1000.0, slip_targets=["body"])
+    assert body.slip_pool == 20  # the card's; the mug's handover targets its handle
     np.testing.assert_array_equal(body.plan(cloud, "handover", num_grasps=10).poses,
                                   before.poses)
     # a wider pool for those plans: still num_grasps answers, with or without the crop
