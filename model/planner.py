@@ -147,6 +147,14 @@ def _regions(what: str, value) -> Optional[frozenset]:
     return frozenset(value)
 
 
+def _weight(what: str, value) -> float:
+    """A planner setting that is a finite number >= 0 (a JSON number in a card), as a
+    float; ValueError naming ``what`` for anything else."""
+    if not (_is_number(value) and np.isfinite(value) and value >= 0):
+        raise ValueError(f"{what} must be a finite number >= 0, got {value!r}")
+    return float(value)
+
+
 def _clearance(what: str, value) -> float:
     """A planner setting in metres within [0, 0.02] (a JSON number in a card), as a
     float; ValueError naming ``what`` for anything else."""
@@ -280,11 +288,8 @@ class Planner:
         self.rim_seat = _clearance(
             "rim_seat (how far below the top of the surface it closes on the full model "
             "seats an answer whose centre lies near that top, m)", rim_seat)
-        if not (_is_number(slip_weight) and np.isfinite(slip_weight) and slip_weight >= 0):
-            raise ValueError(f"slip_weight (the weight of the answers' contact slope above "
-                             f"slip_floor in their re-ranking) must be a finite number >= 0, "
-                             f"got {slip_weight!r}")
-        self.slip_weight = float(slip_weight)
+        self.slip_weight = _weight("slip_weight (the weight of the answers' contact slope "
+                                   "above slip_floor in their re-ranking)", slip_weight)
         if not (_is_number(slip_floor) and -1 <= slip_floor <= 1):
             raise ValueError(f"slip_floor (the contact slope, the up component of the "
                              f"touched surface's normal, below which slip_weight costs "
@@ -329,11 +334,8 @@ class Planner:
             "null: off)", arm_clearance, 0, 0.5)
         self.face_origin = _flag("face_origin (the network sees each cloud along +x from its "
                                  "frame's origin)", face_origin)
-        if not (_is_number(crop_weight) and np.isfinite(crop_weight) and crop_weight >= 0):
-            raise ValueError(f"crop_weight (the weight of the crop judgement C in the "
-                             f"answers' re-ranking, score + w*C) must be a finite number "
-                             f">= 0, got {crop_weight!r}")
-        self.crop_weight = float(crop_weight)
+        self.crop_weight = _weight("crop_weight (the weight of the crop judgement C in the "
+                                   "answers' re-ranking, score + w*C)", crop_weight)
         self.crop_task_weights = _task_weights(
             "crop_task_weights (per task, the crop judgement's weight in place of "
             "crop_weight)", crop_task_weights, self.ontology.tasks)
