@@ -112,18 +112,10 @@ def contact_angles(hand, poses: np.ndarray, points: np.ndarray,
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
     if len(poses) == 0:
         return np.zeros(0)
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if normals is not None and not isinstance(normals, CloudNormals):
-        normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
-    if normals is not None and normals.shape != pts.shape:
-        raise ValueError(f"normals {normals.shape} do not match points {pts.shape}")
-    inside = np.atleast_2d(hand.points_between_fingers(poses, pts, width=hand.max_opening))
-    used = np.flatnonzero(inside.any(axis=0))  # only these points can be contacts
-    if len(used) == 0:
+    touched = _between_fingers(hand, poses, points, normals)
+    if touched is None:
         return np.full(len(poses), NO_CONTACT_DEG)
-    nrm = (estimate_normals(pts, at=used) if normals is None
-           else normals.at(used) if isinstance(normals, CloudNormals) else normals[used])
-    pts, inside = pts[used], inside[:, used]
+    pts, inside, nrm = touched
     cos = np.abs(poses[:, :3, 0] @ nrm.T)                            # (M, P) closing axis
     total = np.zeros(len(poses))
     sides = np.zeros(len(poses))
@@ -151,17 +143,11 @@ def contact_slope(hand, poses: np.ndarray, points: np.ndarray,
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
     if len(poses) == 0:
         return np.zeros(0)
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    up = np.asarray(up, dtype=np.float64).reshape(3)
-    inside = np.atleast_2d(hand.points_between_fingers(poses, pts, width=hand.max_opening))
-    used = np.flatnonzero(inside.any(axis=0))
-    if len(used) == 0:
+    touched = _between_fingers(hand, poses, points, normals)
+    if touched is None:
         return np.zeros(len(poses))
-    nrm = (estimate_normals(pts, at=used) if normals is None
-           else normals.at(used) if isinstance(normals, CloudNormals)
-           else np.asarray(normals, dtype=np.float64).reshape(-1, 3)[used])
-    pts, inside = pts[used], inside[:, used]
-    along = nrm @ up                                                  # (P,)
+    pts, inside, nrm = touched
+    along = nrm @ np.asarray(up, dtype=np.float64).reshape(3)         # (P,)
     facing = poses[:, :3, 0] @ nrm.T                                  # (M, P): n . x
     total = np.zeros(len(poses))
     sides = np.zeros(len(poses))
@@ -174,6 +160,25 @@ def contact_slope(hand, poses: np.ndarray, points: np.ndarray,
         total += mean
         sides += has
     return np.where(sides > 0, total / np.maximum(sides, 1), 0.0)
+
+
+def _between_fingers(hand, poses: np.ndarray, points, normals):
+    """The cloud points between some grasp's fully open fingers (only these can be
+    contacts) as ``(points (U, 3), inside (M, U), normals (U, 3))``, the normals from
+    ``normals`` (``(P, 3)``, a :class:`CloudNormals` of ``points``, or None: estimated
+    at those points); None when no point lies between any grasp's fingers."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if normals is not None and not isinstance(normals, CloudNormals):
+        normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    if normals is not None and normals.shape != pts.shape:
+        raise ValueError(f"normals {normals.shape} do not match points {pts.shape}")
+    inside = np.atleast_2d(hand.points_between_fingers(poses, pts, width=hand.max_opening))
+    used = np.flatnonzero(inside.any(axis=0))
+    if len(used) == 0:
+        return None
+    nrm = (estimate_normals(pts, at=used) if normals is None
+           else normals.at(used) if isinstance(normals, CloudNormals) else normals[used])
+    return pts[used], inside[:, used], nrm
 
 
 def _first_touch_bands(poses: np.ndarray, pts: np.ndarray, inside: np.ndarray, band: float):

@@ -155,6 +155,16 @@ def _weight(what: str, value) -> float:
     return float(value)
 
 
+def _pool(what: str, value) -> int:
+    """A planner setting that counts feasible answers, an integer in ``1..4 *
+    MAX_GRASPS`` (a JSON number in a card), as an int; ValueError naming ``what`` for
+    anything else."""
+    if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+            and 1 <= value <= MAX_GRASPS * 4):
+        raise ValueError(f"{what} must be an integer in 1..{MAX_GRASPS * 4}, got {value!r}")
+    return int(value)
+
+
 def _clearance(what: str, value) -> float:
     """A planner setting in metres within [0, 0.02] (a JSON number in a card), as a
     float; ValueError naming ``what`` for anything else."""
@@ -298,13 +308,9 @@ class Planner:
         self.slip_targets = _regions(
             "slip_targets (slip_weight re-ranks a plan whose task targets only these "
             "regions on the object; null: every plan)", slip_targets)
-        if slip_pool is not None and not (
-                isinstance(slip_pool, (int, np.integer)) and not isinstance(slip_pool, bool)
-                and 1 <= slip_pool <= MAX_GRASPS * 4):
-            raise ValueError(f"slip_pool (how many feasible answers a plan that slip_weight "
-                             f"re-ranks gathers; null: as many as crop_pool) must be null or "
-                             f"an integer in 1..{MAX_GRASPS * 4}, got {slip_pool!r}")
-        self.slip_pool = None if slip_pool is None else int(slip_pool)
+        self.slip_pool = None if slip_pool is None else _pool(
+            "slip_pool (how many feasible answers a plan that slip_weight re-ranks gathers; "
+            "null: as many as crop_pool)", slip_pool)
         self.mirror_hidden = _flag("mirror_hidden (the collision test also counts the view "
                                    "turned half a turn about the object's axis)",
                                    mirror_hidden)
@@ -356,12 +362,8 @@ class Planner:
                              f"re-ranks) must be one of {', '.join(HEADS)}, got "
                              f"{crop_head!r}")
         self.crop_head = crop_head
-        if not (isinstance(crop_pool, (int, np.integer)) and not isinstance(crop_pool, bool)
-                and 1 <= crop_pool <= MAX_GRASPS * 4):
-            raise ValueError(f"crop_pool (how many feasible answers the crop judgement "
-                             f"re-orders, at least num_grasps) must be an integer in "
-                             f"1..{MAX_GRASPS * 4}, got {crop_pool!r}")
-        self.crop_pool = int(crop_pool)
+        self.crop_pool = _pool("crop_pool (how many feasible answers the crop judgement "
+                               "re-orders, at least num_grasps)", crop_pool)
         self.reach_models = _reach_models(reach_models)
         self.candidates_per_request = candidates_per_request
         self.hand = hand or PandaHand()
